@@ -1,0 +1,42 @@
+"""``lsgis cog``: a navigation file to a COG mosaic and a GeoPackage."""
+
+from __future__ import annotations
+
+import click
+
+from .options import progress_option, quiet_option, run, survey_options
+
+
+@click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
+@click.argument("navigation", type=click.Path(dir_okay=False))
+@survey_options
+@click.option("--pixel-size", type=float, help="Mosaic pixel size, m [default: median ground sampling distance].")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Mosaic COG path.")
+@click.option("--gpkg", type=click.Path(dir_okay=False), help="GeoPackage path [default: beside the mosaic].")
+@click.option("--blend", default="nadir", show_default=True,
+              type=click.Choice(["nadir", "last", "first", "mean"]), help="How overlapping frames combine.")
+@click.option("--compress", default="DEFLATE", show_default=True,
+              type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
+@click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
+@click.option("--frames-dir", type=click.Path(file_okay=False), help="Also write each frame as a GeoTIFF here.")
+@click.option("--workers", type=int, help="Threads [default: all cores].")
+@quiet_option
+@progress_option
+def cog(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size, output, gpkg,
+        blend, compress, coverage_cell, frames_dir, workers, quiet, progress_mode):
+    """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout)."""
+    from ..mosaic import mosaic_from_files
+
+    result = run(lambda progress: mosaic_from_files(
+        navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
+        resolution_at_1m=resolution_at_1m, degrees=degrees, gpkg_path=gpkg, pixel_size=pixel_size,
+        blend=blend, compress=compress, coverage_cell=coverage_cell, frames_dir=frames_dir,
+        skip_bad_frames=skip_bad_frames, workers=workers, progress=progress), quiet, progress_mode)
+    g = result.grid
+    if result.pixel_size_default:
+        click.echo(f"pixel size: {g.pixel_size:.6g} m (median ground sampling distance)", err=True)
+    click.echo(f"mosaic: {result.mosaic} ({g.width} x {g.height} px, {g.pixel_size:.6g} m, "
+               f"{result.frames_used} frames)")
+    click.echo(f"gpkg:   {result.gpkg} (layers footprints, track, coverage)")
+    if result.frames_dir:
+        click.echo(f"frames: {result.frames_dir}/")

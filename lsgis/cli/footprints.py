@@ -1,0 +1,26 @@
+"""``lsgis footprints``: the survey GeoPackage alone, no mosaic."""
+
+from __future__ import annotations
+
+import click
+
+from .options import progress_option, quiet_option, run, survey_options
+
+
+@click.command(short_help="Footprints, track and coverage of a survey (no mosaic).")
+@click.argument("navigation", type=click.Path(dir_okay=False))
+@survey_options
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="GeoPackage path.")
+@click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
+@quiet_option
+@progress_option
+def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output,
+               coverage_cell, quiet, progress_mode):
+    """Write the footprints, track and coverage of NAVIGATION to a GeoPackage."""
+    from ..mosaic import footprints_from_files
+
+    survey = run(lambda progress: footprints_from_files(
+        navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
+        degrees=degrees, skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell, progress=progress),
+        quiet, progress_mode)
+    click.echo(f"gpkg: {output} ({len(survey)} footprints; layers footprints, track, coverage)")

@@ -1,0 +1,22 @@
+"""The ``lsgis`` command line: thin commands over the library."""
+
+import click
+
+from .. import __version__
+from .cog import cog
+from .footprints import footprints
+from .synth import synth
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="lsgis")
+def cli():
+    """lsgis: seafloor imaging surveys to GIS products (COG mosaics, GeoPackages)."""
+
+
+cli.add_command(cog)
+cli.add_command(footprints)
+cli.add_command(synth)
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,106 @@
+"""What every lsgis command shares: options, progress display, error reporting."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+import warnings
+
+import click
+
+from ..errors import BadFrameWarning, LsgisError
+
+quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+progress_option = click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
+                               default="bar", show_default=True,
+                               help="Progress on stderr: a bar, JSON lines (for programs), or none.")
+
+
+def survey_options(f):
+    """The options that say how to read a survey: camera, CRS, angle unit."""
+    for option in reversed([
+        click.option("--camera", "camera_path", type=click.Path(dir_okay=False), help="Camera JSON file."),
+        click.option("--fov", nargs=2, type=float, metavar="H V",
+                     help="Instead of --camera: horizontal and vertical field of view, degrees."),
+        click.option("--resolution-at-1m", type=float, metavar="R",
+                     help="Instead of --camera: metres per pixel at 1 m altitude."),
+        click.option("--crs", help="Projected CRS of the navigation's x, y (anything pyproj reads, e.g. EPSG:32625)."),
+        click.option("--degrees", is_flag=True, help="The navigation's angles are degrees (default radians)."),
+        click.option("--skip-bad-frames", is_flag=True,
+                     help="Skip bad frames (listed at the end) instead of failing."),
+    ]):
+        f = option(f)
+    return f
+
+
+class ProgressDisplay:
+    """A ``progress(fraction, message)`` callback drawing on stderr."""
+
+    def __init__(self, mode: str):
+        self.mode = mode
+        self.bar = None
+
+    def __call__(self, fraction: float, message: str):
+        if self.mode == "json":
+            sys.stderr.write(json.dumps({"progress": round(float(fraction), 4), "message": message}) + "\n")
+            sys.stderr.flush()
+        elif self.mode == "bar":
+            if self.bar is None:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=1000, file=sys.stderr, leave=False, dynamic_ncols=True,
+                                bar_format="{l_bar}{bar}| {elapsed}<{remaining}")
+            self.bar.n = int(fraction * 1000)
+            self.bar.set_description_str(message[:40], refresh=False)
+            self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def run(task, quiet=False, progress_mode="bar"):
+    """Run ``task(progress)``: report errors on one line, list skipped frames, set the exit code.
+
+    Exit codes: 0 done, 1 bad input or a failed step (one-line message),
+    2 an internal error (a bug: the traceback only with ``LSGIS_DEBUG=1``),
+    130 interrupted.
+    """
+    display = ProgressDisplay("none" if quiet else progress_mode)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", BadFrameWarning)
+        try:
+            result = task(display)
+        except LsgisError as exc:
+            display.close()
+            _emit_warnings(caught)
+            click.echo(f"lsgis: error: {exc}", err=True)
+            sys.exit(1)
+        except KeyboardInterrupt:
+            display.close()
+            click.echo("lsgis: interrupted", err=True)
+            sys.exit(130)
+        except Exception as exc:  # a bug: say so in one line, keep the traceback for debugging
+            display.close()
+            if os.environ.get("LSGIS_DEBUG"):
+                traceback.print_exc()
+            click.echo(f"lsgis: internal error: {type(exc).__name__}: {exc} "
+                       "(set LSGIS_DEBUG=1 for the traceback)", err=True)
+            sys.exit(2)
+    display.close()
+    _emit_warnings(caught)
+    return result
+
+
+def _emit_warnings(caught):
+    skipped = [w for w in caught if issubclass(w.category, BadFrameWarning)]
+    others = [w for w in caught if not issubclass(w.category, BadFrameWarning)]
+    for w in others:
+        click.echo(f"lsgis: warning: {w.message}", err=True)
+    if skipped:
+        click.echo(f"lsgis: skipped {len(skipped)} bad frame(s):", err=True)
+        for w in skipped:
+            click.echo(f"  {w.message}", err=True)

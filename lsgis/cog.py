@@ -1,0 +1,75 @@
+"""Cloud-Optimized GeoTIFF output: profiles as data, and the COG writer.
+
+Profiles follow rio-cogeo's ``profiles.py``: one dict of GDAL COG creation
+options per codec, handed out as copies. DEFLATE is the default because
+QGIS and ArcGIS both read it (spec "Outputs"); ZSTD and WEBP are faster or
+smaller but not every ArcGIS reads them, so they are only used when asked.
+"""
+
+from __future__ import annotations
+
+import os
+
+import rasterio
+import rasterio.shutil
+
+from .errors import OptionError, OutputError
+
+_COMMON = {"blocksize": 512, "bigtiff": "IF_SAFER", "overview_resampling": "AVERAGE",
+           "num_threads": "ALL_CPUS"}
+
+COG_PROFILES = {
+    "DEFLATE": {"compress": "DEFLATE", "predictor": "YES", "level": 6},
+    "LZW": {"compress": "LZW", "predictor": "YES"},
+    "ZSTD": {"compress": "ZSTD", "predictor": "YES", "level": 9},
+    "JPEG": {"compress": "JPEG", "quality": 90},
+    "WEBP": {"compress": "WEBP", "quality": 90},
+    "NONE": {"compress": "NONE"},
+}
+
+#: Codecs that only take 8-bit data in GDAL's COG driver.
+BYTE_ONLY = {"JPEG", "WEBP"}
+
+
+def cog_profile(name: str = "DEFLATE", **overrides) -> dict:
+    """A copy of the COG creation options for codec ``name`` (case-insensitive).
+
+    Raises
+    ------
+    OptionError
+        For a codec lsgis does not offer.
+    """
+    key = name.upper()
+    if key not in COG_PROFILES:
+        raise OptionError(f"--compress: {name!r} is not one of {', '.join(COG_PROFILES)}")
+    profile = dict(_COMMON)
+    profile.update(COG_PROFILES[key])
+    profile.update(overrides)
+    return profile
+
+
+def write_cog(src_path, dst_path, profile: dict) -> None:
+    """Copy a tiled GeoTIFF with a mask to a COG with internal mask overviews.
+
+    The COG driver builds the overviews (averaging only valid pixels, since the
+    source carries a per-dataset mask) and lays them out before the full
+    resolution data, as the COG layout requires.
+
+    Raises
+    ------
+    OptionError
+        A byte-only codec on 16-bit data.
+    OutputError
+        GDAL could not write ``dst_path`` (the message says why).
+    """
+    with rasterio.open(src_path) as src:
+        dtype = src.dtypes[0]
+    if profile.get("compress", "").upper() in BYTE_ONLY and dtype != "uint8":
+        raise OptionError(f"--compress: {profile['compress']} takes 8-bit frames only, these are {dtype}")
+    try:
+        with rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_TIFF_INTERNAL_MASK=True):
+            rasterio.shutil.copy(src_path, dst_path, driver="COG", **profile)
+    except rasterio.errors.RasterioError as exc:
+        if os.path.exists(dst_path):
+            os.unlink(dst_path)
+        raise OutputError(f"{dst_path}: cannot write COG: {exc}") from None

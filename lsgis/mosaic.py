@@ -1,0 +1,431 @@
+"""The navigation-based mosaic: composite tile by tile, write a COG and a GeoPackage.
+
+Memory does not grow with the mosaic's area: tiles are composited one tile
+row (strip) at a time from the frames a spatial index says touch them, and
+only the frames of the current strip stay decoded.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import shutil
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rasterio
+import shapely
+from rasterio.windows import Window
+
+from .blend import BLEND_METHODS, TileAccumulator, blend_mean
+from .cog import cog_profile, write_cog
+from .errors import BadFrameWarning, ImageError, OptionError
+from .geometry import ground_sampling_distance
+from .grid import MosaicGrid, plan_grid
+from .images import frame_bands, read_frame
+from .output import OutputSet, check_writable
+from .progress import Stages
+from .survey import Survey
+from .warp import FrameWarper
+
+
+@dataclass
+class MosaicResult:
+    """What :func:`build_mosaic` made."""
+
+    mosaic: Path
+    gpkg: Path | None
+    grid: MosaicGrid
+    frames_used: int
+    skipped: list = field(default_factory=list)
+    frames_dir: Path | None = None
+    pixel_size_default: bool = False
+
+
+def default_pixel_size(survey: Survey) -> float:
+    """Median nadir ground sampling distance of the frames, metres, to 3 significant digits.
+
+    Rounded so that the grid's origin and size are readable numbers.
+    """
+    gsd = float(np.median(ground_sampling_distance(survey.camera, survey.centres[:, 2])))
+    return float(f"{gsd:.3g}")
+
+
+def survey_grid(survey: Survey, pixel_size: float | None = None) -> MosaicGrid:
+    """The mosaic grid covering every footprint (default pixel size: :func:`default_pixel_size`)."""
+    fp = survey.footprints
+    pixel_size = default_pixel_size(survey) if pixel_size is None else pixel_size
+    return plan_grid((fp[..., 0].min(), fp[..., 1].min(), fp[..., 0].max(), fp[..., 1].max()), pixel_size)
+
+
+def tile_frames(survey: Survey, grid: MosaicGrid):
+    """Spatial index: the frames whose footprint meets each tile.
+
+    Returns
+    -------
+    dict mapping (tile_row, tile_col) -> int ndarray of frame positions, ascending
+    """
+    fp = survey.footprints
+    s, t = grid.pixel_size, grid.tile_size
+    ntr, ntc = grid.tiles_shape
+    c0 = np.clip(np.floor((fp[..., 0].min(1) - grid.x0) / s / t), 0, ntc - 1).astype(int)
+    c1 = np.clip(np.floor((fp[..., 0].max(1) - grid.x0) / s / t), 0, ntc - 1).astype(int)
+    r0 = np.clip(np.floor((grid.y0 - fp[..., 1].max(1)) / s / t), 0, ntr - 1).astype(int)
+    r1 = np.clip(np.floor((grid.y0 - fp[..., 1].min(1)) / s / t), 0, ntr - 1).astype(int)
+    nc, nr = c1 - c0 + 1, r1 - r0 + 1
+    counts = nc * nr
+    frame = np.repeat(np.arange(len(fp)), counts)
+    k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    rows = r0[frame] + k // nc[frame]
+    cols = c0[frame] + k % nc[frame]
+    # Bounding boxes of rotated footprints overlap more tiles than the footprints do.
+    polys = shapely.polygons(fp)
+    xa = grid.x0 + cols * t * s
+    ya = grid.y0 - rows * t * s
+    boxes = shapely.box(xa, ya - t * s, xa + t * s, ya)
+    hit = shapely.intersects(polys[frame], boxes)
+    frame, rows, cols = frame[hit], rows[hit], cols[hit]
+    order = np.lexsort((frame, cols, rows))
+    frame, rows, cols = frame[order], rows[order], cols[order]
+    keys = rows * ntc + cols
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    ends = np.r_[starts[1:], len(keys)]
+    return {(int(rows[a]), int(cols[a])): frame[a:b] for a, b in zip(starts, ends)}
+
+
+class _FrameCache:
+    """Decoded (and undistorted) frames of the current strip."""
+
+    def __init__(self, survey, warper, skip_bad_frames, pool):
+        self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
+        self.images, self.bad = {}, {}
+        self.kind = None  # (bands, dtype) of the first frame: every frame must match
+
+    def _load(self, i):
+        nav = self.survey.nav
+        image = read_frame(nav.paths[i], self.survey.camera, where=nav.location(i, "image"))
+        return self.warper.undistort(image)
+
+    def fetch(self, needed):
+        """Decode the frames in ``needed`` that are not cached yet (in parallel)."""
+        todo = [i for i in needed if i not in self.images and i not in self.bad]
+        futures = {i: self.pool.submit(self._load, i) for i in todo}
+        for i in todo:
+            try:
+                image = futures[i].result()
+                kind = (frame_bands(image), image.dtype)
+                if self.kind is None:
+                    self.kind = kind
+                elif kind != self.kind:
+                    nav = self.survey.nav
+                    raise ImageError(nav.source, f"image {nav.paths[i]}: {kind[0]} band(s) of {kind[1]}, "
+                                     f"the survey's first frame has {self.kind[0]} of {self.kind[1]}",
+                                     line=int(nav.lines[i]), field="image")
+                self.images[i] = image
+            except ImageError as exc:
+                if not self.skip:
+                    for f in futures.values():
+                        f.cancel()
+                    raise
+                warnings.warn(str(exc), BadFrameWarning, stacklevel=2)
+                self.bad[i] = str(exc)
+
+    def evict(self, keep):
+        for i in list(self.images):
+            if i not in keep:
+                del self.images[i]
+
+
+class Compositor:
+    """Composites a survey onto a grid, tile by tile (see :meth:`tiles`)."""
+
+    def __init__(self, survey: Survey, grid: MosaicGrid, blend: str = "nadir",
+                 skip_bad_frames: bool = False, workers: int | None = None):
+        if blend not in BLEND_METHODS:
+            raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
+        self.survey, self.grid = survey, grid
+        self.method = BLEND_METHODS[blend]
+        self.warper = FrameWarper(survey.camera, grid)
+        self.workers = workers or os.cpu_count() or 1
+        self.skip_bad_frames = skip_bad_frames
+        self.index = tile_frames(survey, grid)
+        self.cache = None
+
+    @property
+    def bad_frames(self) -> dict:
+        """Positions (into the survey) of frames that failed to decode -> message."""
+        return {} if self.cache is None else dict(self.cache.bad)
+
+    @property
+    def kind(self):
+        """(bands, dtype) of the frames, known once the first frame is decoded."""
+        return None if self.cache is None else self.cache.kind
+
+    def _tile(self, key):
+        c0, r0, w, h = self.grid.tile_window(*key)
+        frames = [i for i in self.index[key] if i in self.cache.images]
+        if not frames:
+            return None
+        bands, dtype = self.cache.kind
+        acc = TileAccumulator((h, w), bands, dtype, mean=self.method is blend_mean)
+        fp = self.survey.footprints[frames]
+        fc0, fr0, fc1, fr1 = self.grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1),
+                                                    fp[..., 0].max(1), fp[..., 1].max(1))
+        for k, i in enumerate(frames):
+            a0, a1 = max(fc0[k], c0), min(fc1[k], c0 + w)
+            b0, b1 = max(fr0[k], r0), min(fr1[k], r0 + h)
+            if a1 <= a0 or b1 <= b0:
+                continue
+            data, score = self.warper.warp(self.cache.images[i], self.survey.H[i],
+                                           (int(a0), int(b0), int(a1 - a0), int(b1 - b0)))
+            self.method(acc, data, score, (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0)))
+        valid = acc.valid
+        if not valid.any():
+            return None
+        data = acc.result()
+        data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
+        return Window(c0, r0, w, h), data, valid.astype(np.uint8) * 255
+
+    def tiles(self, progress=None):
+        """Yield ``(window, data, mask)`` for every tile some frame sees, strip by strip.
+
+        ``data`` is (bands, rows, cols) in the frames' dtype; ``mask`` uint8
+        0/255. Frames that fail to decode raise, or with ``skip_bad_frames``
+        are left out and listed in :attr:`bad_frames`.
+        """
+        ntr, _ = self.grid.tiles_shape
+        by_row = {}
+        for key in self.index:
+            by_row.setdefault(key[0], []).append(key)
+        last_row = {}
+        for key, frames in self.index.items():
+            for i in frames:
+                last_row[int(i)] = max(last_row.get(int(i), -1), key[0])
+        with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
+            self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool)
+            done = 0
+            for row in sorted(by_row):
+                keys = sorted(by_row[row])
+                needed = sorted({int(i) for key in keys for i in self.index[key]})
+                self.cache.evict({i for i in self.cache.images if last_row[i] >= row})
+                self.cache.fetch(needed)
+                if self.cache.kind is None:
+                    continue
+                for result in pool.map(self._tile, keys):
+                    if result is not None:
+                        yield result
+                done += 1
+                if progress is not None:
+                    progress(done / len(by_row), f"compositing tile row {row + 1}/{ntr}")
+        self.cache.images.clear()
+
+
+def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, positions=None,
+                         progress=None) -> list:
+    """Each frame as its own GeoTIFF on the mosaic grid, footprint-sized, with a mask.
+
+    Parameters
+    ----------
+    positions : sequence of int, optional
+        Frames (positions in ``survey``) to write; default all.
+
+    Returns
+    -------
+    list of Path, the files written (named after the images' stems).
+    """
+    frames_dir = Path(frames_dir)
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    warper = FrameWarper(survey.camera, grid)
+    fp = survey.footprints
+    c0, r0, c1, r1 = grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1), fp[..., 0].max(1), fp[..., 1].max(1))
+    positions = range(len(survey)) if positions is None else positions
+    n = len(positions)
+    written = []
+    for done, i in enumerate(positions, start=1):
+        if c1[i] <= c0[i] or r1[i] <= r0[i]:
+            continue
+        nav = survey.nav
+        image = warper.undistort(read_frame(nav.paths[i], survey.camera, where=nav.location(i, "image")))
+        window = (int(c0[i]), int(r0[i]), int(c1[i] - c0[i]), int(r1[i] - r0[i]))
+        data, score = warper.warp(image, survey.H[i], window)
+        data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
+        transform = grid.transform * rasterio.Affine.translation(window[0], window[1])
+        final = frames_dir / (Path(nav.images[i]).stem + ".tif")
+        with OutputSet() as out:
+            tmp = out.add(final)
+            profile = dict(driver="GTiff", width=window[2], height=window[3], count=data.shape[0],
+                           dtype=data.dtype, crs=crs, transform=transform, compress="DEFLATE",
+                           predictor=2)
+            if window[2] >= 256 and window[3] >= 256:
+                profile.update(tiled=True, blockxsize=256, blockysize=256)
+            with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), rasterio.open(tmp, "w", **profile) as dst:
+                dst.write(data)
+                dst.write_mask(np.isfinite(score).astype(np.uint8) * 255)
+        written.append(final)
+        if progress is not None:
+            progress(done / n, f"frame GeoTIFF {done}/{n}")
+    return written
+
+
+def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend="nadir",
+                 compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
+                 workers=None, progress=None) -> MosaicResult:
+    """Build the navigation-based mosaic COG and the survey GeoPackage.
+
+    Parameters
+    ----------
+    survey : Survey
+        From :func:`lsgis.survey.prepare_survey`.
+    crs : pyproj.CRS
+        The projected CRS of the navigation's x, y.
+    mosaic_path : path-like
+        The COG to write.
+    gpkg_path : path-like, optional
+        Default: beside the mosaic, same stem, ``.gpkg``.
+    pixel_size : float, optional
+        Metres; default the median ground sampling distance of the frames.
+    blend : str
+        A key of :data:`lsgis.blend.BLEND_METHODS`.
+    compress : str
+        A key of :data:`lsgis.cog.COG_PROFILES`.
+    coverage_cell : float
+        Cell size of the GeoPackage's coverage raster, metres.
+    frames_dir : path-like, optional
+        Also write each frame as its own GeoTIFF on the mosaic grid.
+    skip_bad_frames : bool
+        Drop frames that fail to decode, with a warning each, instead of failing.
+    progress : callable, optional
+        ``progress(fraction, message)``.
+
+    Returns
+    -------
+    MosaicResult
+
+    Raises
+    ------
+    LsgisError
+        Subclasses naming the file, line and field of bad input. Nothing is
+        left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
+    """
+    from .gpkg import write_gpkg
+
+    mosaic_path = Path(mosaic_path)
+    gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
+    nav_source = survey.nav.source
+    check_writable(mosaic_path, inputs=[nav_source])
+    check_writable(gpkg_path, inputs=[nav_source, mosaic_path])
+    if gpkg_path.resolve() == mosaic_path.resolve():
+        raise OptionError(f"--gpkg: {gpkg_path} is the mosaic's own path")
+    profile = cog_profile(compress)
+    is_default = pixel_size is None
+    grid = survey_grid(survey, pixel_size)
+    stages = Stages(progress, {"composite": 70, "cog": 20, "gpkg": 8, "frames": 2 if frames_dir else 0})
+    compositor = Compositor(survey, grid, blend, skip_bad_frames, workers)
+
+    with OutputSet() as out:
+        tmp_mosaic = out.add(mosaic_path)
+        tmp_gpkg = out.add(gpkg_path)
+        stage_tif = tmp_mosaic.with_name(tmp_mosaic.name + ".tiles.tif")
+        try:
+            written = _write_tiles(compositor, grid, crs, stage_tif, stages.stage("composite"))
+            bad = compositor.bad_frames
+            if not written:
+                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic")
+            stages.report("cog", 0.0, "writing COG")
+            write_cog(stage_tif, tmp_mosaic, profile)
+        finally:
+            if stage_tif.exists():
+                stage_tif.unlink()
+        stages.report("cog", 1.0, "COG written")
+        used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
+        write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
+                   coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+    if frames_dir is not None:
+        write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
+    stages.report("gpkg", 1.0, "done")
+    return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
+                        Path(frames_dir) if frames_dir else None, is_default)
+
+
+def footprint_attributes(survey: Survey) -> dict:
+    """The GeoPackage ``footprints`` fields (angles in degrees)."""
+    nav = survey.nav
+    attrs = {"image": list(nav.images), "index": survey.index.astype(np.int64),
+             "x": survey.centres[:, 0], "y": survey.centres[:, 1], "altitude": survey.centres[:, 2],
+             "heading": np.degrees(nav.heading) % 360.0, "pitch": np.degrees(nav.pitch),
+             "roll": np.degrees(nav.roll), "area_m2": survey.areas}
+    if nav.time is not None:
+        attrs["time"] = nav.time
+    return attrs
+
+
+def _write_tiles(compositor: Compositor, grid: MosaicGrid, crs, path, progress) -> int:
+    """Composite into a tiled, uncompressed, sparse GeoTIFF; returns tiles written.
+
+    Uncompressed because the COG copy reads it straight back: compressing it
+    too would cost a second encode and decode of every pixel. Sparse, so
+    tiles no frame sees take neither time nor disk.
+    """
+    written = 0
+    dst = None
+    try:
+        for window, data, mask in compositor.tiles(progress):
+            if dst is None:
+                dst = rasterio.open(path, "w", driver="GTiff", width=grid.width, height=grid.height,
+                                    count=data.shape[0], dtype=data.dtype, crs=crs, transform=grid.transform,
+                                    tiled=True, blockxsize=grid.tile_size, blockysize=grid.tile_size,
+                                    sparse_ok=True, bigtiff="IF_SAFER",
+                                    photometric="RGB" if data.shape[0] == 3 else "MINISBLACK")
+            dst.write(data, window=window)
+            dst.write_mask(mask, window=window)
+            written += 1
+    finally:
+        if dst is not None:
+            dst.close()
+    return written
+
+
+def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                      degrees=False, skip_bad_frames=False, **kwargs) -> MosaicResult:
+    """:func:`build_mosaic` from file names and option values, as the CLI gives them.
+
+    Reads the navigation, resolves the camera (file or shortcut) and the CRS,
+    and checks the outputs can be written, all before any frame is decoded.
+    """
+    check_writable(mosaic_path, inputs=[navigation, camera_path])
+    crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                    skip_bad_frames)
+    return build_mosaic(survey, crs, mosaic_path, skip_bad_frames=skip_bad_frames, **kwargs)
+
+
+def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
+                      skip_bad_frames=False):
+    """``(crs, survey)`` from a navigation file, a camera (file or shortcut) and a CRS string."""
+    from .crs import resolve_crs
+    from .navigation import read_navigation
+    from .survey import prepare_survey, survey_camera
+
+    crs = resolve_crs(crs)
+    nav = read_navigation(navigation, degrees=degrees)
+    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    return crs, prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+
+
+def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                          degrees=False, skip_bad_frames=False, coverage_cell=0.1, progress=None) -> Survey:
+    """The survey GeoPackage (footprints, track, coverage) without a mosaic.
+
+    Decodes no frame (except the first, for a --fov/--resolution camera), so
+    it previews a 20k-frame survey in seconds.
+    """
+    from .gpkg import write_gpkg
+
+    gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path])
+    crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                    skip_bad_frames)
+    with OutputSet() as out:
+        write_gpkg(out.add(gpkg_path), crs, survey.footprints, footprint_attributes(survey),
+                   survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+    return survey

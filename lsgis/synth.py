@@ -1,0 +1,308 @@
+"""Synthetic surveys: frames rendered from a procedural seafloor with known poses.
+
+The renderer is deliberately independent of :mod:`lsgis.geometry`: it casts
+the four corner rays with SciPy's Euler rotations and intersects them with
+the seafloor, and maps pixels with the homography OpenCV fits to those four
+points. A convention error in the mosaic's geometry therefore shows as
+misregistration against the ground truth instead of cancelling out.
+
+The seafloor is a periodic, band-limited noise texture (FFT-filtered), so
+it can be sampled exactly anywhere with wrap-around and needs no storage
+proportional to the survey area.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import rasterio
+from affine import Affine
+from scipy.spatial.transform import Rotation
+
+from .camera import Camera, camera_from_fov, camera_to_dict
+from .errors import OptionError
+from .navigation import Navigation, write_navigation
+
+#: Image formats ``synth`` writes, with OpenCV encoder flags.
+IMAGE_FORMATS = {
+    "png": [cv2.IMWRITE_PNG_COMPRESSION, 1],
+    "jpg": [cv2.IMWRITE_JPEG_QUALITY, 95],
+    "tif": [],
+}
+
+
+@dataclass
+class SynthOptions:
+    """Parameters of a synthetic survey (all lengths in metres, angles in degrees)."""
+
+    frames: int = 100
+    width: int = 576
+    height: int = 384
+    hfov_deg: float = 45.0
+    vfov_deg: float = 31.0
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    distortion: tuple | None = None
+    lever_arm: tuple = (0.0, 0.0, 0.0)
+    altitude: float = 8.0
+    altitude_wobble: float = 0.5
+    attitude_deg: float = 0.0
+    crab_deg: float = 0.0
+    spacing: float = 3.0
+    line_spacing: float = 5.0
+    frames_per_line: int | None = None
+    origin: tuple = (564300.0, 4127100.0)
+    crs: str = "EPSG:32625"
+    colour: bool = False
+    bits: int = 8
+    image_format: str = "png"
+    texture_cell: float | None = None
+    texture_size: int = 2048
+    seed: int = 0
+    degrees: bool = False
+    truth: bool = True
+
+    def camera(self) -> Camera:
+        """The survey's camera."""
+        kw = {"lever_arm": tuple(self.lever_arm), "distortion": self.distortion}
+        if self.fx is not None:
+            return Camera(self.width, self.height, self.fx, self.fy or self.fx, self.cx, self.cy, **kw)
+        return camera_from_fov(self.width, self.height, self.hfov_deg, self.vfov_deg, **kw)
+
+
+def make_texture(size: int, seed: int = 0, bands: int = 1, min_wavelength: float = 6.0) -> np.ndarray:
+    """Periodic band-limited noise, float32 in [0, 1], shape (size, size[, bands]).
+
+    The spectrum falls as 1/f (natural-looking) and is cut smoothly below
+    ``min_wavelength`` texels, so bilinear sampling of it is accurate.
+    """
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(size)
+    fr = np.hypot(f[:, None], f[None, :])
+    cutoff = 1.0 / min_wavelength
+    gain = np.where(fr > 0, 1.0 / np.maximum(fr, 1.0 / size), 0.0) * np.exp(-((fr / cutoff) ** 4))
+    out = []
+    base = None
+    for b in range(bands):
+        noise = np.fft.ifft2(np.fft.fft2(rng.standard_normal((size, size))) * gain).real
+        # Colour bands share most of their structure, as real seafloor does.
+        base = noise if base is None else base
+        band = noise if b == 0 else 0.7 * base + 0.3 * noise
+        lo, hi = np.percentile(band, [0.5, 99.5])
+        out.append(np.clip((band - lo) / (hi - lo), 0, 1).astype(np.float32))
+    return out[0] if bands == 1 else np.stack(out, axis=-1)
+
+
+@dataclass
+class Seafloor:
+    """The texture placed on the map: texel (0, 0)'s top-left corner at ``origin``."""
+
+    texture: np.ndarray
+    cell: float
+    origin: tuple
+
+    @property
+    def period(self) -> float:
+        return self.texture.shape[0] * self.cell
+
+    def texel_matrix(self, near_x: float, near_y: float) -> np.ndarray:
+        """Map -> OpenCV texel coordinates, origin shifted by whole periods near a point.
+
+        Keeps coordinates small: OpenCV's fixed-point warp overflows past ~6e7.
+        """
+        p = self.period
+        ox = self.origin[0] + math.floor((near_x - self.origin[0]) / p) * p
+        oy = self.origin[1] + math.ceil((near_y - self.origin[1]) / p) * p
+        c = self.cell
+        return np.array([[1 / c, 0, -ox / c - 0.5], [0, -1 / c, oy / c - 0.5], [0, 0, 1]])
+
+    def sample(self, transform: Affine, width: int, height: int) -> np.ndarray:
+        """The seafloor on a north-up grid (pixel centres), float32 in [0, 1]."""
+        x0, y0 = transform.c, transform.f
+        A = np.array([[transform.a, 0, x0 + 0.5 * transform.a], [0, transform.e, y0 + 0.5 * transform.e],
+                      [0, 0, 1]])
+        M = self.texel_matrix(x0, y0) @ A
+        return cv2.warpPerspective(self.texture, M, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_WRAP)
+
+
+def lawnmower(opts: SynthOptions, rng) -> dict:
+    """Poses of a north-south lawnmower survey: reference point, attitude (radians)."""
+    n = opts.frames
+    per_line = opts.frames_per_line or max(2, int(round(math.sqrt(n * opts.line_spacing / opts.spacing))))
+    i = np.arange(n)
+    line, k = i // per_line, i % per_line
+    north = line % 2 == 0
+    along = np.where(north, k, per_line - 1 - k) * opts.spacing
+    x = opts.origin[0] + line * opts.line_spacing
+    y = opts.origin[1] + along
+    heading = np.where(north, 0.0, math.pi)
+    t = i / max(1, per_line)
+
+    def smooth(amplitude):
+        if amplitude == 0:
+            return np.zeros(n)
+        phases = rng.uniform(0, 2 * math.pi, 3)
+        return amplitude * (0.6 * np.sin(2.1 * t + phases[0]) + 0.3 * np.sin(5.3 * t + phases[1])
+                            + 0.1 * np.sin(11.7 * t + phases[2]))
+
+    heading = (heading + np.radians(smooth(opts.crab_deg))) % (2 * math.pi)
+    pitch = np.radians(smooth(opts.attitude_deg))
+    roll = np.radians(smooth(opts.attitude_deg))
+    altitude = opts.altitude + smooth(opts.altitude_wobble)
+    return {"x": x, "y": y, "altitude": altitude, "heading": heading, "pitch": pitch, "roll": roll}
+
+
+def ray_cast_image_to_map(camera: Camera, pose: dict, k: int):
+    """Homography image (raster pixels) -> map offsets from a centre, for frame ``k``.
+
+    Returns ``(G, centre)``: ``G`` maps raster pixels to map metres minus ``centre``,
+    found by casting the four corner rays.
+
+    Independent of :mod:`lsgis.geometry`: SciPy builds the attitude, and the
+    camera mounting is written as axis images (x_c -> starboard, y_c -> aft).
+    """
+    R_nb = Rotation.from_euler("ZYX", [pose["heading"][k], pose["pitch"][k], pose["roll"][k]]).as_matrix()
+    lever = R_nb @ np.asarray(camera.lever_arm, float)
+    centre = np.array([pose["y"][k] + lever[0], pose["x"][k] + lever[1], -(pose["altitude"][k] - lever[2])])
+    corners = np.array([[0, 0], [camera.width, 0], [camera.width, camera.height], [0, camera.height]], float)
+    # Ray in camera axes (right, down, forward-looking), then camera axes in body axes.
+    rays_c = np.column_stack([(corners[:, 0] - camera.cx) / camera.fx, (corners[:, 1] - camera.cy) / camera.fy,
+                              np.ones(4)])
+    starboard, aft, down = np.array([0, 1, 0.0]), np.array([-1, 0, 0.0]), np.array([0, 0, 1.0])
+    rays_b = rays_c[:, :1] * starboard + rays_c[:, 1:2] * aft + rays_c[:, 2:3] * down
+    rays_n = rays_b @ R_nb.T
+    t = -centre[2] / rays_n[:, 2]
+    if np.any(t <= 0):
+        raise OptionError(f"synth: frame {k} would see the horizon; lower --attitude-deg")
+    ground = centre + t[:, None] * rays_n  # NED, down = 0 on the seafloor
+    map_xy = np.column_stack([ground[:, 1], ground[:, 0]])
+    return cv2.getPerspectiveTransform(corners.astype(np.float32),
+                                       (map_xy - map_xy.mean(0)).astype(np.float32)), map_xy.mean(0)
+
+
+def _render(camera, seafloor, pose, k, ideal_maps, scale, dtype):
+    G, centre = ray_cast_image_to_map(camera, pose, k)
+    # G maps raster pixels to map offsets from ``centre`` (kept small for float32).
+    shift = np.array([[1, 0, centre[0]], [0, 1, centre[1]], [0, 0, 1.0]])
+    from_cv = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])
+    M = seafloor.texel_matrix(*centre) @ shift @ G.astype(np.float64) @ from_cv
+    if ideal_maps is None:
+        img = cv2.warpPerspective(seafloor.texture, M, camera.size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                  borderMode=cv2.BORDER_WRAP)
+    else:
+        u, v = ideal_maps
+        w = M[2, 0] * u + M[2, 1] * v + M[2, 2]
+        mx = ((M[0, 0] * u + M[0, 1] * v + M[0, 2]) / w).astype(np.float32)
+        my = ((M[1, 0] * u + M[1, 1] * v + M[1, 2]) / w).astype(np.float32)
+        img = cv2.remap(seafloor.texture, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    return np.clip(np.rint(img * scale), 0, scale).astype(dtype)
+
+
+def _ideal_pixel_maps(camera: Camera):
+    """For a distorted camera: each sensor pixel's ideal (undistorted) OpenCV coordinates."""
+    if camera.distortion is None:
+        return None
+    K = camera.K_opencv
+    jj, ii = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+    pts = np.stack([ii.ravel(), jj.ravel()], -1)[:, None, :]
+    ideal = cv2.undistortPoints(pts, K, np.array(camera.distortion), P=K)[:, 0, :]
+    return ideal[:, 0].reshape(ii.shape), ideal[:, 1].reshape(ii.shape)
+
+
+def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dict:
+    """Render a synthetic survey into ``out_dir``.
+
+    Writes ``images/``, ``navigation.txt`` (Table A1 layout), ``camera.json``,
+    ``texture.tif`` (the periodic seafloor tile), ``truth.tif`` (the seafloor
+    over the survey, when ``opts.truth``) and ``synth.json`` (the options).
+
+    Returns
+    -------
+    dict with the paths written and the :class:`Seafloor`.
+    """
+    opts = opts or SynthOptions()
+    if opts.frames < 1:
+        raise OptionError("--frames: must be at least 1")
+    if opts.image_format not in IMAGE_FORMATS:
+        raise OptionError(f"--format: one of {', '.join(IMAGE_FORMATS)}")
+    if opts.bits not in (8, 16):
+        raise OptionError("--bits: 8 or 16")
+    out = Path(out_dir)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    camera = opts.camera()
+    rng = np.random.default_rng(opts.seed)
+    pose = lawnmower(opts, rng)
+    gsd = opts.altitude / math.sqrt(camera.fx * camera.fy)
+    cell = opts.texture_cell or gsd / 2.0
+    seafloor = Seafloor(make_texture(opts.texture_size, opts.seed, 3 if opts.colour else 1), cell,
+                        (opts.origin[0] - 50.0, opts.origin[1] + 50.0))
+    scale, dtype = (255.0, np.uint8) if opts.bits == 8 else (65535.0, np.uint16)
+    ideal = _ideal_pixel_maps(camera)
+    names = [f"images/frame_{k:05d}.{opts.image_format}" for k in range(opts.frames)]
+    flags = IMAGE_FORMATS[opts.image_format]
+
+    def render_one(k):
+        img = _render(camera, seafloor, pose, k, ideal, scale, dtype)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+        if not cv2.imwrite(str(out / names[k]), img, flags):
+            raise OptionError(f"synth: cannot write {out / names[k]}")
+
+    with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        for done, _ in enumerate(pool.map(render_one, range(opts.frames)), start=1):
+            if progress is not None and (done % 50 == 0 or done == opts.frames):
+                progress(done / opts.frames, f"rendered {done}/{opts.frames} frames")
+
+    heading, pitch, roll = pose["heading"], pose["pitch"], pose["roll"]
+    nav = Navigation(names, pose["x"], pose["y"], pose["altitude"], heading, pitch, roll,
+                     np.arange(opts.frames) + 2, degrees=opts.degrees, base_dir=out)
+    write_navigation(out / "navigation.txt", nav)
+    (out / "camera.json").write_text(json.dumps(camera_to_dict(camera), indent=1) + "\n")
+    crs = rasterio.crs.CRS.from_user_input(opts.crs)
+    tex = seafloor.texture
+    tex_bands = tex[None] if tex.ndim == 2 else np.moveaxis(tex, -1, 0)
+    with rasterio.open(out / "texture.tif", "w", driver="GTiff", width=tex.shape[1], height=tex.shape[0],
+                       count=tex_bands.shape[0], dtype="float32", crs=crs, compress="DEFLATE",
+                       transform=Affine(cell, 0, seafloor.origin[0], 0, -cell, seafloor.origin[1])) as dst:
+        dst.write(tex_bands)
+    paths = {"dir": out, "navigation": out / "navigation.txt", "camera": out / "camera.json",
+             "texture": out / "texture.tif", "seafloor": seafloor, "pose": pose}
+    if opts.truth:
+        margin = 0.6 * opts.altitude + 2.0
+        xmin, xmax = pose["x"].min() - margin, pose["x"].max() + margin
+        ymin, ymax = pose["y"].min() - margin, pose["y"].max() + margin
+        w, h = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
+        if w * h <= 200e6:
+            transform = Affine(cell, 0, xmin, 0, -cell, ymax)
+            truth = seafloor.sample(transform, w, h)
+            truth = np.clip(np.rint(truth * scale), 0, scale).astype(dtype)
+            bands = truth[None] if truth.ndim == 2 else np.moveaxis(truth, -1, 0)
+            with rasterio.open(out / "truth.tif", "w", driver="GTiff", width=w, height=h, count=bands.shape[0],
+                               dtype=dtype, crs=crs, transform=transform, compress="DEFLATE", tiled=True) as dst:
+                dst.write(bands)
+            paths["truth"] = out / "truth.tif"
+    meta = asdict(opts)
+    meta["texture_cell"] = cell
+    meta["texture_origin"] = list(seafloor.origin)
+    (out / "synth.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return paths
+
+
+def load_seafloor(survey_dir) -> Seafloor:
+    """The seafloor of a survey written by :func:`make_survey` (from ``texture.tif``)."""
+    survey_dir = Path(survey_dir)
+    meta = json.loads((survey_dir / "synth.json").read_text())
+    with rasterio.open(survey_dir / "texture.tif") as src:
+        tex = src.read()
+    tex = tex[0] if tex.shape[0] == 1 else np.moveaxis(tex, 0, -1)
+    return Seafloor(np.ascontiguousarray(tex), meta["texture_cell"], tuple(meta["texture_origin"]))

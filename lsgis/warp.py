@@ -1,0 +1,76 @@
+"""Warping frames onto the mosaic grid with OpenCV.
+
+OpenCV puts pixel centres at integers, the spec at half-integers: the
+matrices here convert at both ends so that a mosaic pixel takes the value of
+the frame at exactly ``H`` applied to the pixel's centre.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .grid import MosaicGrid
+
+#: Raster (half-integer centres) -> OpenCV (integer centres) pixel coordinates.
+RASTER_TO_CV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
+
+
+def nadir_score_image(camera: Camera) -> np.ndarray:
+    """Per-pixel squared distance from the principal point, in focal lengths."""
+    u = (np.arange(camera.width) + 0.5 - camera.cx) / camera.fx
+    v = (np.arange(camera.height) + 0.5 - camera.cy) / camera.fy
+    return (v[:, None] ** 2 + u[None, :] ** 2).astype(np.float32)
+
+
+class FrameWarper:
+    """Warps frames of one camera onto windows of one mosaic grid.
+
+    Lens distortion, when the camera has it, is removed first with maps built
+    once for the camera (the spec: frames are undistorted before the plane
+    projection); pixels that come from outside the sensor are invalid.
+    """
+
+    def __init__(self, camera: Camera, grid: MosaicGrid):
+        self.camera = camera
+        self.grid = grid
+        self._maps = None
+        score = nadir_score_image(camera)
+        if camera.distortion is not None:
+            K = camera.K_opencv
+            self._maps = cv2.initUndistortRectifyMap(K, np.array(camera.distortion), None, K,
+                                                     camera.size, cv2.CV_32FC1)
+            score = cv2.remap(score, *self._maps, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=float("inf"))
+        self.score = score
+
+    def undistort(self, image: np.ndarray) -> np.ndarray:
+        """The frame as an ideal pinhole camera would have taken it."""
+        if self._maps is None:
+            return image
+        return cv2.remap(image, *self._maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def matrix(self, H: np.ndarray, col_off: int, row_off: int) -> np.ndarray:
+        """OpenCV inverse map: window pixel index -> frame pixel index."""
+        return RASTER_TO_CV @ H @ self.grid.window_matrix(col_off, row_off)
+
+    def warp(self, image: np.ndarray, H: np.ndarray, window: tuple):
+        """Warp an (undistorted) frame onto ``window`` = (col_off, row_off, width, height).
+
+        Returns
+        -------
+        data : ndarray, the frame's pixels, bilinear
+        score : float32 ndarray, distance from the principal point; ``inf``
+            where the pixel centre falls outside the frame
+        """
+        col_off, row_off, width, height = window
+        M = self.matrix(H, col_off, row_off)
+        flags = cv2.WARP_INVERSE_MAP
+        data = cv2.warpPerspective(image, M, (width, height), flags=cv2.INTER_LINEAR | flags,
+                                   borderMode=cv2.BORDER_REPLICATE)
+        # Nearest-neighbour on the score rounds to the source pixel whose
+        # square holds the centre: exactly "u in [0, W), v in [0, H)".
+        score = cv2.warpPerspective(self.score, M, (width, height), flags=cv2.INTER_NEAREST | flags,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+        return data, score
