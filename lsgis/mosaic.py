@@ -251,7 +251,8 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
         window = (int(c0[i]), int(r0[i]), int(c1[i] - c0[i]), int(r1[i] - r0[i]))
         data, score = warper.warp(image, survey.H[i], window)
         data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
-        transform = grid.transform * rasterio.Affine.translation(window[0], window[1])
+        s = grid.pixel_size
+        transform = rasterio.Affine(s, 0.0, grid.x0 + window[0] * s, 0.0, -s, grid.y0 - window[1] * s)
         final = frames_dir / (Path(nav.images[i]).stem + ".tif")
         with OutputSet() as out:
             tmp = out.add(final)

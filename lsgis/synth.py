@@ -215,7 +215,9 @@ def _ideal_pixel_maps(camera: Camera):
     K = camera.K_opencv
     jj, ii = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
     pts = np.stack([ii.ravel(), jj.ravel()], -1)[:, None, :]
-    ideal = cv2.undistortPoints(pts, K, np.array(camera.distortion), P=K)[:, 0, :]
+    # OpenCV's default 5 iterations leave ~0.1 px at the corners of a strong lens.
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    ideal = cv2.undistortPoints(pts, K, np.array(camera.distortion), R=None, P=K, criteria=criteria)[:, 0, :]
     return ideal[:, 0].reshape(ii.shape), ideal[:, 1].reshape(ii.shape)
 
 
@@ -306,3 +308,60 @@ def load_seafloor(survey_dir) -> Seafloor:
         tex = src.read()
     tex = tex[0] if tex.shape[0] == 1 else np.moveaxis(tex, 0, -1)
     return Seafloor(np.ascontiguousarray(tex), meta["texture_cell"], tuple(meta["texture_origin"]))
+
+
+def _block_shift(truth, data, window, iterations=4):
+    """Sub-pixel shift of ``data`` against ``truth``: phase correlation, then Lucas-Kanade.
+
+    Phase correlation whitens the spectrum, so the frequencies where the two
+    images differ only by interpolation blur dominate its noise (~0.1 px on
+    32-px blocks); Gauss-Newton on the intensities weights by gradient energy
+    and settles to ~0.01 px on the same blocks.
+    """
+    (dx, dy), _ = cv2.phaseCorrelate(truth, data, window)
+    b = truth.shape[0]
+    core = (slice(4, b - 4), slice(4, b - 4))
+    d = data[core]
+    for _ in range(iterations):
+        M = np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]])
+        moved = cv2.warpAffine(truth, M, (b, b), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)[core]
+        gy, gx = np.gradient(moved)
+        A = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]])
+        rhs = -np.array([np.sum(gx * (d - moved)), np.sum(gy * (d - moved))])
+        if abs(np.linalg.det(A)) < 1e-12:
+            break
+        step = np.linalg.solve(A, rhs)
+        dx, dy = dx - step[0], dy - step[1]
+        if np.hypot(*step) < 1e-4:
+            break
+    return dx, dy
+
+
+def georeferencing_error(mosaic_path, seafloor: Seafloor, block: int = 64, min_valid: float = 1.0) -> np.ndarray:
+    """Per-block misregistration of a mosaic against the synthetic seafloor, in mosaic pixels.
+
+    The seafloor is sampled at the mosaic's own pixel centres, and each fully
+    valid ``block`` x ``block`` block's shift against it is estimated
+    (:func:`_block_shift`): the shift's length is that block's error.
+
+    Returns
+    -------
+    ndarray of shift lengths, one per block (empty if no block is valid).
+    """
+    with rasterio.open(mosaic_path) as src:
+        data = src.read(1).astype(np.float64)
+        valid = src.read_masks(1) > 0
+        truth = seafloor.sample(src.transform, src.width, src.height)
+        scale = np.iinfo(src.dtypes[0]).max if np.issubdtype(np.dtype(src.dtypes[0]), np.integer) else 1.0
+    if truth.ndim == 3:
+        truth = truth[..., 0]
+    truth = truth.astype(np.float64) * scale
+    window = cv2.createHanningWindow((block, block), cv2.CV_64F)
+    errors = []
+    for r in range(0, data.shape[0] - block + 1, block):
+        for c in range(0, data.shape[1] - block + 1, block):
+            if valid[r:r + block, c:c + block].mean() < min_valid:
+                continue
+            dx, dy = _block_shift(truth[r:r + block, c:c + block], data[r:r + block, c:c + block], window)
+            errors.append(math.hypot(dx, dy))
+    return np.array(errors)

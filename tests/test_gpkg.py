@@ -40,7 +40,12 @@ def attributes(centres, **extra):
 
 
 def shoelace(corners):
-    """Area of one polygon by the shoelace formula, written out."""
+    """Area of one polygon by the shoelace formula, written out.
+
+    Relative to the first corner: on raw UTM coordinates the products are
+    ~1e12 and their difference loses the digits the test compares.
+    """
+    corners = np.asarray(corners) - corners[0]
     total = 0.0
     for k in range(len(corners)):
         (x1, y1), (x2, y2) = corners[k], corners[(k + 1) % len(corners)]
@@ -230,7 +235,7 @@ def test_track_drops_single_frame_segments(tmp_path):
 
 @pytest.mark.parametrize("centres", [
     np.array([[E0, N0]]),                                 # one frame
-    np.array([[E0, N0], [E0 + 100, N0], [E0 + 200, N0]]),  # every frame alone
+    np.full((3, 2), [E0, N0]),                             # a camera that never moved
 ])
 def test_track_without_segments_is_an_empty_line_layer(tmp_path, centres):
     path = tmp_path / "s.gpkg"
@@ -283,7 +288,7 @@ def test_coverage_of_rotated_footprints_matches_brute_force(tmp_path):
     np.testing.assert_array_equal(counts, brute_force_coverage(fp, transform, counts.shape))
 
 
-@pytest.mark.parametrize("window", [7, 64])
+@pytest.mark.parametrize("window", [7, 32])
 def test_coverage_in_windows_matches_brute_force(tmp_path, monkeypatch, window):
     centres, fp = random_survey(seed=2, n=30, spread=20.0)
     path = tmp_path / "s.gpkg"

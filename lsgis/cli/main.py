@@ -5,6 +5,7 @@ import click
 from .. import __version__
 from .cog import cog
 from .footprints import footprints
+from .frames import frames
 from .synth import synth
 
 
@@ -16,6 +17,7 @@ def cli():
 
 cli.add_command(cog)
 cli.add_command(footprints)
+cli.add_command(frames)
 cli.add_command(synth)
 
 if __name__ == "__main__":

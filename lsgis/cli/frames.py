@@ -1,0 +1,93 @@
+"""``lsgis frames``: which frames see a point or an area (from the survey GeoPackage)."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from .options import progress_option, quiet_option, run
+
+
+@click.command(short_help="Frames whose footprint sees a point or area, nearest nadir first.")
+@click.argument("gpkg", type=click.Path(dir_okay=False))
+@click.option("--point", nargs=2, type=float, metavar="X Y", help="Frames whose footprint contains this point.")
+@click.option("--bbox", nargs=4, type=float, metavar="XMIN YMIN XMAX YMAX",
+              help="Frames whose footprint meets this box.")
+@click.option("--wkt", help="Frames whose footprint meets this geometry (WKT, the GeoPackage's CRS).")
+@click.option("--index", "indices", type=int, multiple=True,
+              help="These frames (navigation row, 0-based), by number; repeatable.")
+@click.option("--layer", default="footprints", show_default=True)
+@click.option("--images-dir", type=click.Path(file_okay=False),
+              help="Folder the image paths are relative to [default: the navigation's, else the GeoPackage's].")
+@click.option("--limit", type=int, help="At most this many frames.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
+@click.option("--geotiff-dir", type=click.Path(file_okay=False),
+              help="Also write the frames found as GeoTIFFs here (needs --navigation and the camera).")
+@click.option("--navigation", type=click.Path(dir_okay=False), help="The survey's navigation file.")
+@click.option("--camera", "camera_path", type=click.Path(dir_okay=False), help="Camera JSON file.")
+@click.option("--fov", nargs=2, type=float, metavar="H V", help="Instead of --camera: field of view, degrees.")
+@click.option("--resolution-at-1m", type=float, metavar="R", help="Instead of --camera: m per pixel at 1 m.")
+@click.option("--crs", help="CRS for the GeoTIFFs [default: the GeoPackage's].")
+@click.option("--degrees", is_flag=True, help="The navigation's angles are degrees.")
+@click.option("--pixel-size", type=float, help="GeoTIFF pixel size, m [default: as lsgis cog's].")
+@quiet_option
+@progress_option
+def frames(gpkg, point, bbox, wkt, indices, layer, images_dir, limit, as_json, geotiff_dir, navigation,
+           camera_path, fov, resolution_at_1m, crs, degrees, pixel_size, quiet, progress_mode):
+    """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first."""
+    from pathlib import Path
+
+    from ..errors import OptionError
+    from ..query import find_frames, footprints_crs, frame_geotiffs, frames_by_index
+
+    def task(progress):
+        given = [name for name, v in (("--point", point), ("--bbox", bbox), ("--wkt", wkt),
+                                      ("--index", indices)) if v]
+        if len(given) != 1:
+            raise OptionError("give one of --point X Y, --bbox XMIN YMIN XMAX YMAX, --wkt WKT or --index I"
+                              + (f" (got {' and '.join(given)})" if given else ""))
+        if geotiff_dir and not navigation:
+            raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
+        base = images_dir or (Path(navigation).resolve().parent if navigation else None)
+        if indices:
+            found = frames_by_index(gpkg, indices, layer=layer, base_dir=base)
+        else:
+            found = find_frames(gpkg, _geometry(point, bbox, wkt), layer=layer, base_dir=base, limit=limit)
+        if geotiff_dir and found:
+            written = frame_geotiffs(navigation, [f["index"] for f in found], geotiff_dir,
+                                     crs or footprints_crs(gpkg, layer), camera_path=camera_path,
+                                     fov=fov or None, resolution_at_1m=resolution_at_1m, degrees=degrees,
+                                     pixel_size=pixel_size, progress=progress)
+            for f, path in zip(found, written):
+                f["geotiff"] = str(path)
+        return found
+
+    found = run(task, quiet, progress_mode)
+    if as_json:
+        click.echo(json.dumps(found, indent=1))
+        return
+    if not found:
+        click.echo("no frame sees it", err=True)
+        return
+    for f in found:
+        click.echo(f"{f['index']:6d}  {f['distance_m']:8.2f} m  {f['path'] or f['image'] + ' (not found)'}"
+                   + (f"  -> {f['geotiff']}" if "geotiff" in f else ""))
+
+
+def _geometry(point, bbox, wkt):
+    import shapely
+
+    from ..errors import OptionError
+
+    if point:
+        return shapely.Point(*point)
+    if bbox:
+        xmin, ymin, xmax, ymax = bbox
+        if not (xmax > xmin and ymax > ymin):
+            raise OptionError("--bbox: give XMIN YMIN XMAX YMAX with XMAX > XMIN and YMAX > YMIN")
+        return shapely.box(xmin, ymin, xmax, ymax)
+    try:
+        return shapely.from_wkt(wkt)
+    except shapely.errors.GEOSException as exc:
+        raise OptionError(f"--wkt: not a geometry: {exc}") from None

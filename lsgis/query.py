@@ -1,0 +1,199 @@
+"""Which frames see a place: queries on the survey GeoPackage's ``footprints``.
+
+What the QGIS plugin's "Identify source frames" tool and ``lsgis:findframes``
+ask, answered from the GeoPackage alone (pyogrio + shapely, no mosaic, no
+images decoded), and the one step that does need the survey again: a frame
+as its own georeferenced GeoTIFF, built on demand.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pyogrio
+import pyogrio.errors
+import pyogrio.raw
+import shapely
+
+from .errors import BadFrameWarning, FrameError, InputError, OptionError
+
+#: Footprint fields a query needs (``lsgis.gpkg.write_footprints`` writes them).
+QUERY_FIELDS = ("image", "index", "x", "y", "altitude", "heading")
+
+
+def _open_footprints(gpkg_path, layer):
+    """Check the layer exists and has the fields; returns its pyogrio info."""
+    path = Path(gpkg_path)
+    if not path.is_file():
+        raise InputError(path, "not found")
+    try:
+        layers = [name for name, _ in pyogrio.list_layers(path)]
+    except pyogrio.errors.DataSourceError as exc:
+        raise InputError(path, f"not a GeoPackage GDAL can read: {exc}") from None
+    if layer not in layers:
+        raise InputError(path, f"no layer '{layer}' (layers: {', '.join(layers) or 'none'})")
+    info = pyogrio.read_info(path, layer=layer)
+    missing = [f for f in QUERY_FIELDS if f not in list(info["fields"])]
+    if missing:
+        raise InputError(path, f"layer '{layer}' lacks field(s) {', '.join(missing)}: "
+                               "not an lsgis footprints layer")
+    return info
+
+
+def footprints_crs(gpkg_path, layer="footprints") -> str | None:
+    """The CRS of the footprints layer as GDAL reports it ("EPSG:32625" or WKT)."""
+    return _open_footprints(gpkg_path, layer)["crs"]
+
+
+def _read(gpkg_path, layer, **filters):
+    _, _, geometry, values = pyogrio.raw.read(gpkg_path, layer=layer, columns=list(QUERY_FIELDS), **filters)
+    columns = dict(zip(QUERY_FIELDS, values))
+    polygons = shapely.from_wkb(geometry) if geometry is not None else np.empty(0, dtype=object)
+    return polygons, columns
+
+
+def _resolve(image, base_dir):
+    path = Path(image) if os.path.isabs(image) else Path(base_dir) / image
+    return str(path.resolve()) if path.is_file() else None
+
+
+def _records(columns, rows, distances, base_dir):
+    out = []
+    for r, d in zip(rows, distances):
+        image = str(columns["image"][r])
+        out.append({"index": int(columns["index"][r]), "image": image, "path": _resolve(image, base_dir),
+                    "distance_m": float(d), "x": float(columns["x"][r]), "y": float(columns["y"][r]),
+                    "altitude": float(columns["altitude"][r]), "heading": float(columns["heading"][r])})
+    return out
+
+
+def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=None) -> list:
+    """The frames whose footprint sees ``geometry``, nearest nadir first.
+
+    Parameters
+    ----------
+    gpkg_path : path-like
+        A survey GeoPackage (``lsgis cog`` or ``lsgis footprints``).
+    geometry : shapely.Geometry
+        In the layer's CRS. A point selects the footprints that contain it
+        (its boundary included: a click on an edge counts); any other
+        geometry, the footprints it intersects.
+    layer : str
+        The footprints layer.
+    base_dir : path-like, optional
+        Folder the ``image`` paths are relative to (the navigation file's);
+        default the GeoPackage's folder.
+    limit : int, optional
+        At most this many frames.
+
+    Returns
+    -------
+    list of dict
+        ``index`` (navigation row, 0-based), ``image`` (as in the navigation
+        file), ``path`` (resolved absolute path, or None when the file is not
+        found), ``distance_m`` (from the point, or the geometry's centroid, to
+        the camera centre ``x, y``: the nadir), ``x``, ``y``, ``altitude``,
+        ``heading``; sorted by distance, then index.
+
+    Raises
+    ------
+    InputError
+        The file is missing, or has no footprints layer with lsgis's fields.
+    OptionError
+        ``geometry`` is empty or invalid.
+
+    Examples
+    --------
+    >>> import shapely
+    >>> find_frames("survey.gpkg", shapely.Point(564301.0, 4127098.5))[0]["index"]  # doctest: +SKIP
+    12
+    """
+    if geometry is None or shapely.is_empty(geometry):
+        raise OptionError("the query geometry is empty")
+    if not shapely.is_valid(geometry):
+        raise OptionError(f"the query geometry is invalid: {shapely.is_valid_reason(geometry)}")
+    _open_footprints(gpkg_path, layer)
+    # The bbox filter uses the layer's R-tree, so a 20k-frame survey reads only nearby rows.
+    polygons, columns = _read(gpkg_path, layer, bbox=tuple(geometry.bounds))
+    is_point = shapely.get_type_id(geometry) == shapely.GeometryType.POINT
+    hit = shapely.covers(polygons, geometry) if is_point else shapely.intersects(polygons, geometry)
+    rows = np.flatnonzero(hit)
+    ref = geometry if is_point else geometry.centroid
+    distances = np.hypot(columns["x"][rows] - ref.x, columns["y"][rows] - ref.y)
+    order = np.lexsort((columns["index"][rows], distances))
+    if limit is not None:
+        order = order[:limit]
+    base = Path(base_dir) if base_dir is not None else Path(gpkg_path).resolve().parent
+    return _records(columns, rows[order], distances[order], base)
+
+
+def frames_by_index(gpkg_path, indices, layer="footprints", base_dir=None) -> list:
+    """The footprint records of the frames with these navigation indices, in that order.
+
+    Same dicts as :func:`find_frames`, ``distance_m`` 0.
+
+    Raises
+    ------
+    InputError
+        An index has no footprint (out of range, or the frame was skipped).
+    """
+    _open_footprints(gpkg_path, layer)
+    _, columns = _read(gpkg_path, layer, read_geometry=False)
+    where = {int(k): r for r, k in enumerate(columns["index"])}
+    missing = [int(i) for i in indices if int(i) not in where]
+    if missing:
+        raise InputError(gpkg_path, f"no footprint for frame index {', '.join(map(str, missing))}")
+    rows = [where[int(i)] for i in indices]
+    base = Path(base_dir) if base_dir is not None else Path(gpkg_path).resolve().parent
+    return _records(columns, rows, np.zeros(len(rows)), base)
+
+
+def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                   degrees=False, pixel_size=None, overwrite=False, progress=None) -> list:
+    """Frames (by navigation index) as georeferenced GeoTIFFs on the mosaic's grid.
+
+    The grid is the one ``lsgis cog`` lays over the whole survey at the same
+    ``pixel_size``, so a frame lines up pixel for pixel with the mosaic.
+    Files are named after the images' stems; with ``overwrite=False`` one
+    already there is reused (the plugin builds each frame once).
+
+    Returns
+    -------
+    list of Path, one per index, in order.
+
+    Raises
+    ------
+    LsgisError
+        Bad navigation or camera; :class:`FrameError` when a requested frame
+        cannot be used (its reason given).
+    """
+    from .mosaic import survey_from_files, survey_grid, write_frame_geotiffs
+
+    # Other frames' problems (a missing image elsewhere) must not stop this one.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BadFrameWarning)
+        crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                        skip_bad_frames=True)
+    skipped = dict(survey.skipped)
+    positions = []
+    for i in indices:
+        found = np.flatnonzero(survey.index == int(i))
+        if not found.size:
+            reason = skipped.get(int(i), f"the navigation has {len(survey.index) + len(skipped)} frames")
+            raise FrameError(navigation, f"frame index {i} cannot be exported: {reason}")
+        positions.append(int(found[0]))
+    out_dir = Path(out_dir)
+    targets = [out_dir / (Path(survey.nav.images[p]).stem + ".tif") for p in positions]
+    todo = [p for p, t in zip(positions, targets) if overwrite or not t.is_file()]
+    if todo:
+        grid = survey_grid(survey, pixel_size)
+        write_frame_geotiffs(survey, grid, out_dir, crs, positions=todo, progress=progress)
+    elif progress is not None:
+        progress(1.0, "frame GeoTIFF already built")
+    missing = [t for t in targets if not t.is_file()]
+    if missing:
+        raise FrameError(navigation, f"{missing[0].name}: the frame's footprint is empty on the grid")
+    return targets

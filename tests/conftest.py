@@ -1,0 +1,44 @@
+"""Shared fixtures: tiny synthetic surveys rendered in code, with known poses."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lsgis.synth import SynthOptions, make_survey
+
+#: A survey exercising every convention at once: attitude, crab, lever arm,
+#: a non-default K with an off-centre principal point.
+HARD = dict(frames=48, width=192, height=128, fx=240.0, fy=236.0, cx=99.3, cy=61.7, altitude=4.0,
+            attitude_deg=4.0, crab_deg=12.0, lever_arm=(0.3, -0.1, 0.2), spacing=1.0, line_spacing=1.6)
+
+
+@pytest.fixture(scope="session")
+def hard_survey(tmp_path_factory):
+    """Rendered once per session; tests must not modify its files."""
+    return make_survey(tmp_path_factory.mktemp("hard"), SynthOptions(**HARD))
+
+
+@pytest.fixture
+def small_survey(tmp_path):
+    """A fresh 12-frame survey each test may damage."""
+    return make_survey(tmp_path / "survey", SynthOptions(frames=12, width=96, height=64, altitude=3.0,
+                                                         spacing=0.8, line_spacing=1.2))
+
+
+def write_nav(path, rows, header=True):
+    """Write a navigation file from rows of tokens."""
+    lines = ["Image Path UTMX UTMY Altitude Heading Pitch Roll"] if header else []
+    lines += [" ".join(str(t) for t in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_json(path, obj):
+    path.write_text(json.dumps(obj))
+    return path
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

@@ -1,0 +1,176 @@
+"""``lsgis cog`` on bad input: exit non-zero, one line naming file, line and field, nothing written."""
+
+import json
+
+import numpy as np
+import pyogrio
+import pytest
+from click.testing import CliRunner
+
+from lsgis.cli.main import cli
+
+
+def run_cog(survey, out_dir, *extra, nav=None, camera=None):
+    args = ["cog", str(nav or survey["navigation"]), "--camera", str(camera or survey["camera"]),
+            "--crs", "EPSG:32625", "-o", str(out_dir / "mosaic.tif"), "-q", *extra]
+    return CliRunner().invoke(cli, args)
+
+
+def nav_rows(survey):
+    lines = survey["navigation"].read_text().splitlines()
+    return lines[0], [line.split() for line in lines[1:]]
+
+
+def rewrite_nav(survey, rows, header=None):
+    h, _ = nav_rows(survey)
+    survey["navigation"].write_text("\n".join([header or h] + [" ".join(r) for r in rows]) + "\n")
+
+
+def assert_clean_failure(result, out_dir, *words):
+    assert result.exit_code == 1, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("lsgis: error: ")
+    assert "Traceback" not in result.output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    leftovers = list(out_dir.iterdir()) if out_dir.exists() else []
+    assert leftovers == [], leftovers
+
+
+def _set(survey, row, col, value):
+    _, rows = nav_rows(survey)
+    rows[row][col] = value
+    rewrite_nav(survey, rows)
+
+
+NAV_CASES = {
+    "non-numeric": (lambda s: _set(s, 3, 1, "56430O.1"), "line 5, field 'x'"),
+    "nan": (lambda s: _set(s, 2, 2, "NaN"), "line 4, field 'y'"),
+    "infinite": (lambda s: _set(s, 1, 5, "-inf"), "line 3, field 'pitch'"),
+    "altitude zero": (lambda s: _set(s, 0, 3, "0"), "line 2, field 'altitude'"),
+    "horizon": (lambda s: _set(s, 4, 5, "1.3"), "line 6, field 'pitch'"),
+    "missing columns": (lambda s: rewrite_nav(s, [r[:5] if i == 2 else r for i, r in enumerate(nav_rows(s)[1])]),
+                        "line 4, field 'pitch'"),
+}
+
+
+@pytest.mark.parametrize("case", NAV_CASES, ids=list(NAV_CASES))
+def test_bad_navigation_rows(small_survey, tmp_path, case):
+    damage, where = NAV_CASES[case]
+    damage(small_survey)
+    out = tmp_path / "out"
+    assert_clean_failure(run_cog(small_survey, out), out, str(small_survey["navigation"]), where)
+
+
+@pytest.mark.parametrize("content,words", [(b"", "no frames"), (b"\x00\x01\x02binary", "binary")])
+def test_empty_and_binary_navigation(small_survey, tmp_path, content, words):
+    small_survey["navigation"].write_bytes(content)
+    out = tmp_path / "out"
+    assert_clean_failure(run_cog(small_survey, out), out, words)
+
+
+def _image(survey, i):
+    return survey["dir"] / f"images/frame_{i:05d}.png"
+
+
+IMAGE_CASES = {
+    "missing image": (lambda s: _image(s, 3).unlink(), "line 5, field 'image'", "not found"),
+    "unreadable image": (lambda s: _image(s, 7).write_bytes(b"\x89PNG\r\n\x1a\ntruncated"), "line 9, field 'image'",
+                         "cannot decode"),
+    "wrong size": (lambda s: _image(s, 9).write_bytes(_png(40, 30)), "line 11, field 'image'", "40x30"),
+}
+
+
+def _png(w, h):
+    import cv2
+    return cv2.imencode(".png", np.zeros((h, w), np.uint8))[1].tobytes()
+
+
+@pytest.mark.parametrize("case", IMAGE_CASES, ids=list(IMAGE_CASES))
+def test_bad_images(small_survey, tmp_path, case):
+    damage, where, words = IMAGE_CASES[case]
+    damage(small_survey)
+    out = tmp_path / "out"
+    assert_clean_failure(run_cog(small_survey, out), out, str(small_survey["navigation"]), where, words)
+
+
+@pytest.mark.parametrize("case", IMAGE_CASES, ids=list(IMAGE_CASES))
+def test_skip_bad_frames_lists_them_and_keeps_the_rest(small_survey, tmp_path, case):
+    damage, where, words = IMAGE_CASES[case]
+    damage(small_survey)
+    out = tmp_path / "out"
+    res = run_cog(small_survey, out, "--skip-bad-frames")
+    assert res.exit_code == 0, res.output
+    assert "skipped 1 bad frame(s):" in res.output and where in res.output
+    meta, _, geoms, fields = pyogrio.raw.read(out / "mosaic.gpkg", layer="footprints")
+    assert len(geoms) == 11
+    index = dict(zip(meta["fields"], fields))["index"]
+    assert int(where.split("line ")[1].split(",")[0]) - 2 not in set(index.tolist())
+
+
+CAMERA_CASES = {
+    "syntax error": ('{"width": 96, "height": 64,\n "fx": 1 "fy": 2}', "line 2", "JSON syntax error"),
+    "unknown key": (json.dumps({"width": 96, "height": 64, "fx": 100, "fy": 100, "focal": 3}), "field 'focal'",
+                    "unknown key"),
+    "missing value": (json.dumps({"width": 96, "height": 64, "fx": 100}), "field 'fy'", "missing"),
+    "non-positive": (json.dumps({"width": 96, "height": 64, "fx": 100, "fy": -1}), "field 'fy'", "positive"),
+}
+
+
+@pytest.mark.parametrize("case", CAMERA_CASES, ids=list(CAMERA_CASES))
+def test_bad_camera(small_survey, tmp_path, case):
+    text, where, words = CAMERA_CASES[case]
+    small_survey["camera"].write_text(text)
+    out = tmp_path / "out"
+    assert_clean_failure(run_cog(small_survey, out), out, str(small_survey["camera"]), where, words)
+
+
+def test_missing_crs_names_the_flag(small_survey, tmp_path):
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]),
+                                   "-o", str(tmp_path / "out" / "m.tif"), "-q"])
+    assert_clean_failure(res, tmp_path / "out", "--crs")
+
+
+@pytest.mark.parametrize("crs,words", [("EPSG:4326", "not projected"), ("EPSG:99999999", "not a CRS")])
+def test_bad_crs(small_survey, tmp_path, crs, words):
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]),
+                                   "--crs", crs, "-o", str(tmp_path / "m.tif"), "-q"])
+    assert res.exit_code == 1 and "--crs" in res.output and words in res.output
+
+
+def test_output_over_input_is_refused(small_survey):
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]),
+                                   "--crs", "EPSG:32625", "-o", str(small_survey["navigation"]), "-q"])
+    assert res.exit_code == 1 and "overwrite the input" in res.output
+
+
+def test_shortcut_cameras_read_the_first_frame(small_survey, tmp_path):
+    out = tmp_path / "m.tif"
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--fov", "45", "31", "--crs",
+                                   "EPSG:32625", "-o", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    assert "pixel size:" in res.output and out.exists() and out.with_suffix(".gpkg").exists()
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--fov", "45", "31", "--camera",
+                                   str(small_survey["camera"]), "--crs", "EPSG:32625", "-o", str(out), "-q"])
+    assert res.exit_code == 1 and "give one of" in res.output
+
+
+def test_degrees_flag(small_survey, tmp_path):
+    header, rows = nav_rows(small_survey)
+    for r in rows:
+        r[4:7] = [str(np.degrees(float(v))) for v in r[4:7]]
+    rewrite_nav(small_survey, rows)
+    out = tmp_path / "out"
+    assert_clean_failure(run_cog(small_survey, out), out, "pass --degrees")
+    assert run_cog(small_survey, out, "--degrees").exit_code == 0
+
+
+def test_progress_json_lines(small_survey, tmp_path):
+    args = ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]), "--crs", "EPSG:32625",
+            "-o", str(tmp_path / "m.tif"), "--progress", "json"]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0
+    events = [json.loads(line) for line in res.output.splitlines() if line.startswith("{")]
+    fractions = [e["progress"] for e in events]
+    assert len(events) >= 5 and fractions == sorted(fractions) and fractions[-1] == 1.0
