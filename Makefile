@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test setup clean benchmark
 
+include mk/qgis.mk
+
 # Debian's python3 lacks venv/ensurepip until python3-venv is installed.
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import venv, ensurepip' 2>/dev/null || { \
@@ -20,14 +22,26 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-demo: $(STAMP)
-	$(PY) -m lsgis.cli.main demo samples/survey out/demo
+DEMO := out/demo
 
+demo: $(STAMP)
+	$(VENV)/bin/lsgis cog samples/survey/navigation.txt --camera samples/survey/camera.json \
+	  --crs EPSG:32625 -o $(DEMO)/mosaic.tif --gpkg $(DEMO)/mosaic.gpkg --frames-dir $(DEMO)/frames
+	@echo
+	@echo "Outputs in $(DEMO)/:"
+	@echo "  mosaic.tif   Cloud-Optimized GeoTIFF (EPSG:32625, internal mask and overviews)"
+	@echo "  mosaic.gpkg  layers footprints, track and coverage"
+	@echo "  frames/      each frame as its own GeoTIFF"
+	@echo "Open them in QGIS: Layer > Add Layer > Add Raster Layer... for mosaic.tif, and"
+	@echo "drag mosaic.gpkg onto the map for the footprints, track and coverage (or: qgis $(DEMO)/mosaic.tif $(DEMO)/mosaic.gpkg)."
+
+# Every suite: the library and CLI here, then the QGIS plugin in a real QGIS (mk/qgis.mk).
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --ignore=tests/qgis
+	$(MAKE) test-qgis
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/run.py
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) $(QGIS_VENV) out build dist *.egg-info .qgis-settings

@@ -49,11 +49,12 @@ def cog_profile(name: str = "DEFLATE", **overrides) -> dict:
 
 
 def write_cog(src_path, dst_path, profile: dict) -> None:
-    """Copy a tiled GeoTIFF with a mask to a COG with internal mask overviews.
+    """Copy a raster with a per-dataset mask to a COG with internal mask and overviews.
 
-    The COG driver builds the overviews (averaging only valid pixels, since the
-    source carries a per-dataset mask) and lays them out before the full
-    resolution data, as the COG layout requires.
+    When the source already has overviews (the mosaic's VRT, see
+    :mod:`lsgis.pyramid`) they are used as they are; otherwise the COG driver
+    averages them. Either way they precede the full resolution data, as the
+    COG layout requires.
 
     Raises
     ------
@@ -64,6 +65,8 @@ def write_cog(src_path, dst_path, profile: dict) -> None:
     """
     with rasterio.open(src_path) as src:
         dtype = src.dtypes[0]
+        if src.overviews(1):
+            profile = dict(profile, overviews="FORCE_USE_EXISTING")
     if profile.get("compress", "").upper() in BYTE_ONLY and dtype != "uint8":
         raise OptionError(f"--compress: {profile['compress']} takes 8-bit frames only, these are {dtype}")
     try:

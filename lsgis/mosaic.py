@@ -27,6 +27,7 @@ from .grid import MosaicGrid, plan_grid
 from .images import frame_bands, read_frame
 from .output import OutputSet, check_writable
 from .progress import Stages
+from .pyramid import PyramidWriter, reduce_for_pyramid
 from .survey import Survey
 from .warp import FrameWarper
 
@@ -163,7 +164,11 @@ class Compositor:
         """(bands, dtype) of the frames, known once the first frame is decoded."""
         return None if self.cache is None else self.cache.kind
 
-    def _tile(self, key):
+    def _tile(self, key, transform=None):
+        result = self._composite_tile(key)
+        return result if result is None or transform is None else transform(*result)
+
+    def _composite_tile(self, key):
         c0, r0, w, h = self.grid.tile_window(*key)
         frames = [i for i in self.index[key] if i in self.cache.images]
         if not frames:
@@ -188,12 +193,14 @@ class Compositor:
         data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
         return Window(c0, r0, w, h), data, valid.astype(np.uint8) * 255
 
-    def tiles(self, progress=None):
+    def tiles(self, progress=None, transform=None):
         """Yield ``(window, data, mask)`` for every tile some frame sees, strip by strip.
 
         ``data`` is (bands, rows, cols) in the frames' dtype; ``mask`` uint8
         0/255. Frames that fail to decode raise, or with ``skip_bad_frames``
-        are left out and listed in :attr:`bad_frames`.
+        are left out and listed in :attr:`bad_frames`. ``transform(window,
+        data, mask)``, if given, runs in the worker threads and its result is
+        yielded instead.
         """
         ntr, _ = self.grid.tiles_shape
         by_row = {}
@@ -213,7 +220,7 @@ class Compositor:
                 self.cache.fetch(needed)
                 if self.cache.kind is None:
                     continue
-                for result in pool.map(self._tile, keys):
+                for result in pool.map(lambda key: self._tile(key, transform), keys):
                     if result is not None:
                         yield result
                 done += 1
@@ -328,24 +335,30 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     with OutputSet() as out:
         tmp_mosaic = out.add(mosaic_path)
         tmp_gpkg = out.add(gpkg_path)
-        stage_tif = tmp_mosaic.with_name(tmp_mosaic.name + ".tiles.tif")
+        pyramid = None
         try:
-            written = _write_tiles(compositor, grid, crs, stage_tif, stages.stage("composite"))
+            pyramid = _write_pyramid(compositor, grid, crs, tmp_mosaic.with_name(tmp_mosaic.name + ".stage.tif"),
+                                     stages.stage("composite"))
             bad = compositor.bad_frames
-            if not written:
+            if pyramid is None:
                 raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic")
             stages.report("cog", 0.0, "writing COG")
-            write_cog(stage_tif, tmp_mosaic, profile)
+            vrt = pyramid.write_vrt(pyramid.path.with_suffix(".vrt"))
+            try:
+                write_cog(vrt, tmp_mosaic, profile)
+            finally:
+                vrt.unlink()
         finally:
-            if stage_tif.exists():
-                stage_tif.unlink()
+            if pyramid is not None:
+                pyramid.cleanup()
         stages.report("cog", 1.0, "COG written")
         used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
         write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
                    coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
     if frames_dir is not None:
         write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
-    stages.report("gpkg", 1.0, "done")
+    if progress is not None:
+        progress(1.0, "done")
     return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
                         Path(frames_dir) if frames_dir else None, is_default)
 
@@ -362,30 +375,28 @@ def footprint_attributes(survey: Survey) -> dict:
     return attrs
 
 
-def _write_tiles(compositor: Compositor, grid: MosaicGrid, crs, path, progress) -> int:
-    """Composite into a tiled, uncompressed, sparse GeoTIFF; returns tiles written.
+def _write_pyramid(compositor: Compositor, grid: MosaicGrid, crs, path, progress):
+    """Composite into an uncompressed sparse GeoTIFF plus its overview levels.
 
-    Uncompressed because the COG copy reads it straight back: compressing it
-    too would cost a second encode and decode of every pixel. Sparse, so
-    tiles no frame sees take neither time nor disk.
+    Returns the closed :class:`~lsgis.pyramid.PyramidWriter`, or None when no
+    tile was seen. Uncompressed, because the COG copy reads it straight back;
+    sparse, so tiles no frame sees cost neither time nor disk.
     """
-    written = 0
-    dst = None
+    writer = None
     try:
-        for window, data, mask in compositor.tiles(progress):
-            if dst is None:
-                dst = rasterio.open(path, "w", driver="GTiff", width=grid.width, height=grid.height,
-                                    count=data.shape[0], dtype=data.dtype, crs=crs, transform=grid.transform,
-                                    tiled=True, blockxsize=grid.tile_size, blockysize=grid.tile_size,
-                                    sparse_ok=True, bigtiff="IF_SAFER",
-                                    photometric="RGB" if data.shape[0] == 3 else "MINISBLACK")
-            dst.write(data, window=window)
-            dst.write_mask(mask, window=window)
-            written += 1
-    finally:
-        if dst is not None:
-            dst.close()
-    return written
+        for window, data, mask, levels in compositor.tiles(progress, reduce_for_pyramid(grid)):
+            if writer is None:
+                writer = PyramidWriter(path, grid, data.shape[0], data.dtype, crs).__enter__()
+            writer.write(window, data, mask, levels)
+    except BaseException:
+        if writer is not None:
+            writer.__exit__(None, None, None)
+            writer.cleanup()
+        raise
+    if writer is not None:
+        writer.__exit__(None, None, None)
+    return writer
+
 
 
 def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,

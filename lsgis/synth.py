@@ -225,8 +225,9 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     """Render a synthetic survey into ``out_dir``.
 
     Writes ``images/``, ``navigation.txt`` (Table A1 layout), ``camera.json``,
-    ``texture.tif`` (the periodic seafloor tile), ``truth.tif`` (the seafloor
-    over the survey, when ``opts.truth``) and ``synth.json`` (the options).
+    ``truth.tif`` (the seafloor over the survey as a GeoTIFF, when
+    ``opts.truth``) and ``synth.json`` (the options, from which
+    :func:`load_seafloor` regenerates the seafloor exactly).
 
     Returns
     -------
@@ -271,14 +272,8 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     write_navigation(out / "navigation.txt", nav)
     (out / "camera.json").write_text(json.dumps(camera_to_dict(camera), indent=1) + "\n")
     crs = rasterio.crs.CRS.from_user_input(opts.crs)
-    tex = seafloor.texture
-    tex_bands = tex[None] if tex.ndim == 2 else np.moveaxis(tex, -1, 0)
-    with rasterio.open(out / "texture.tif", "w", driver="GTiff", width=tex.shape[1], height=tex.shape[0],
-                       count=tex_bands.shape[0], dtype="float32", crs=crs, compress="DEFLATE",
-                       transform=Affine(cell, 0, seafloor.origin[0], 0, -cell, seafloor.origin[1])) as dst:
-        dst.write(tex_bands)
     paths = {"dir": out, "navigation": out / "navigation.txt", "camera": out / "camera.json",
-             "texture": out / "texture.tif", "seafloor": seafloor, "pose": pose}
+             "seafloor": seafloor, "pose": pose}
     if opts.truth:
         margin = 0.6 * opts.altitude + 2.0
         xmin, xmax = pose["x"].min() - margin, pose["x"].max() + margin
@@ -301,13 +296,13 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
 
 
 def load_seafloor(survey_dir) -> Seafloor:
-    """The seafloor of a survey written by :func:`make_survey` (from ``texture.tif``)."""
-    survey_dir = Path(survey_dir)
-    meta = json.loads((survey_dir / "synth.json").read_text())
-    with rasterio.open(survey_dir / "texture.tif") as src:
-        tex = src.read()
-    tex = tex[0] if tex.shape[0] == 1 else np.moveaxis(tex, 0, -1)
-    return Seafloor(np.ascontiguousarray(tex), meta["texture_cell"], tuple(meta["texture_origin"]))
+    """The seafloor of a survey written by :func:`make_survey`, regenerated from ``synth.json``.
+
+    The texture is a pure function of its seed and size, so it is not stored.
+    """
+    meta = json.loads((Path(survey_dir) / "synth.json").read_text())
+    texture = make_texture(meta["texture_size"], meta["seed"], 3 if meta["colour"] else 1)
+    return Seafloor(texture, meta["texture_cell"], tuple(meta["texture_origin"]))
 
 
 def _block_shift(truth, data, window, iterations=4):

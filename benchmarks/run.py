@@ -1,0 +1,619 @@
+#!/usr/bin/env python3
+"""lsgis benchmarks: ``lsgis cog`` against the stock GDAL route, and at LUSTRE'96 scale.
+
+Run with the project's venv (``make benchmark`` does)::
+
+    .venv/bin/python benchmarks/run.py                       # both sections
+    .venv/bin/python benchmarks/run.py --section gdal        # 400 frames, lsgis vs GDAL
+    .venv/bin/python benchmarks/run.py --section lustre      # 20,823 frames, lsgis alone
+    .venv/bin/python benchmarks/run.py --section gdal --frames 40 --repeat 1   # quick check
+
+Surveys are rendered with ``lsgis synth`` into ``benchmarks/data/`` (git-ignored)
+and reused while their ``synth.json`` matches. The tables go to stdout and,
+with the machine, versions and exact commands, to ``benchmarks/results-latest.md``.
+See ``docs/benchmarks.md`` for what each column means.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import datetime
+import json
+import os
+import platform
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+DATA = HERE / "data"
+RESULTS = HERE / "results-latest.md"
+
+CRS = "EPSG:32625"
+PIXEL = 0.015  # m, both sections
+GDAL_TOOLS = ("gdal_translate", "gdalwarp", "gdalbuildvrt", "gdalinfo")
+GDAL_JOBS = 2  # per-frame gdal_translate + gdalwarp run two at a time (the machine's cores)
+
+#: Section 1: 400 frames of 576 x 384, 45 x 31 deg, 8.5-9.5 m altitude, some attitude.
+SMALL = dict(frames=400, size=(576, 384), fov=(45.0, 31.0), altitude=9.0, attitude_deg=2.0, crab_deg=5.0,
+             spacing=3.0, line_spacing=6.0, frames_per_line=None, seed=0)
+#: Section 2: LUSTRE'96 scale, 20,823 frames, 45 lines of 463, ~1174 m x 1392 m at 15 mm.
+LUSTRE = dict(frames=20823, size=(576, 384), fov=(45.0, 31.0), altitude=10.0, attitude_deg=2.0, crab_deg=5.0,
+              spacing=3.0, line_spacing=26.5, frames_per_line=463, seed=0)
+LUSTRE_FULL = 20823
+#: The issue's targets for the full LUSTRE'96 survey on 2 cores.
+TARGET_WALL_S = 150.0
+TARGET_RSS_BYTES = 2e9
+
+#: ``--progress json`` messages whose first appearance marks a stage boundary, in order.
+STAGE_EVENTS = [
+    ("compositing", "first tile row composited"),
+    ("writing COG", "compositing done, COG copy starts"),
+    ("COG written", "COG written"),
+    ("writing footprints", "GeoPackage: footprints"),
+    ("writing track", "GeoPackage: track"),
+    ("writing coverage", "GeoPackage: coverage raster"),
+    ("GeoPackage written", "GeoPackage written"),
+    ("done", "done"),
+]
+
+
+def log(msg: str) -> None:
+    print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def fmt_cmd(cmd) -> str:
+    return " ".join(shlex.quote(str(c)) for c in cmd)
+
+
+# ---------------------------------------------------------------- measuring
+
+class Measured:
+    """One child process: wall time, peak RSS (its own, from ``os.wait4``), exit code, output."""
+
+    def __init__(self, cmd, wall, maxrss_kib, returncode, stdout, stderr, events=None):
+        self.cmd, self.wall, self.maxrss_kib = cmd, wall, maxrss_kib
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+        self.events = events or {}
+
+    @property
+    def rss_bytes(self) -> int:
+        return self.maxrss_kib * 1024
+
+
+def run_measured(cmd, on_stderr_line=None, cwd=None) -> Measured:
+    """Run ``cmd``; measure wall time to its exit and its peak RSS via ``os.wait4``.
+
+    ``os.wait4`` returns the rusage of that child alone (and of any children it
+    waited for), unlike ``getrusage(RUSAGE_CHILDREN)``, whose ``ru_maxrss`` is
+    the maximum over every child ever reaped and so is useless across repeats.
+    ``on_stderr_line(t, line)`` gets each stderr line as it arrives, ``t``
+    seconds after the start.
+    """
+    cmd = [str(c) for c in cmd]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
+    out, err = [], []
+
+    def pump(stream, sink, callback):
+        for line in stream:
+            sink.append(line)
+            if callback is not None:
+                callback(time.perf_counter() - t0, line)
+        stream.close()
+
+    readers = [threading.Thread(target=pump, args=(proc.stdout, out, None), daemon=True),
+               threading.Thread(target=pump, args=(proc.stderr, err, on_stderr_line), daemon=True)]
+    for r in readers:
+        r.start()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    for r in readers:
+        r.join()
+    return Measured(cmd, wall, usage.ru_maxrss, proc.returncode, "".join(out), "".join(err))
+
+
+def check(m: Measured, what: str) -> Measured:
+    if m.returncode != 0:
+        sys.stderr.write(m.stderr[-4000:])
+        raise SystemExit(f"benchmarks: {what} failed (exit {m.returncode}): {fmt_cmd(m.cmd)}")
+    return m
+
+
+def median(values):
+    return statistics.median(values) if values else float("nan")
+
+
+# ---------------------------------------------------------------- environment
+
+def ensure_gdal(required: bool) -> bool:
+    """Debian's gdal-bin: install it when root and a tool is missing (apt-get update first)."""
+    missing = [t for t in GDAL_TOOLS if shutil.which(t) is None]
+    if not missing:
+        return True
+    log(f"GDAL command-line tools missing: {', '.join(missing)}")
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        for cmd in (["apt-get", "update"], ["apt-get", "install", "-y", "gdal-bin"]):
+            log(f"running: {fmt_cmd(cmd)}")
+            rc = subprocess.call(cmd, env=env, stdout=sys.stderr)
+            if rc != 0:
+                raise SystemExit(f"benchmarks: {fmt_cmd(cmd)} failed (exit {rc})")
+        missing = [t for t in GDAL_TOOLS if shutil.which(t) is None]
+        if not missing:
+            log("gdal-bin installed")
+            return True
+    if required:
+        raise SystemExit("benchmarks: the GDAL section needs Debian's gdal-bin "
+                         "(sudo apt-get install gdal-bin): missing " + ", ".join(missing))
+    return False
+
+
+def lsgis_cmd() -> list:
+    """The ``lsgis`` console script of this interpreter's environment."""
+    script = Path(sys.executable).parent / "lsgis"
+    if script.exists():
+        return [str(script)]
+    found = shutil.which("lsgis")
+    return [found] if found else [sys.executable, "-m", "lsgis.cli.main"]
+
+
+def capture(cmd) -> str:
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, check=False).stdout.rstrip()
+    except OSError as exc:
+        return f"({cmd[0]}: {exc})"
+
+
+def machine_info() -> dict:
+    import rasterio
+
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    git = capture(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"])
+    dirty = capture(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no", "lsgis"])
+    return {
+        "date": datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+        "host": platform.node(),
+        "nproc": capture(["nproc"]),
+        "cpu": cpu,
+        "free": capture(["free", "-g"]),
+        "load": "%.2f %.2f %.2f" % os.getloadavg(),
+        "gdal_cli": capture(["gdalinfo", "--version"]) if shutil.which("gdalinfo") else "(not installed)",
+        "rasterio": f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}",
+        "python": platform.python_version(),
+        "lsgis": f"{git}{' + uncommitted changes in lsgis/' if dirty else ''}",
+    }
+
+
+# ---------------------------------------------------------------- surveys
+
+def synth_args(spec: dict, frames: int) -> list:
+    args = ["--frames", frames, "--size", *spec["size"], "--fov", *spec["fov"], "--altitude", spec["altitude"],
+            "--attitude-deg", spec["attitude_deg"], "--crab-deg", spec["crab_deg"], "--spacing", spec["spacing"],
+            "--line-spacing", spec["line_spacing"], "--seed", spec["seed"]]
+    if spec["frames_per_line"]:
+        args += ["--frames-per-line", spec["frames_per_line"]]
+    return [str(a) for a in args]
+
+
+def survey_matches(survey: Path, spec: dict, frames: int) -> bool:
+    """``survey`` was fully rendered with these options (``synth.json`` is written last)."""
+    try:
+        meta = json.loads((survey / "synth.json").read_text())
+    except (OSError, ValueError):
+        return False
+    want = {"frames": frames, "width": spec["size"][0], "height": spec["size"][1], "hfov_deg": spec["fov"][0],
+            "vfov_deg": spec["fov"][1], "altitude": spec["altitude"], "attitude_deg": spec["attitude_deg"],
+            "crab_deg": spec["crab_deg"], "spacing": spec["spacing"], "line_spacing": spec["line_spacing"],
+            "frames_per_line": spec["frames_per_line"], "seed": spec["seed"], "image_format": "png", "bits": 8,
+            "colour": False, "distortion": None}
+    for key, value in want.items():
+        got = meta.get(key)
+        if isinstance(value, float) or isinstance(got, float):
+            if got is None or value is None or abs(float(got) - float(value)) > 1e-9:
+                return False
+        elif got != value:
+            return False
+    images = survey / "images"
+    return images.is_dir() and sum(1 for _ in os.scandir(images)) == frames
+
+
+def ensure_survey(name: str, spec: dict, frames: int, truth: bool) -> tuple[Path, float | None, list]:
+    """Render the survey under ``benchmarks/data/`` unless a matching one is there.
+
+    Returns (directory, synth seconds or None if reused, the synth command).
+    """
+    survey = DATA / f"{name}-{frames}"
+    cmd = lsgis_cmd() + ["synth", str(survey)] + synth_args(spec, frames) + ([] if truth else ["--no-truth"])
+    cmd += ["--progress", "json"]
+    if survey_matches(survey, spec, frames):
+        log(f"reusing {survey.relative_to(ROOT)} (synth.json matches)")
+        return survey, None, cmd
+    if survey.exists():
+        assert DATA in survey.parents
+        log(f"removing stale {survey.relative_to(ROOT)}")
+        shutil.rmtree(survey)
+    survey.parent.mkdir(parents=True, exist_ok=True)
+    log(f"rendering {frames} frames: {fmt_cmd(cmd)}")
+    shown = {"t": 0.0}
+
+    def on_line(t, line):
+        if t - shown["t"] >= 30:
+            shown["t"] = t
+            try:
+                log(f"  {t:6.0f} s  {json.loads(line)['message']}")
+            except (ValueError, KeyError, TypeError):
+                pass
+
+    m = check(run_measured(cmd, on_line), "lsgis synth")
+    log(f"synth took {m.wall:.1f} s")
+    return survey, m.wall, cmd
+
+
+def survey_geometry(survey: Path):
+    """Camera and seafloor footprints (N, 4, 2) of a synthetic survey, from lsgis.geometry."""
+    from lsgis.camera import read_camera
+    from lsgis.geometry import frame_footprints, frame_homography
+    from lsgis.navigation import read_navigation
+
+    nav = read_navigation(survey / "navigation.txt")
+    camera = read_camera(survey / "camera.json")
+    H = frame_homography(camera, nav.x, nav.y, nav.altitude, nav.heading, nav.pitch, nav.roll)
+    return nav, camera, frame_footprints(camera, H)
+
+
+def file_size(path: Path) -> int:
+    return path.stat().st_size if path.exists() else 0
+
+
+def dir_size(path: Path) -> int:
+    return sum(e.stat().st_size for e in os.scandir(path) if e.is_file()) if path.is_dir() else 0
+
+
+def mb(n_bytes) -> str:
+    return f"{n_bytes / 1e6:,.1f}"
+
+
+def mib(n_bytes) -> str:
+    return f"{n_bytes / 2**20:,.0f}"
+
+
+# ---------------------------------------------------------------- section 1: lsgis vs GDAL
+
+def lsgis_cog_cmd(survey: Path, out_dir: Path, quiet=True) -> list:
+    return lsgis_cmd() + ["cog", str(survey / "navigation.txt"), "--camera", str(survey / "camera.json"),
+                          "--crs", CRS, "--pixel-size", str(PIXEL), "-o", str(out_dir / "mosaic.tif")] + \
+        (["-q"] if quiet else ["--progress", "json"])
+
+
+def run_lsgis(survey: Path, out_dir: Path) -> dict:
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True)
+    m = check(run_measured(lsgis_cog_cmd(survey, out_dir)), "lsgis cog")
+    return {"wall": m.wall, "rss": m.rss_bytes, "size": file_size(out_dir / "mosaic.tif"),
+            "gpkg": file_size(out_dir / "mosaic.gpkg"), "mosaic": out_dir / "mosaic.tif", "stdout": m.stdout,
+            "stages": {}}
+
+
+def gdal_frame_cmds(image: Path, corners, width: int, height: int, gcp_tif: Path, warped: Path, tps: bool):
+    """gdal_translate (4 corner GCPs) and gdalwarp commands for one frame."""
+    translate = ["gdal_translate", "-q", "-of", "GTiff", "-a_srs", CRS]
+    for (u, v), (x, y) in zip([(0, 0), (width, 0), (width, height), (0, height)], corners):
+        translate += ["-gcp", str(u), str(v), f"{x:.4f}", f"{y:.4f}"]
+    translate += [str(image), str(gcp_tif)]
+    warp = ["gdalwarp", "-q", "-overwrite", "-tr", str(PIXEL), str(PIXEL), "-tap", "-r", "bilinear", "-dstalpha"]
+    warp += (["-tps"] if tps else []) + [str(gcp_tif), str(warped)]
+    return translate, warp
+
+
+def run_gdal(survey: Path, out_dir: Path, geometry, tps: bool, jobs: int = GDAL_JOBS) -> dict:
+    """The stock GDAL route: per-frame GCP + warp (``jobs`` at a time), gdalbuildvrt, COG."""
+    nav, camera, footprints = geometry
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    (out_dir / "gcp").mkdir(parents=True)
+    (out_dir / "warped").mkdir()
+    warped = [out_dir / "warped" / (Path(name).stem + ".tif") for name in nav.images]
+
+    def one(i):
+        stem = Path(nav.images[i]).stem
+        t, w = gdal_frame_cmds(nav.paths[i], footprints[i], camera.width, camera.height,
+                               out_dir / "gcp" / f"{stem}.tif", warped[i], tps)
+        mt = check(run_measured(t), "gdal_translate")
+        mw = check(run_measured(w), "gdalwarp")
+        return max(mt.rss_bytes, mw.rss_bytes)
+
+    t0 = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(jobs) as pool:
+        frame_rss = max(pool.map(one, range(len(nav))))
+    t_frames = time.perf_counter() - t0
+    listing = out_dir / "warped.txt"
+    listing.write_text("".join(f"{p}\n" for p in warped))
+    vrt = out_dir / "mosaic.vrt"
+    mb_ = check(run_measured(["gdalbuildvrt", "-q", "-input_file_list", listing, vrt]), "gdalbuildvrt")
+    cog = out_dir / "mosaic.tif"
+    mc = check(run_measured(["gdal_translate", "-q", "-of", "COG", "-co", "COMPRESS=DEFLATE", "-co", "PREDICTOR=2",
+                             vrt, cog]), "gdal_translate -of COG")
+    wall = time.perf_counter() - t0
+    return {"wall": wall, "rss": max(frame_rss, mb_.rss_bytes, mc.rss_bytes), "size": file_size(cog),
+            "mosaic": cog, "intermediate": dir_size(out_dir / "gcp") + dir_size(out_dir / "warped"),
+            "stages": {"frames": t_frames, "buildvrt": mb_.wall, "cog": mc.wall},
+            "stage_rss": {"frames": frame_rss, "buildvrt": mb_.rss_bytes, "cog": mc.rss_bytes}}
+
+
+def mosaic_quality(path: Path, survey: Path) -> dict:
+    """Geometric error against the synthetic seafloor, and the mask's valid fraction."""
+    import numpy as np
+    import rasterio
+
+    from lsgis.synth import georeferencing_error, load_seafloor
+
+    with rasterio.open(path) as src:
+        mask = src.read_masks(1)
+        info = {"width": src.width, "height": src.height, "count": src.count,
+                "mask_flags": [f.name for f in src.mask_flag_enums[0]],
+                "valid_mpx": float((mask > 0).sum()) / 1e6, "partial_alpha": int(((mask > 0) & (mask < 255)).sum())}
+    del mask
+    err = georeferencing_error(path, load_seafloor(survey), block=64)
+    info.update(blocks=int(err.size), median_px=float(np.median(err)) if err.size else float("nan"),
+                p90_px=float(np.percentile(err, 90)) if err.size else float("nan"))
+    return info
+
+
+def section_gdal(frames: int, repeat: int, keep_tps: bool = True) -> tuple[str, list]:
+    survey, synth_s, synth_cmd = ensure_survey("survey", SMALL, frames, truth=True)
+    geometry = survey_geometry(survey)
+    runs = DATA / "runs" / f"gdal-{frames}"
+    routes = [("lsgis", "lsgis cog"), ("affine", "GDAL, gdalwarp affine (order 1)")]
+    if keep_tps:
+        routes.append(("tps", "GDAL, gdalwarp -tps"))
+    results = {key: [] for key, _ in routes}
+    load = "%.2f %.2f %.2f" % os.getloadavg()
+    for r in range(repeat):
+        # Interleaved, so a change in the machine's load hits every route alike.
+        for key, label in routes:
+            log(f"repeat {r + 1}/{repeat}: {label} ({frames} frames)")
+            if key == "lsgis":
+                res = run_lsgis(survey, runs / "lsgis")
+            else:
+                res = run_gdal(survey, runs / key, geometry, tps=(key == "tps"))
+            log(f"  {res['wall']:.1f} s, peak RSS {mib(res['rss'])} MiB")
+            results[key].append(res)
+    quality = {}
+    for key, label in routes:
+        log(f"georeferencing error of {label}")
+        quality[key] = mosaic_quality(results[key][-1]["mosaic"], survey)
+
+    mm = PIXEL * 1000
+    base = median([r["wall"] for r in results["lsgis"]])
+    base_err = quality["lsgis"]
+    lines = [f"### Section 1: {frames} frames, lsgis vs the stock GDAL route", "",
+             f"Median of {repeat} repeat(s); error against the synthetic seafloor's ground truth in 64 px "
+             f"blocks (1 px = {mm:g} mm).", "",
+             "| route | wall s | x lsgis | peak RSS MiB | mosaic MB | error median px (mm) | error p90 px (mm) "
+             "| blocks | valid Mpx |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    summary = {}
+    for key, label in routes:
+        rs, q = results[key], quality[key]
+        wall, rss, size = median([x["wall"] for x in rs]), max(x["rss"] for x in rs), rs[-1]["size"]
+        summary[key] = dict(wall=wall, rss=rss, size=size, **q)
+        lines.append(f"| {label} | {wall:.1f} | {wall / base:.2f} | {mib(rss)} | {mb(size)} | "
+                     f"{q['median_px']:.3f} ({q['median_px'] * mm:.1f}) | {q['p90_px']:.3f} ({q['p90_px'] * mm:.1f}) "
+                     f"| {q['blocks']} | {q['valid_mpx']:.1f} |")
+    for key, label in routes[1:]:
+        s, b = summary[key], summary["lsgis"]
+        lines.append(f"| ratio {key} / lsgis | | {s['wall'] / b['wall']:.2f} | {s['rss'] / b['rss']:.2f} | "
+                     f"{s['size'] / b['size']:.2f} | {s['median_px'] / base_err['median_px']:.1f} | "
+                     f"{s['p90_px'] / base_err['p90_px']:.1f} | | |")
+    lines += ["", "- Per-repeat wall times (s): " + "; ".join(
+        f"{label}: " + ", ".join(f"{x['wall']:.1f}" for x in results[key]) for key, label in routes)]
+    for key, label in routes[1:]:
+        st = results[key]
+        lines.append(f"- {label} stages (median s): per-frame gdal_translate + gdalwarp "
+                     f"{median([x['stages']['frames'] for x in st]):.1f}, gdalbuildvrt "
+                     f"{median([x['stages']['buildvrt'] for x in st]):.2f}, gdal_translate -of COG "
+                     f"{median([x['stages']['cog'] for x in st]):.1f}; peak RSS per step (MiB): frames "
+                     f"{mib(st[-1]['stage_rss']['frames'])}, buildvrt {mib(st[-1]['stage_rss']['buildvrt'])}, "
+                     f"COG {mib(st[-1]['stage_rss']['cog'])}; intermediate files {mb(st[-1]['intermediate'])} MB.")
+    lsg = results["lsgis"][-1]
+    lines += [
+        "",
+        "Notes:",
+        f"- Survey: `lsgis synth` {frames} frames of {SMALL['size'][0]}x{SMALL['size'][1]}, --fov "
+        f"{SMALL['fov'][0]:g} {SMALL['fov'][1]:g}, altitude {SMALL['altitude']:g} m +-0.5 m, --attitude-deg "
+        f"{SMALL['attitude_deg']:g} --crab-deg {SMALL['crab_deg']:g}, lawnmower {SMALL['spacing']:g} m along "
+        f"track, {SMALL['line_spacing']:g} m between lines; pixel size {PIXEL} m for every route.",
+        f"- lsgis cog runs with its default --workers (all {os.cpu_count()} cores) and also writes the "
+        f"GeoPackage ({mb(lsg['gpkg'])} MB, footprints/track/coverage), which the GDAL route does not make; "
+        "its time is included. Its blending is nadir-closest; its mosaic has an internal mask.",
+        f"- GDAL route: per frame `gdal_translate` with the 4 image corners as GCPs (seafloor corners from "
+        f"lsgis.geometry, computed beforehand and not timed) then `gdalwarp`, {GDAL_JOBS} frames at a time "
+        "(a ThreadPoolExecutor launching the processes, as a reasonable user script would on 2 cores); then "
+        "`gdalbuildvrt` in navigation order (the last frame is on top) and `gdal_translate -of COG`. "
+        "The mosaic's mask is its alpha band (read through rasterio's read_masks).",
+        "- gdalwarp's default GCP transform for 4 GCPs is a least-squares polynomial of order 1 (affine), "
+        "which cannot represent the frame's perspective homography; -tps fits the 4 corners exactly but "
+        "bends in between.",
+        "- Peak RSS: lsgis is the one process's; for GDAL the largest single process of the route "
+        f"(during the per-frame step {GDAL_JOBS} run at once).",
+        "- x lsgis: route wall time / lsgis wall time; the ratio rows divide each column by lsgis's.",
+        f"- Machine load average before the first repeat: {load} (1, 5, 15 min).",
+    ]
+    if synth_s is not None:
+        lines.append(f"- Rendering the survey (not benchmarked) took {synth_s:.1f} s.")
+    t, w = gdal_frame_cmds(geometry[0].paths[0], geometry[2][0], geometry[1].width, geometry[1].height,
+                           runs / "affine/gcp/frame_00000.tif", runs / "affine/warped/frame_00000.tif", False)
+    commands = [
+        ("survey", fmt_cmd(synth_cmd)),
+        ("lsgis", fmt_cmd(lsgis_cog_cmd(survey, runs / "lsgis"))),
+        ("GDAL, per frame (frame 0 shown)", fmt_cmd(t) + "\n" + fmt_cmd(w)),
+        ("GDAL, mosaic", f"gdalbuildvrt -q -input_file_list {runs / 'affine/warped.txt'} {runs / 'affine/mosaic.vrt'}\n"
+                         f"gdal_translate -q -of COG -co COMPRESS=DEFLATE -co PREDICTOR=2 {runs / 'affine/mosaic.vrt'} "
+                         f"{runs / 'affine/mosaic.tif'}"),
+    ]
+    if keep_tps:
+        commands.insert(3, ("GDAL, -tps variant", "the same, with gdalwarp -tps, in runs/.../tps/"))
+    lines += ["", "Mask check (rasterio `read_masks(1)`): " + "; ".join(
+        f"{label}: {quality[key]['count']} band(s), mask flags {'|'.join(quality[key]['mask_flags'])}, "
+        f"{quality[key]['partial_alpha']} px with 0 < mask < 255" for key, label in routes)]
+    return "\n".join(lines) + "\n", commands
+
+
+# ---------------------------------------------------------------- section 2: LUSTRE'96 scale
+
+def section_lustre(frames: int) -> tuple[str, list]:
+    survey, synth_s, synth_cmd = ensure_survey("lustre", LUSTRE, frames, truth=False)
+    from lsgis.geometry import polygon_areas
+
+    _, camera, fp = survey_geometry(survey)
+    xmin, ymin = fp[..., 0].min(), fp[..., 1].min()
+    xmax, ymax = fp[..., 0].max(), fp[..., 1].max()
+    extent = (xmax - xmin) * (ymax - ymin)
+    import shapely
+
+    covered = shapely.union_all(shapely.polygons(fp)).area / extent
+    out_dir = DATA / "runs" / f"lustre-{frames}"
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True)
+    cmd = lsgis_cog_cmd(survey, out_dir, quiet=False)
+    events, last = {}, {}
+
+    def on_line(t, line):
+        try:
+            msg = json.loads(line)["message"]
+        except (ValueError, KeyError, TypeError):
+            return
+        for prefix, _ in STAGE_EVENTS:
+            if msg.startswith(prefix) and prefix not in events:
+                events[prefix] = t
+        if msg.startswith("compositing") and t - last.get("log", -1e9) > 30:
+            last["log"] = t
+            log(f"  {t:6.1f} s  {msg}")
+
+    load = "%.2f %.2f %.2f" % os.getloadavg()
+    log(f"lsgis cog, {frames} frames: {fmt_cmd(cmd)}")
+    m = check(run_measured(cmd, on_line), "lsgis cog")
+    log(f"  {m.wall:.1f} s, peak RSS {mib(m.rss_bytes)} MiB")
+    mosaic, gpkg = out_dir / "mosaic.tif", out_dir / "mosaic.gpkg"
+    import rasterio
+
+    with rasterio.open(mosaic) as src:
+        width, height = src.width, src.height
+    full = frames == LUSTRE_FULL
+    wall_ok = "yes" if m.wall <= TARGET_WALL_S else "NO"
+    rss_ok = "yes" if m.rss_bytes <= TARGET_RSS_BYTES else "NO"
+    scale = LUSTRE_FULL / frames
+    lines = [f"### Section 2: LUSTRE'96 scale, lsgis cog on {frames:,} frames"
+             + ("" if full else f" (a {frames:,}-frame part of the 20,823-frame survey)"), "",
+             "| measure | target (20,823 frames, 2 cores) | measured | meets target |",
+             "|---|---:|---:|---|",
+             f"| wall time, s | <= {TARGET_WALL_S:g} | {m.wall:.1f} | {wall_ok if full else 'n/a (not full scale)'} |",
+             f"| peak RSS, MiB | <= {TARGET_RSS_BYTES / 2**20:,.0f} (2 GB) | {mib(m.rss_bytes)} | "
+             f"{rss_ok if full else 'n/a (not full scale)'} |"]
+    if not full:
+        lines.append(f"| wall time extrapolated to 20,823 frames (x{scale:.2f}, linear), s | <= {TARGET_WALL_S:g} "
+                     f"| {m.wall * scale:.0f} | rough guide only |")
+    lines += [f"| mosaic (COG), MB | | {mb(file_size(mosaic))} | |",
+              f"| GeoPackage, MB | | {mb(file_size(gpkg))} | |",
+              f"| mosaic size, px | 78,212 x 92,540 (LUSTRE'96) | {width:,} x {height:,} | |",
+              f"| footprint extent, m | ~1173 x 1388 | {xmax - xmin:,.0f} x {ymax - ymin:,.0f} | |",
+              f"| covered fraction of the extent (footprint union) | ~0.20 (LUSTRE'96) | {covered:.2f} | |",
+              f"| footprint area sum / extent | | {polygon_areas(fp).sum() / extent:.2f} | |", ""]
+    lines += ["Stages (from `--progress json`: the time each message first appeared on stderr):", "",
+              "| from | to | start s | duration s |", "|---|---|---:|---:|"]
+    seen = [(p, label, events[p]) for p, label in STAGE_EVENTS if p in events]
+    bounds = [("start", "process start", 0.0)] + seen + [("exit", "process exit", m.wall)]
+    for (_, a, ta), (_, b, tb) in zip(bounds[:-1], bounds[1:]):
+        lines.append(f"| {a} | {b} | {ta:.1f} | {tb - ta:.1f} |")
+    lines += ["", "Notes:",
+              f"- Survey: `lsgis synth` {frames:,} frames, {LUSTRE['frames_per_line']} a line, --altitude "
+              f"{LUSTRE['altitude']:g} --spacing {LUSTRE['spacing']:g} --line-spacing {LUSTRE['line_spacing']:g} "
+              f"--attitude-deg {LUSTRE['attitude_deg']:g} --crab-deg {LUSTRE['crab_deg']:g}; pixel size {PIXEL} m.",
+              "- The first 'compositing' message comes after the first tile row is done, so 'process start -> "
+              "first tile row' includes reading the navigation, the frame checks, the spatial index and one row.",
+              f"- Peak RSS is the lsgis process's (os.wait4); machine load average at the start: "
+              f"{load} (1, 5, 15 min)."]
+    if synth_s is not None:
+        lines.append(f"- Rendering the survey (not benchmarked) took {synth_s:.0f} s, {mb(dir_size(survey / 'images'))} "
+                     "MB of PNG.")
+    else:
+        lines.append("- Survey reused from an earlier run (rendering time not measured this run).")
+    commands = [("survey", fmt_cmd(synth_cmd)), ("lsgis", fmt_cmd(cmd))]
+    return "\n".join(lines) + "\n", commands
+
+
+# ---------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--section", choices=["gdal", "lustre", "all"], default="all",
+                    help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
+    ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
+                    "(default 400 for gdal, 20823 for lustre).")
+    ap.add_argument("--gdal-frames", type=int, help="Frames of the gdal section only (beats --frames).")
+    ap.add_argument("--lustre-frames", type=int, help="Frames of the lustre section only (beats --frames).")
+    ap.add_argument("--repeat", type=int, default=3, help="Repeats of the gdal section; medians quoted [3].")
+    ap.add_argument("--no-tps", action="store_true", help="Skip the gdalwarp -tps variant.")
+    ap.add_argument("--output", type=Path, default=RESULTS, help=f"Markdown report [{RESULTS.relative_to(ROOT)}].")
+    args = ap.parse_args(argv)
+    gdal_frames = args.gdal_frames or args.frames or SMALL["frames"]
+    lustre_frames = args.lustre_frames or args.frames or LUSTRE_FULL
+    if args.repeat < 1 or min(gdal_frames, lustre_frames) < 2:
+        ap.error("--repeat must be >= 1 and the frame counts >= 2")
+    sections = ["gdal", "lustre"] if args.section == "all" else [args.section]
+    ensure_gdal(required="gdal" in sections)
+    info = machine_info()
+    t_start = time.perf_counter()
+    parts, commands = [], []
+    for section in sections:
+        if section == "gdal":
+            text, cmds = section_gdal(gdal_frames, args.repeat, keep_tps=not args.no_tps)
+        else:
+            text, cmds = section_lustre(lustre_frames)
+        print(text, flush=True)
+        parts.append(text)
+        commands += [(f"{section}: {what}", c) for what, c in cmds]
+    total = time.perf_counter() - t_start
+
+    header = [
+        "# lsgis benchmark results", "",
+        f"Generated by `benchmarks/run.py {' '.join(sys.argv[1:] if argv is None else argv)}` on {info['date']} "
+        f"in {total / 60:.1f} min (including any survey rendering).", "",
+        "## Machine", "",
+        f"- host {info['host']}, `nproc` = {info['nproc']}, CPU {info['cpu']}",
+        f"- load average at start: {info['load']} (other work on the machine skews the numbers)",
+        f"- GDAL command-line tools: {info['gdal_cli']}",
+        f"- {info['rasterio']} (lsgis's own GDAL, the wheel's)",
+        f"- Python {info['python']}, lsgis {info['lsgis']}", "",
+        "`free -g`:", "", "```", info["free"], "```", "",
+        "## Results", "",
+    ]
+    cmd_lines = ["## Commands", ""]
+    for what, c in commands:
+        cmd_lines += [f"{what}:", "", "```", c.replace(f"{ROOT}/", ""), "```", ""]
+    args.output.write_text("\n".join(header) + "\n" + "\n".join(parts) + "\n" + "\n".join(cmd_lines))
+    log(f"wrote {args.output} ({total:.0f} s in all)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

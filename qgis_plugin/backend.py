@@ -1,0 +1,462 @@
+"""How the plugin runs lsgis: the library in QGIS's Python, or the ``lsgis`` executable.
+
+Every operation the plugin offers is one function here, with the same
+signature in both modes, so the Processing algorithms, the dialog and the map
+tool never care which one runs:
+
+- *library*: ``import lsgis`` works in QGIS's Python; the call is made in
+  process, progress through lsgis's ``progress(fraction, message)`` callback,
+  Cancel by raising :class:`lsgis.errors.CancelledError` from it.
+- *executable*: an ``lsgis`` program (a separate install, e.g. pipx or a
+  conda env) is run as a child process with ``--progress json``; its stderr
+  JSON lines are the progress, Cancel interrupts it.
+
+Either way an lsgis error surfaces as :class:`LsgisRunError`, whose str() is
+lsgis's own one-line message, and a cancelled run as :class:`RunCancelled`
+with no output left behind. Nothing here imports Qt or QGIS.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+#: Values of the "Run lsgis" setting.
+MODES = ("auto", "library", "executable")
+
+#: Variables QGIS sets for its own Python, GDAL and PROJ. An ``lsgis`` from
+#: another environment (pip wheels bundle their own GDAL and PROJ) breaks on
+#: them: PYTHONPATH/PYTHONHOME load QGIS's site-packages into the wrong
+#: interpreter, and GDAL_DATA / PROJ_* (OSGeo4W and the macOS bundle set
+#: them) point at data files of another version (PROJ refuses a proj.db of
+#: the wrong layout).
+CHILD_ENV_DROP = ("PYTHONPATH", "PYTHONHOME", "PYTHONSTARTUP", "GDAL_DATA", "GDAL_DRIVER_PATH")
+CHILD_ENV_DROP_PREFIXES = ("PROJ_",)
+
+#: After asking the child to stop (SIGINT: lsgis then removes its temporary
+#: files), how long to wait before terminating it outright.
+INTERRUPT_GRACE_S = 10.0
+
+
+class LsgisRunError(Exception):
+    """lsgis did not do what was asked; str() is its one-line message."""
+
+
+class RunCancelled(Exception):
+    """The user cancelled the run; nothing was left behind."""
+
+
+_LIBRARY_OK = None
+
+
+def library_available() -> bool:
+    """Whether lsgis works in this process: it imports, and its native libraries behave.
+
+    Importing is not enough. The QGIS application links GEOS, PROJ and GDAL
+    itself; pip wheels of shapely, pyproj and rasterio bundle their own copies
+    under renamed files but with the same symbol names, and inside the
+    ``qgis`` or ``qgis_process`` executable those symbols can bind to QGIS's
+    versions (seen on Debian 12's qgis_process: shapely's ``to_wkb`` fails
+    with "WKB output dimension must be 2 or 3"). So a small round trip
+    through each library is run once; any failure means "use the executable".
+    """
+    global _LIBRARY_OK
+    if _LIBRARY_OK is None:
+        try:
+            _LIBRARY_OK = _in_fresh_thread(_library_self_test)
+        except Exception:  # noqa: BLE001  (ImportError, an ABI clash: anything)
+            _LIBRARY_OK = False
+    return _LIBRARY_OK
+
+
+def _library_self_test() -> bool:
+    import lsgis.mosaic  # noqa: F401  (numpy, rasterio, cv2, shapely)
+    import lsgis.query  # noqa: F401  (pyogrio)
+    import numpy as np
+    import pyogrio
+    import pyproj
+    import shapely
+    from rasterio import Affine
+    from rasterio.io import MemoryFile
+
+    box = shapely.box(0.0, 0.0, 1.0, 1.0)
+    ok = shapely.equals(shapely.from_wkb(shapely.to_wkb(box)), box)
+    ok &= pyproj.CRS.from_user_input("EPSG:32625").to_epsg() == 32625
+    with MemoryFile() as memory:
+        with memory.open(driver="GTiff", width=2, height=2, count=1, dtype="uint8", crs="EPSG:32625",
+                         transform=Affine(1.0, 0.0, 0.0, 0.0, -1.0, 2.0)) as dst:
+            dst.write(np.full((1, 2, 2), 7, np.uint8))
+        with memory.open() as src:
+            ok &= src.crs.to_epsg() == 32625 and int(src.read(1)[1, 1]) == 7
+    ok &= bool(pyogrio.list_drivers().get("GPKG"))
+    return bool(ok)
+
+
+def child_environment(environ=None) -> dict:
+    """A copy of ``environ`` (default ``os.environ``) without QGIS's Python/GDAL/PROJ variables."""
+    env = dict(os.environ if environ is None else environ)
+    for key in list(env):
+        if key in CHILD_ENV_DROP or key.startswith(CHILD_ENV_DROP_PREFIXES):
+            del env[key]
+    return env
+
+
+def temporary_siblings(path) -> list:
+    """Temporaries lsgis leaves beside ``path`` if it is killed.
+
+    The pattern is ``lsgis.output.temporary_name``'s
+    (``.{stem}.lsgis-XXXXXXXX.tmp{suffix}``, plus GDAL sidecars after it).
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    return sorted(path.parent.glob(f".{path.stem}.lsgis-*.tmp{path.suffix}*"))
+
+
+class Backend:
+    """Runs lsgis operations in one mode.
+
+    Parameters
+    ----------
+    mode : str
+        ``"library"`` or ``"executable"`` (see :func:`make_backend` for ``auto``).
+    executable : str, optional
+        The ``lsgis`` program for ``executable`` mode.
+    log : callable, optional
+        ``log(message)`` for warnings and child output worth showing.
+    """
+
+    def __init__(self, mode: str, executable: str | None = None, log=None):
+        if mode not in ("library", "executable"):
+            raise ValueError(f"mode {mode!r}")
+        self.mode = mode
+        self.executable = executable
+        self.log = log or (lambda message: None)
+
+    def __repr__(self):
+        return f"Backend({self.mode!r}, {self.executable!r})"
+
+    # -- operations ----------------------------------------------------------
+
+    def build_mosaic(self, navigation, mosaic, gpkg, crs, camera=None, fov=None, pixel_size=None,
+                     blend="nadir", degrees=False, skip_bad_frames=False, coverage_cell=0.1,
+                     progress=None, cancelled=None) -> dict:
+        """``lsgis cog``: the mosaic COG and the survey GeoPackage.
+
+        Returns ``{"mosaic": path, "gpkg": path, "pixel_size": metres}``.
+        """
+        outputs = [Path(mosaic), Path(gpkg)]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.mosaic import mosaic_from_files
+
+                result = mosaic_from_files(navigation, mosaic, crs, camera_path=camera, fov=fov,
+                                           degrees=degrees, skip_bad_frames=skip_bad_frames, gpkg_path=gpkg,
+                                           pixel_size=pixel_size, blend=blend, coverage_cell=coverage_cell,
+                                           progress=report)
+                return result.grid.pixel_size
+            size = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["cog", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "-o", str(mosaic), "--gpkg", str(gpkg), "--blend", blend,
+                    "--coverage-cell", repr(float(coverage_cell))]
+            if pixel_size:
+                args += ["--pixel-size", repr(float(pixel_size))]
+            out = self._process(args, outputs, progress, cancelled)
+            size = _pixel_size_from_output(out, pixel_size)
+        return {"mosaic": str(mosaic), "gpkg": str(gpkg), "pixel_size": size}
+
+    def footprints(self, navigation, gpkg, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
+                   coverage_cell=0.1, progress=None, cancelled=None) -> dict:
+        """``lsgis footprints``: the survey GeoPackage alone. Returns ``{"gpkg": path}``."""
+        outputs = [Path(gpkg)]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.mosaic import footprints_from_files
+
+                footprints_from_files(navigation, gpkg, crs, camera_path=camera, fov=fov, degrees=degrees,
+                                      skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell,
+                                      progress=report)
+            self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["footprints", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "-o", str(gpkg), "--coverage-cell", repr(float(coverage_cell))]
+            self._process(args, outputs, progress, cancelled)
+        return {"gpkg": str(gpkg)}
+
+    def find_frames(self, gpkg, wkt, base_dir=None, limit=None, layer="footprints") -> list:
+        """Frames whose footprint sees the geometry ``wkt`` (the GeoPackage's CRS), nearest first.
+
+        The dicts of :func:`lsgis.query.find_frames`.
+        """
+        if self.mode == "library":
+            def call(report):
+                import shapely
+
+                from lsgis.errors import OptionError
+                from lsgis.query import find_frames
+
+                try:
+                    geometry = shapely.from_wkt(wkt)
+                except shapely.errors.GEOSException as exc:
+                    raise OptionError(f"not a geometry: {exc}") from None
+                return find_frames(gpkg, geometry, layer=layer, base_dir=base_dir, limit=limit)
+            return self._library(call, [], None, None)
+        args = ["frames", str(gpkg), "--wkt", wkt, "--json", "--layer", layer, "--progress", "none"]
+        if base_dir is not None:
+            args += ["--images-dir", str(base_dir)]
+        if limit is not None:
+            args += ["--limit", str(int(limit))]
+        return json.loads(self._process(args, [], None, None, progress_flag=False))
+
+    def frame_geotiff(self, gpkg, index, out_dir, navigation, crs, camera=None, fov=None, degrees=False,
+                      pixel_size=None, progress=None, cancelled=None) -> str:
+        """One frame as a GeoTIFF on the mosaic's grid (built once, then reused); its path."""
+        if self.mode == "library":
+            def call(report):
+                from lsgis.query import frame_geotiffs
+
+                [path] = frame_geotiffs(navigation, [int(index)], out_dir, crs, camera_path=camera, fov=fov,
+                                        degrees=degrees, pixel_size=pixel_size, progress=report)
+                return str(path)
+            return self._library(call, [], progress, cancelled)
+        args = ["frames", str(gpkg), "--index", str(int(index)), "--json", "--geotiff-dir", str(out_dir),
+                "--navigation", str(navigation), "--crs", crs]
+        args += ["--camera", str(camera)] if camera else ["--fov", *(repr(float(v)) for v in fov)]
+        if degrees:
+            args.append("--degrees")
+        if pixel_size:
+            args += ["--pixel-size", repr(float(pixel_size))]
+        [found] = json.loads(self._process(args, [], progress, cancelled))
+        return found["geotiff"]
+
+    # -- the two ways of running ---------------------------------------------
+
+    def _library(self, call, outputs, progress, cancelled):
+        import warnings
+
+        from lsgis.errors import BadFrameWarning, CancelledError, LsgisError
+
+        existed = {p: p.exists() for p in outputs}
+
+        def report(fraction, message):
+            if cancelled is not None and cancelled():
+                raise CancelledError("cancelled")
+            if progress is not None:
+                progress(float(fraction), str(message))
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", BadFrameWarning)
+            try:
+                result = _in_fresh_thread(call, report)
+            except CancelledError:
+                raise RunCancelled() from None
+            except LsgisError as exc:
+                raise LsgisRunError(str(exc)) from None
+            except Exception as exc:  # a bug in lsgis: one line for the user, the traceback for the log
+                self.log(traceback.format_exc())
+                raise LsgisRunError(f"internal error: {type(exc).__name__}: {exc}") from None
+            finally:
+                for w in caught:
+                    self.log(f"warning: {w.message}")
+        if cancelled is not None and cancelled():
+            # Cancel came after lsgis's last progress report: undo what it made.
+            _remove_new(existed)
+            raise RunCancelled()
+        return result
+
+    def _process(self, args, outputs, progress, cancelled, progress_flag=True) -> str:
+        """Run the executable; returns its stdout. Raises LsgisRunError / RunCancelled."""
+        exe = self.executable
+        if not exe:
+            raise LsgisRunError("no lsgis executable is set (Settings > Options > Processing > Providers > lsgis)")
+        if not (os.path.isfile(exe) and os.access(exe, os.X_OK)):
+            raise LsgisRunError(f"the lsgis executable {exe} does not exist or cannot be run "
+                                "(Settings > Options > Processing > Providers > lsgis)")
+        argv = [exe, *args] + (["--progress", "json"] if progress_flag else [])
+        existed = {p: p.exists() for p in outputs}
+        kwargs = {}
+        if sys.platform == "win32":
+            kwargs["creationflags"] = subprocess.CREATE_NO_WINDOW | subprocess.CREATE_NEW_PROCESS_GROUP
+        else:
+            kwargs["start_new_session"] = True  # a Ctrl-C in QGIS's terminal is not for the child
+        try:
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, env=child_environment(), text=True,
+                                    encoding="utf-8", errors="replace", **kwargs)
+        except OSError as exc:
+            raise LsgisRunError(f"cannot run {exe}: {exc.strerror or exc}") from None
+
+        lines: queue.Queue = queue.Queue()
+        stdout_chunks = []
+        readers = [threading.Thread(target=_pump, args=(proc.stderr, lines.put), daemon=True),
+                   threading.Thread(target=_pump, args=(proc.stdout, stdout_chunks.append), daemon=True)]
+        for t in readers:
+            t.start()
+        errors, was_cancelled = [], False
+        while True:
+            try:
+                line = lines.get(timeout=0.1)
+            except queue.Empty:
+                line = None
+            if line is not None:
+                self._stderr_line(line.rstrip("\n"), progress, errors)
+            if not was_cancelled and cancelled is not None and cancelled():
+                was_cancelled = True
+                _stop(proc)
+            if line is None and proc.poll() is not None and not readers[0].is_alive():
+                break
+        proc.wait()
+        for t in readers:
+            t.join()
+        while not lines.empty():
+            self._stderr_line(lines.get().rstrip("\n"), progress, errors)
+        if was_cancelled:
+            # Whatever the child managed: no partial (or even complete) output of a cancelled run.
+            for p in outputs:
+                for tmp in temporary_siblings(p):
+                    _unlink(tmp)
+            _remove_new(existed)
+            raise RunCancelled()
+        if proc.returncode != 0:
+            message = errors[-1] if errors else f"{Path(exe).name} exited with status {proc.returncode}"
+            raise LsgisRunError(message)
+        return "".join(stdout_chunks)
+
+    def _stderr_line(self, line, progress, errors):
+        if line.startswith("{"):
+            try:
+                item = json.loads(line)
+            except ValueError:
+                item = None
+            if isinstance(item, dict) and "progress" in item:
+                if progress is not None:
+                    progress(float(item["progress"]), str(item.get("message", "")))
+                return
+        if line.startswith("lsgis: error: "):
+            errors.append(line[len("lsgis: error: "):])
+        elif line.startswith(("lsgis: internal error: ", "lsgis: interrupted")):
+            errors.append(line[len("lsgis: "):])
+        elif line.strip():
+            self.log(line)
+
+
+def make_backend(mode="auto", executable=None, log=None) -> Backend:
+    """The backend for the plugin's settings.
+
+    ``auto`` runs in process when ``import lsgis`` works, else the executable
+    (the one set, else ``lsgis`` on PATH).
+
+    Raises
+    ------
+    LsgisRunError
+        Neither is available: the message says how to install lsgis.
+    """
+    mode = mode or "auto"
+    if mode not in MODES:
+        raise LsgisRunError(f"unknown lsgis mode {mode!r} (one of {', '.join(MODES)})")
+    if mode in ("auto", "library") and library_available():
+        return Backend("library", log=log)
+    if mode == "library":
+        raise LsgisRunError("lsgis cannot be imported in QGIS's Python: install it there, or set "
+                            "Settings > Options > Processing > Providers > lsgis to run an executable")
+    exe = executable or shutil.which("lsgis")
+    if not exe:
+        raise LsgisRunError("lsgis is not installed: install it in QGIS's Python, or give the path of an "
+                            "lsgis executable in Settings > Options > Processing > Providers > lsgis")
+    return Backend("executable", exe, log=log)
+
+
+def _in_fresh_thread(function, *args):
+    """``function(*args)`` in a new Python thread, waited for; its exception re-raised here.
+
+    QGIS runs tasks and Processing algorithms on pooled QThreads, whose Python
+    thread state is created and destroyed around each call. pyproj >= 3.7
+    keeps its PROJ context in OS-thread storage but frees it with the thread
+    state, so the second run on a reused QThread crashes in ``proj_create``
+    (pyproj issues #1509 and #1622). A thread Python creates is new each time.
+    """
+    box = {}
+
+    def target():
+        try:
+            box["result"] = function(*args)
+        except BaseException as exc:  # noqa: BLE001  re-raised in the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=target, name="lsgis", daemon=True)
+    thread.start()
+    thread.join()
+    if "error" in box:
+        raise box["error"]
+    return box.get("result")
+
+
+def _survey_args(camera, fov, crs, degrees, skip_bad_frames):
+    args = ["--crs", crs]
+    if camera:
+        args += ["--camera", str(camera)]
+    if fov:
+        args += ["--fov", *(repr(float(v)) for v in fov)]
+    if degrees:
+        args.append("--degrees")
+    if skip_bad_frames:
+        args.append("--skip-bad-frames")
+    return args
+
+
+def _pixel_size_from_output(stdout, given):
+    """The pixel size ``lsgis cog`` reports ("mosaic: ... (W x H px, S m, N frames)")."""
+    for line in stdout.splitlines():
+        if line.startswith("mosaic:") and " px, " in line:
+            try:
+                return float(line.split(" px, ", 1)[1].split(" m", 1)[0])
+            except ValueError:
+                break
+    return given
+
+
+def _pump(stream, put):
+    for line in iter(stream.readline, ""):
+        put(line)
+    stream.close()
+
+
+def _stop(proc):
+    """Ask the child to stop cleanly, then make it."""
+    if proc.poll() is not None:
+        return
+    if sys.platform != "win32":
+        # SIGINT is KeyboardInterrupt in lsgis: its OutputSet removes the temporaries, exit 130.
+        proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + INTERRUPT_GRACE_S
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _unlink(path):
+    try:
+        Path(path).unlink()
+    except OSError:
+        pass
+
+
+def _remove_new(existed: dict):
+    for path, was_there in existed.items():
+        if not was_there and path.exists():
+            _unlink(path)

@@ -1,0 +1,1 @@
+"""The lsgis Processing provider and its algorithms."""

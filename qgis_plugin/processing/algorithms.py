@@ -1,0 +1,366 @@
+"""The lsgis algorithms of the Processing Toolbox: glue from parameters to :mod:`..backend`.
+
+Each algorithm reads its parameters, calls one backend operation (the
+library in process, or the ``lsgis`` executable) and hands QGIS the outputs;
+lsgis's one-line errors become :class:`QgsProcessingException` messages.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature, QgsFeatureSink,
+                       QgsField, QgsFields, QgsGeometry, QgsProcessing, QgsProcessingAlgorithm,
+                       QgsProcessingContext, QgsProcessingException, QgsProcessingLayerPostProcessorInterface,
+                       QgsProcessingOutputRasterLayer, QgsProcessingOutputVectorLayer,
+                       QgsProcessingParameterBoolean, QgsProcessingParameterCrs, QgsProcessingParameterDefinition,
+                       QgsProcessingParameterEnum, QgsProcessingParameterExtent, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterFeatureSource, QgsProcessingParameterFile,
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
+                       QgsProcessingParameterRasterDestination, QgsProcessingUtils, QgsRasterLayer, QgsVectorLayer,
+                       QgsWkbTypes)
+from qgis.PyQt.QtCore import QCoreApplication, QVariant
+
+from .. import settings
+from ..backend import LsgisRunError, RunCancelled
+from ..styles import STYLES, layer_uris, tag_footprints
+
+BLEND_MODES = ["nadir", "last", "first", "mean"]
+NAV_FILTER = "Navigation (*.txt *.csv *.nav *.tsv);;All files (*.*)"
+
+# Post-processors are called after processAlgorithm returns, from C++; a
+# Python object only the C++ side refers to is garbage-collected first and
+# QGIS crashes. Keep them here until they have run.
+_POST_PROCESSORS = []
+
+
+class StyleLayer(QgsProcessingLayerPostProcessorInterface):
+    """Styles a result layer as it is loaded (and tags footprints for the map tool)."""
+
+    def __init__(self, role, survey=None):
+        super().__init__()
+        self.role, self.survey = role, survey
+
+    def postProcessLayer(self, layer, context, feedback):  # noqa: N802 (QGIS API)
+        STYLES[self.role](layer)
+        if self.role == "footprints" and self.survey is not None:
+            tag_footprints(layer, self.survey)
+        if self in _POST_PROCESSORS:
+            _POST_PROCESSORS.remove(self)
+
+
+def feedback_progress(feedback):
+    """An lsgis ``progress(fraction, message)`` feeding a QgsProcessingFeedback."""
+    last = [None]
+
+    def report(fraction, message):
+        feedback.setProgress(100.0 * fraction)
+        if message and message != last[0]:
+            last[0] = message
+            feedback.setProgressText(message)
+    return report
+
+
+class LsgisAlgorithm(QgsProcessingAlgorithm):
+    """What the lsgis algorithms share: naming, the survey parameters, running the backend."""
+
+    NAV, CAMERA, HFOV, VFOV, CRS = "NAV", "CAMERA", "HFOV", "VFOV", "CRS"
+    DEGREES, SKIP_BAD_FRAMES, COVERAGE_CELL = "DEGREES", "SKIP_BAD_FRAMES", "COVERAGE_CELL"
+    OUTPUT_GPKG = "OUTPUT_GPKG"
+    FOOTPRINTS, TRACK, COVERAGE = "FOOTPRINTS", "TRACK", "COVERAGE"
+
+    def tr(self, text):
+        return QCoreApplication.translate("lsgis", text)
+
+    def createInstance(self):  # noqa: N802
+        return type(self)()
+
+    def group(self):
+        return ""
+
+    def groupId(self):  # noqa: N802
+        return ""
+
+    def helpUrl(self):  # noqa: N802
+        return "https://github.com/lsgis/lsgis/blob/main/docs/qgis.md"
+
+    # -- survey inputs -----------------------------------------------------
+
+    def add_survey_parameters(self):
+        self.addParameter(QgsProcessingParameterFile(
+            self.NAV, self.tr("Navigation file (image, x, y, altitude, heading, pitch, roll)"),
+            fileFilter=NAV_FILTER))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CAMERA, self.tr("Camera file (JSON)"), optional=True, fileFilter="Camera (*.json)"))
+        for name, label in ((self.HFOV, "Horizontal field of view, degrees (instead of a camera file)"),
+                            (self.VFOV, "Vertical field of view, degrees (instead of a camera file)")):
+            self.addParameter(QgsProcessingParameterNumber(
+                name, self.tr(label), QgsProcessingParameterNumber.Type.Double, optional=True,
+                minValue=0.1, maxValue=179.0))
+        self.addParameter(QgsProcessingParameterCrs(
+            self.CRS, self.tr("CRS of the navigation's x, y (projected, metres)"), defaultValue="ProjectCrs"))
+        for name, label in ((self.DEGREES, "Navigation angles are degrees (default radians)"),
+                            (self.SKIP_BAD_FRAMES, "Skip bad frames instead of failing")):
+            param = QgsProcessingParameterBoolean(name, self.tr(label), defaultValue=False)
+            param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            self.addParameter(param)
+        param = QgsProcessingParameterNumber(self.COVERAGE_CELL, self.tr("Coverage raster cell, m"),
+                                             QgsProcessingParameterNumber.Type.Double, defaultValue=0.1,
+                                             minValue=0.001)
+        param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+        self.addParameter(param)
+
+    def add_gpkg_outputs(self):
+        self.addOutput(QgsProcessingOutputVectorLayer(self.FOOTPRINTS, self.tr("Footprints"),
+                                                      QgsProcessing.SourceType.TypeVectorPolygon))
+        self.addOutput(QgsProcessingOutputVectorLayer(self.TRACK, self.tr("Track"), QgsProcessing.SourceType.TypeVectorLine))
+        self.addOutput(QgsProcessingOutputRasterLayer(self.COVERAGE, self.tr("Coverage")))
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802
+        ok, message = super().checkParameterValues(parameters, context)
+        if not ok:
+            return ok, message
+        camera = self.parameterAsFile(parameters, self.CAMERA, context)
+        fov = [self.optional_number(parameters, name, context) for name in (self.HFOV, self.VFOV)]
+        if camera and any(v is not None for v in fov):
+            return False, self.tr("Give a camera file or the field of view, not both")
+        if not camera and any(v is None for v in fov):
+            return False, self.tr("Give a camera file, or both the horizontal and vertical field of view")
+        crs = self.parameterAsCrs(parameters, self.CRS, context)
+        if not crs.isValid():
+            return False, self.tr("Choose the CRS of the navigation")
+        return True, ""
+
+    def optional_number(self, parameters, name, context):
+        value = parameters.get(name)
+        if value is None or value == "":
+            return None
+        return self.parameterAsDouble(parameters, name, context)
+
+    def survey_inputs(self, parameters, context) -> dict:
+        camera = self.parameterAsFile(parameters, self.CAMERA, context) or None
+        fov = tuple(self.optional_number(parameters, n, context) for n in (self.HFOV, self.VFOV))
+        return {"navigation": self.parameterAsFile(parameters, self.NAV, context), "camera": camera,
+                "fov": None if camera or None in fov else fov,
+                "crs": crs_string(self.parameterAsCrs(parameters, self.CRS, context)),
+                "degrees": self.parameterAsBoolean(parameters, self.DEGREES, context),
+                "skip_bad_frames": self.parameterAsBoolean(parameters, self.SKIP_BAD_FRAMES, context),
+                "coverage_cell": self.parameterAsDouble(parameters, self.COVERAGE_CELL, context)}
+
+    def run_backend(self, operation, feedback, **kwargs):
+        """Call one backend operation; lsgis errors and Cancel become QgsProcessingException."""
+        try:
+            backend = settings.backend(log_to=feedback.pushInfo)
+            feedback.pushInfo(self.tr("lsgis runs {}").format(
+                "in process" if backend.mode == "library" else f"as {backend.executable}"))
+            return getattr(backend, operation)(**kwargs)
+        except RunCancelled:
+            raise QgsProcessingException(self.tr("Cancelled: no output was written")) from None
+        except LsgisRunError as exc:
+            raise QgsProcessingException(str(exc)) from None
+
+    def load_gpkg_on_completion(self, gpkg, context, survey):
+        """Have QGIS open the GeoPackage's three layers when the algorithm ends (styled)."""
+        stem = Path(gpkg).stem
+        uris = layer_uris(gpkg)
+        outputs = {"footprints": self.FOOTPRINTS, "track": self.TRACK, "coverage": self.COVERAGE}
+        for role in ("footprints", "track", "coverage"):
+            details = QgsProcessingContext.LayerDetails(f"{stem} {role}", context.project(), outputs[role])
+            processor = StyleLayer(role, survey)
+            _POST_PROCESSORS.append(processor)
+            details.setPostProcessor(processor)
+            if role == "coverage":
+                # Processing loads results from file paths only ("GPKG:file:table" is not one), so
+                # the raster goes through the context's layer store, keyed by its layer id.
+                layer = QgsRasterLayer(uris[role], details.name, "gdal")
+                context.temporaryLayerStore().addMapLayer(layer)
+                key = layer.id()
+            else:
+                details.layerTypeHint = QgsProcessingUtils.LayerHint.Vector
+                key = uris[role]
+            context.addLayerToLoadOnCompletion(key, details)
+
+
+def crs_string(crs: QgsCoordinateReferenceSystem) -> str:
+    """What lsgis's ``--crs`` takes: the authority id when there is one, else WKT."""
+    return crs.authid() if crs.authid() else crs.toWkt(QgsCoordinateReferenceSystem.WktVariant.WKT2_2019)
+
+
+class BuildMosaicAlgorithm(LsgisAlgorithm):
+    """``lsgis:buildmosaic``: the navigation-based mosaic (COG) and the survey GeoPackage."""
+
+    PIXEL_SIZE, BLEND, OUTPUT_MOSAIC = "PIXEL_SIZE", "BLEND", "OUTPUT_MOSAIC"
+
+    def name(self):
+        return "buildmosaic"
+
+    def displayName(self):  # noqa: N802
+        return self.tr("Build navigation mosaic")
+
+    def shortHelpString(self):  # noqa: N802
+        return self.tr("Projects every frame of a survey onto the seafloor plane from its navigation and "
+                       "camera, and writes a Cloud-Optimized GeoTIFF mosaic plus a GeoPackage of frame "
+                       "footprints, the camera track and a coverage count. Pixel size 0 or empty: the "
+                       "median ground sampling distance.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.add_survey_parameters()
+        self.addParameter(QgsProcessingParameterNumber(
+            self.PIXEL_SIZE, self.tr("Pixel size, m (empty: median ground sampling distance)"),
+            QgsProcessingParameterNumber.Type.Double, optional=True, minValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum(self.BLEND, self.tr("Blend"), options=BLEND_MODES,
+                                                     defaultValue=0))
+        self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_MOSAIC, self.tr("Mosaic")))
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.OUTPUT_GPKG, self.tr("Survey GeoPackage (empty: beside the mosaic)"), "GeoPackage (*.gpkg)",
+            optional=True, createByDefault=True))
+        self.add_gpkg_outputs()
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        survey = self.survey_inputs(parameters, context)
+        mosaic = self.parameterAsOutputLayer(parameters, self.OUTPUT_MOSAIC, context)
+        if Path(mosaic).suffix.lower() not in (".tif", ".tiff"):
+            raise QgsProcessingException(self.tr("The mosaic is a GeoTIFF: give a .tif file name"))
+        gpkg = self.parameterAsFileOutput(parameters, self.OUTPUT_GPKG, context) or \
+            str(Path(mosaic).with_suffix(".gpkg"))
+        pixel_size = self.optional_number(parameters, self.PIXEL_SIZE, context) or None
+        blend = BLEND_MODES[self.parameterAsEnum(parameters, self.BLEND, context)]
+        result = self.run_backend(
+            "build_mosaic", feedback, navigation=survey["navigation"], mosaic=mosaic, gpkg=gpkg,
+            crs=survey["crs"], camera=survey["camera"], fov=survey["fov"], pixel_size=pixel_size, blend=blend,
+            degrees=survey["degrees"], skip_bad_frames=survey["skip_bad_frames"],
+            coverage_cell=survey["coverage_cell"], progress=feedback_progress(feedback),
+            cancelled=feedback.isCanceled)
+        survey["pixel_size"] = result["pixel_size"]
+        self.load_gpkg_on_completion(gpkg, context, survey)
+        uris = layer_uris(gpkg)
+        return {self.OUTPUT_MOSAIC: mosaic, self.OUTPUT_GPKG: gpkg, self.FOOTPRINTS: uris["footprints"],
+                self.TRACK: uris["track"], self.COVERAGE: uris["coverage"]}
+
+
+class FootprintsAlgorithm(LsgisAlgorithm):
+    """``lsgis:footprints``: footprints, track and coverage only; no frame decoded."""
+
+    def name(self):
+        return "footprints"
+
+    def displayName(self):  # noqa: N802
+        return self.tr("Survey footprints (no mosaic)")
+
+    def shortHelpString(self):  # noqa: N802
+        return self.tr("Writes the survey GeoPackage (frame footprints, camera track, coverage count) from "
+                       "the navigation and camera alone, without decoding the frames: a preview of a "
+                       "large survey in seconds.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.add_survey_parameters()
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.OUTPUT_GPKG, self.tr("Survey GeoPackage"), "GeoPackage (*.gpkg)"))
+        self.add_gpkg_outputs()
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        survey = self.survey_inputs(parameters, context)
+        gpkg = self.parameterAsFileOutput(parameters, self.OUTPUT_GPKG, context)
+        self.run_backend("footprints", feedback, navigation=survey["navigation"], gpkg=gpkg, crs=survey["crs"],
+                         camera=survey["camera"], fov=survey["fov"], degrees=survey["degrees"],
+                         skip_bad_frames=survey["skip_bad_frames"], coverage_cell=survey["coverage_cell"],
+                         progress=feedback_progress(feedback), cancelled=feedback.isCanceled)
+        survey["pixel_size"] = None
+        self.load_gpkg_on_completion(gpkg, context, survey)
+        uris = layer_uris(gpkg)
+        return {self.OUTPUT_GPKG: gpkg, self.FOOTPRINTS: uris["footprints"], self.TRACK: uris["track"],
+                self.COVERAGE: uris["coverage"]}
+
+
+class FindFramesAlgorithm(LsgisAlgorithm):
+    """``lsgis:findframes``: the frames that see each input feature (or an extent)."""
+
+    GPKG, INPUT, EXTENT, LIMIT, OUTPUT = "GPKG", "INPUT", "EXTENT", "LIMIT", "OUTPUT"
+
+    FIELDS = (("query_id", QVariant.LongLong), ("rank", QVariant.Int), ("frame_index", QVariant.Int),
+              ("image", QVariant.String), ("path", QVariant.String), ("distance_m", QVariant.Double),
+              ("x", QVariant.Double), ("y", QVariant.Double), ("altitude", QVariant.Double),
+              ("heading", QVariant.Double))
+
+    def name(self):
+        return "findframes"
+
+    def displayName(self):  # noqa: N802
+        return self.tr("Find source frames")
+
+    def shortHelpString(self):  # noqa: N802
+        return self.tr("For each point or polygon of the input layer (or for an extent), lists the frames "
+                       "whose footprint sees it, nearest nadir first, with their image paths. query_id is "
+                       "the input feature's id (-1 for the extent).")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile(self.GPKG, self.tr("Survey GeoPackage"),
+                                                     fileFilter="GeoPackage (*.gpkg)"))
+        self.addParameter(QgsProcessingParameterFeatureSource(
+            self.INPUT, self.tr("Points or polygons"),
+            [QgsProcessing.SourceType.TypeVectorPoint, QgsProcessing.SourceType.TypeVectorPolygon], optional=True))
+        self.addParameter(QgsProcessingParameterExtent(self.EXTENT, self.tr("Or an extent"), optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            self.NAV, self.tr("Navigation file (to resolve image paths; default: beside the GeoPackage)"),
+            optional=True, fileFilter=NAV_FILTER))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.LIMIT, self.tr("At most this many frames per feature (0: all)"),
+            QgsProcessingParameterNumber.Type.Integer, defaultValue=0, minValue=0))
+        self.addParameter(QgsProcessingParameterFeatureSink(self.OUTPUT, self.tr("Frames"),
+                                                            QgsProcessing.SourceType.TypeVector))
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802
+        ok, message = QgsProcessingAlgorithm.checkParameterValues(self, parameters, context)
+        if ok and parameters.get(self.INPUT) in (None, "") and parameters.get(self.EXTENT) in (None, ""):
+            return False, self.tr("Give a point or polygon layer, or an extent")
+        return ok, message
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        gpkg = self.parameterAsFile(parameters, self.GPKG, context)
+        footprints = QgsVectorLayer(layer_uris(gpkg)["footprints"], "footprints", "ogr")
+        if not footprints.isValid():
+            raise QgsProcessingException(self.tr("{}: no footprints layer QGIS can open").format(gpkg))
+        target = footprints.crs()
+        nav = self.parameterAsFile(parameters, self.NAV, context)
+        base_dir = str(Path(nav).resolve().parent) if nav else None
+        limit = self.parameterAsInt(parameters, self.LIMIT, context) or None
+
+        queries = []  # (query_id, geometry in the GeoPackage's CRS)
+        source = self.parameterAsSource(parameters, self.INPUT, context)
+        if source is not None:
+            transform = QgsCoordinateTransform(source.sourceCrs(), target, context.transformContext())
+            for feature in source.getFeatures():
+                geometry = QgsGeometry(feature.geometry())
+                if geometry.isEmpty():
+                    continue
+                geometry.transform(transform)
+                queries.append((feature.id(), geometry))
+        elif parameters.get(self.EXTENT) not in (None, ""):
+            queries.append((-1, self.parameterAsExtentGeometry(parameters, self.EXTENT, context, target)))
+
+        fields = QgsFields()
+        for name, kind in self.FIELDS:
+            fields.append(QgsField(name, kind))
+        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields, QgsWkbTypes.Type.NoGeometry,
+                                          QgsCoordinateReferenceSystem())
+        if sink is None:
+            raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
+        for k, (query_id, geometry) in enumerate(queries):
+            if feedback.isCanceled():
+                break
+            # Multi-part points (what many point layers hold) query as their single point.
+            if geometry.type() == QgsWkbTypes.GeometryType.PointGeometry and geometry.isMultipart() and \
+                    len(geometry.asMultiPoint()) == 1:
+                geometry = QgsGeometry.fromPointXY(geometry.asMultiPoint()[0])
+            found = self.run_backend("find_frames", feedback, gpkg=gpkg, wkt=geometry.asWkt(17),
+                                     base_dir=base_dir, limit=limit)
+            for rank, f in enumerate(found, start=1):
+                out = QgsFeature(fields)
+                out.setAttributes([int(query_id), rank, f["index"], f["image"], f["path"], f["distance_m"],
+                                   f["x"], f["y"], f["altitude"], f["heading"]])
+                sink.addFeature(out, QgsFeatureSink.Flag.FastInsert)
+            feedback.setProgress(100.0 * (k + 1) / len(queries))
+        return {self.OUTPUT: dest}
+
+
+ALGORITHMS = (BuildMosaicAlgorithm, FootprintsAlgorithm, FindFramesAlgorithm)

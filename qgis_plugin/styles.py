@@ -1,0 +1,145 @@
+"""The result layers as a QGIS user wants them: opened, styled, and tagged for the map tool.
+
+Only ``qgis.core``: used by the Processing algorithms (headless too) and the dialog.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from qgis.core import (QgsColorRampShader, QgsFillSymbol, QgsLineSymbol, QgsPalLayerSettings, QgsProject,
+                       QgsRasterBandStats, QgsRasterLayer, QgsRasterShader, QgsSingleBandPseudoColorRenderer,
+                       QgsSingleSymbolRenderer, QgsStyle, QgsTextFormat, QgsVectorLayer,
+                       QgsVectorLayerSimpleLabeling)
+from qgis.PyQt.QtGui import QColor
+
+#: Custom-property prefix on layers the plugin made. The map tool reads the
+#: survey inputs back from the footprints layer (saved with the project).
+PROP = "lsgis/"
+
+#: Most coverage classes shown; counts above the last share its colour.
+MAX_COVERAGE_CLASSES = 10
+
+
+def gpkg_layers(gpkg, stem=None) -> dict:
+    """``{"footprints", "track", "coverage"}`` layers of a survey GeoPackage (not added anywhere)."""
+    gpkg = str(gpkg)
+    stem = stem or Path(gpkg).stem
+    return {
+        "footprints": QgsVectorLayer(f"{gpkg}|layername=footprints", f"{stem} footprints", "ogr"),
+        "track": QgsVectorLayer(f"{gpkg}|layername=track", f"{stem} track", "ogr"),
+        "coverage": QgsRasterLayer(f"GPKG:{gpkg}:coverage", f"{stem} coverage", "gdal"),
+    }
+
+
+def layer_uris(gpkg) -> dict:
+    """Data source strings of the three GeoPackage layers (Processing outputs)."""
+    return {"footprints": f"{gpkg}|layername=footprints", "track": f"{gpkg}|layername=track",
+            "coverage": f"GPKG:{gpkg}:coverage"}
+
+
+def style_footprints(layer: QgsVectorLayer):
+    """Semi-transparent outlines (the mosaic shows through), labelled by frame index."""
+    layer.setRenderer(QgsSingleSymbolRenderer(QgsFillSymbol.createSimple({
+        "color": "255,140,0,25", "outline_color": "255,140,0,200", "outline_width": "0.3",
+        "outline_width_unit": "MM"})))
+    label = QgsPalLayerSettings()
+    label.fieldName = "index"
+    label.placement = QgsPalLayerSettings.Placement.OverPoint
+    text = QgsTextFormat()
+    text.setSize(7)
+    text.setColor(QColor(120, 60, 0))
+    label.setFormat(text)
+    layer.setLabeling(QgsVectorLayerSimpleLabeling(label))
+    layer.setLabelsEnabled(True)
+    layer.triggerRepaint()
+
+
+def style_track(layer: QgsVectorLayer):
+    layer.setRenderer(QgsSingleSymbolRenderer(QgsLineSymbol.createSimple({
+        "line_color": "30,30,30,255", "line_width": "0.5", "line_width_unit": "MM"})))
+    layer.triggerRepaint()
+
+
+def style_coverage(layer: QgsRasterLayer):
+    """Graduated palette, one class per frame count (0 transparent), with its legend."""
+    provider = layer.dataProvider()
+    stats = provider.bandStatistics(1, QgsRasterBandStats.Stats.Max)
+    top = max(1, min(int(stats.maximumValue), MAX_COVERAGE_CLASSES))
+    ramp = QgsStyle.defaultStyle().colorRamp("Viridis")
+    items = []
+    for k in range(1, top + 1):
+        t = (k - 1) / max(top - 1, 1)
+        colour = ramp.color(t) if ramp is not None else QColor.fromHsvF(0.66 * (1 - t), 0.8, 0.9)
+        label = f"{k} frame" + ("s" if k > 1 else "") + ("+" if k == top and top == MAX_COVERAGE_CLASSES else "")
+        items.append(QgsColorRampShader.ColorRampItem(k + 0.5 if k < top else float("inf"), colour, label))
+    shader = QgsColorRampShader(1, top)
+    shader.setColorRampType(QgsColorRampShader.Type.Discrete)
+    # Discrete: each item colours the values up to its bound; 0 (no frame) stays transparent below.
+    zero = QgsColorRampShader.ColorRampItem(0.5, QColor(0, 0, 0, 0), "0")
+    shader.setColorRampItemList([zero] + items)
+    raster_shader = QgsRasterShader()
+    raster_shader.setRasterShaderFunction(shader)
+    renderer = QgsSingleBandPseudoColorRenderer(provider, 1, raster_shader)
+    renderer.setClassificationMin(0)
+    renderer.setClassificationMax(top)
+    layer.setRenderer(renderer)
+    layer.setOpacity(0.7)
+    layer.triggerRepaint()
+
+
+STYLES = {"footprints": style_footprints, "track": style_track, "coverage": style_coverage}
+
+
+def tag_footprints(layer, survey: dict):
+    """Remember the survey inputs on the footprints layer, for "Identify source frames".
+
+    ``survey``: navigation, camera, fov ((h, v) or None), crs, degrees, pixel_size.
+    """
+    layer.setCustomProperty(PROP + "role", "footprints")
+    for key in ("navigation", "camera", "crs"):
+        layer.setCustomProperty(PROP + key, str(survey.get(key) or ""))
+    fov = survey.get("fov")
+    layer.setCustomProperty(PROP + "fov", " ".join(repr(float(v)) for v in fov) if fov else "")
+    layer.setCustomProperty(PROP + "degrees", "1" if survey.get("degrees") else "0")
+    size = survey.get("pixel_size")
+    layer.setCustomProperty(PROP + "pixel_size", repr(float(size)) if size else "")
+
+
+def survey_of(layer) -> dict | None:
+    """The survey inputs :func:`tag_footprints` stored, or None for an untagged layer."""
+    if layer.customProperty(PROP + "role") != "footprints":
+        return None
+    get = lambda key: layer.customProperty(PROP + key) or None  # noqa: E731
+    fov = get("fov")
+    size = get("pixel_size")
+    return {"navigation": get("navigation"), "camera": get("camera"), "crs": get("crs"),
+            "fov": tuple(float(v) for v in fov.split()) if fov else None,
+            "degrees": get("degrees") == "1", "pixel_size": float(size) if size else None}
+
+
+def add_results(gpkg, mosaic=None, survey=None, project=None, group_name=None) -> list:
+    """Add the mosaic (if any) and the GeoPackage layers to the project, styled, in one group.
+
+    Returns the layers added, top first. Invalid layers are not added
+    (the caller reports them).
+    """
+    project = project or QgsProject.instance()
+    stem = Path(mosaic or gpkg).stem
+    layers = gpkg_layers(gpkg, stem)
+    ordered = [layers["footprints"], layers["track"], layers["coverage"]]
+    if mosaic:
+        ordered.append(QgsRasterLayer(str(mosaic), f"{stem} mosaic", "gdal"))
+    bad = [lyr.name() for lyr in ordered if not lyr.isValid()]
+    if bad:
+        raise ValueError(f"QGIS cannot open {', '.join(bad)}")
+    for role, style in STYLES.items():
+        style(layers[role])
+    if survey is not None:
+        tag_footprints(layers["footprints"], survey)
+    root = project.layerTreeRoot()
+    group = root.insertGroup(0, group_name or f"lsgis: {stem}")
+    for layer in ordered:
+        project.addMapLayer(layer, False)
+        group.addLayer(layer)
+    return ordered

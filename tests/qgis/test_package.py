@@ -1,0 +1,89 @@
+"""``make plugin``: the zip Plugin Manager installs, loaded the way QGIS loads it."""
+
+import configparser
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+from ._fixtures import ROOT
+
+LOAD = r"""
+import sys
+from qgis.core import QgsApplication
+app = QgsApplication([], False)
+app.initQgis()
+sys.path.append("/usr/share/qgis/python/plugins")
+from processing.core.Processing import Processing
+Processing.initialize()
+import qgis.utils
+qgis.utils.plugin_paths = [sys.argv[1]]
+sys.path.insert(0, sys.argv[1])
+qgis.utils.updateAvailablePlugins()
+assert "lsgis_qgis" in qgis.utils.available_plugins, qgis.utils.available_plugins
+assert qgis.utils.loadPlugin("lsgis_qgis")
+# Headless, as qgis_process does: only the Processing side starts.
+assert qgis.utils.startProcessingPlugin("lsgis_qgis")
+registry = QgsApplication.processingRegistry()
+print(sorted(a.id() for a in registry.providerById("lsgis").algorithms()))
+assert qgis.utils.unloadPlugin("lsgis_qgis")
+assert registry.providerById("lsgis") is None
+app.exitQgis()
+"""
+
+
+def test_plugin_zip_installs_and_loads(tmp_path):
+    built = subprocess.run(["make", "-s", "-f", "mk/qgis.mk", "plugin"], cwd=ROOT, capture_output=True, text=True)
+    assert built.returncode == 0, built.stderr
+    version = re.search(r'^version = "(.*)"', (ROOT / "pyproject.toml").read_text(), re.M).group(1)
+    archive = ROOT / "dist" / f"lsgis-qgis-plugin-{version}.zip"
+    with zipfile.ZipFile(archive) as z:
+        names = z.namelist()
+        assert all(n.startswith("lsgis_qgis/") for n in names)  # one folder: the plugin's module name
+        assert not any("__pycache__" in n for n in names)
+        meta = configparser.ConfigParser()
+        meta.read_string(z.read("lsgis_qgis/metadata.txt").decode())
+        z.extractall(tmp_path)
+    general = meta["general"]
+    assert general["version"] == version
+    assert general["qgisMinimumVersion"] == "3.22"
+    assert general["hasProcessingProvider"] == "yes"
+    assert (tmp_path / "lsgis_qgis" / general["icon"]).is_file()
+    # A fresh QGIS in its own process, so this copy does not meet the session's provider.
+    run = subprocess.run([sys.executable, "-c", LOAD, str(tmp_path)], capture_output=True, text=True,
+                         env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+                         timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "['lsgis:buildmosaic', 'lsgis:findframes', 'lsgis:footprints']" in run.stdout
+
+
+def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
+    """The zip installed in a fresh profile, run by qgis_process (no GUI: initProcessing only).
+
+    Inside the qgis_process executable the pip wheels' GEOS/PROJ/GDAL clash
+    with QGIS's own, so the plugin's self-test must choose the executable.
+    Debian's ``qgis_process`` shell wrapper rejects its own flags: call the
+    ``.bin`` it wraps.
+    """
+    version = re.search(r'^version = "(.*)"', (ROOT / "pyproject.toml").read_text(), re.M).group(1)
+    archive = ROOT / "dist" / f"lsgis-qgis-plugin-{version}.zip"
+    if not archive.is_file():
+        assert subprocess.run(["make", "-s", "-f", "mk/qgis.mk", "plugin"], cwd=ROOT).returncode == 0
+    plugins = tmp_path / "home" / ".local/share/QGIS/QGIS3/profiles/default/python/plugins"
+    plugins.mkdir(parents=True)
+    with zipfile.ZipFile(archive) as z:
+        z.extractall(plugins)
+    env = {"HOME": str(tmp_path / "home"), "QT_QPA_PLATFORM": "offscreen",
+           "PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin"}
+    enable = subprocess.run(["qgis_process.bin", "plugins", "enable", "lsgis_qgis"], env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert enable.returncode == 0, enable.stderr[-2000:]
+    gpkg = tmp_path / "fp.gpkg"
+    run = subprocess.run(["qgis_process.bin", "run", "lsgis:footprints", "--",
+                          f"NAV={survey['navigation']}", f"CAMERA={survey['camera']}", "CRS=EPSG:32625",
+                          f"OUTPUT_GPKG={gpkg}"], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
+    assert f"lsgis runs as {Path(sys.executable).parent / 'lsgis'}" in run.stdout
+    assert f"FOOTPRINTS:\t{gpkg}|layername=footprints" in run.stdout
+    assert gpkg.is_file()

@@ -1,0 +1,347 @@
+"""The lsgis Processing provider in a real QGIS: processing.run on a synthetic survey, both backends."""
+
+import json
+import os
+import stat
+import sys
+import time
+
+import numpy as np
+import processing
+import pytest
+from qgis.core import (QgsApplication, QgsFeature, QgsGeometry, QgsPointXY, QgsProcessingException,
+                       QgsProcessingFeedback, QgsProject, QgsRaster, QgsRasterLayer, QgsVectorLayer)
+from qgis.PyQt.QtCore import Qt
+
+from qgis_plugin.backend import Backend, LsgisRunError, child_environment, make_backend
+
+from ._fixtures import EXECUTABLE
+
+
+def mosaic_params(survey, out, **extra):
+    params = {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]), "CRS": "EPSG:32625",
+              "BLEND": 0, "OUTPUT_MOSAIC": str(out / "mosaic.tif"), "OUTPUT_GPKG": str(out / "mosaic.gpkg")}
+    params.update(extra)
+    return params
+
+
+def footprint_bounds(survey):
+    """Bounds of all footprints, from lsgis itself (the reference the layers must match)."""
+    from lsgis.mosaic import survey_from_files
+
+    _, s = survey_from_files(survey["navigation"], "EPSG:32625", survey["camera"])
+    fp = s.footprints
+    return fp[..., 0].min(), fp[..., 1].min(), fp[..., 0].max(), fp[..., 1].max()
+
+
+class CancelAtFirstProgress(QgsProcessingFeedback):
+    """Presses Cancel when lsgis first reports progress (from whichever thread reports it)."""
+
+    def __init__(self):
+        super().__init__()
+        self.progressChanged.connect(lambda value: value > 0 and self.cancel(), Qt.DirectConnection)
+
+
+def test_plugin_registers_provider_and_algorithms(plugin):
+    registry = QgsApplication.processingRegistry()
+    assert registry.providerById("lsgis") is plugin.provider
+    for name in ("buildmosaic", "footprints", "findframes"):
+        assert registry.algorithmById(f"lsgis:{name}") is not None, name
+    params = [p.name() for p in registry.algorithmById("lsgis:buildmosaic").parameterDefinitions()]
+    for name in ("NAV", "CAMERA", "HFOV", "VFOV", "CRS", "PIXEL_SIZE", "BLEND", "OUTPUT_MOSAIC", "OUTPUT_GPKG"):
+        assert name in params
+
+
+def test_buildmosaic_outputs_are_valid_layers(mode, survey, tmp_path):
+    result = processing.run("lsgis:buildmosaic", mosaic_params(survey, tmp_path))
+    xmin, ymin, xmax, ymax = footprint_bounds(survey)
+
+    mosaic = QgsRasterLayer(result["OUTPUT_MOSAIC"], "mosaic", "gdal")
+    assert mosaic.isValid()
+    assert mosaic.crs().authid() == "EPSG:32625"
+    # One grey band, and QGIS's GDAL provider exposes the COG's validity mask as a second, alpha band.
+    assert mosaic.bandCount() == 2
+    assert mosaic.dataProvider().colorInterpretation(1) == QgsRaster.GrayIndex
+    assert mosaic.dataProvider().colorInterpretation(2) == QgsRaster.AlphaBand
+    e = mosaic.extent()
+    # The grid covers every footprint and overhangs by less than one pixel (-tap snapping).
+    px = mosaic.rasterUnitsPerPixelX()
+    assert e.xMinimum() <= xmin < e.xMinimum() + px and e.xMaximum() - px < xmax <= e.xMaximum()
+    assert e.yMinimum() <= ymin < e.yMinimum() + px and e.yMaximum() - px < ymax <= e.yMaximum()
+
+    footprints = QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr")
+    assert footprints.isValid() and footprints.featureCount() == 30
+    assert footprints.crs().authid() == "EPSG:32625"
+    assert {"image", "index", "x", "y"} <= set(footprints.fields().names())
+    fe = footprints.extent()
+    assert (fe.xMinimum(), fe.yMinimum(), fe.xMaximum(), fe.yMaximum()) == pytest.approx((xmin, ymin, xmax, ymax))
+    track = QgsVectorLayer(result["TRACK"], "track", "ogr")
+    assert track.isValid() and track.featureCount() >= 1
+    coverage = QgsRasterLayer(result["COVERAGE"], "coverage", "gdal")
+    assert coverage.isValid() and coverage.crs().authid() == "EPSG:32625"
+    stats = coverage.dataProvider().bandStatistics(1)
+    assert stats.maximumValue >= 2  # neighbouring frames overlap
+
+
+def test_buildmosaic_field_of_view_pixel_size_blend(mode, survey, tmp_path):
+    params = mosaic_params(survey, tmp_path, PIXEL_SIZE=0.05, BLEND=3, HFOV=45.0, VFOV=31.0)
+    del params["CAMERA"]
+    del params["OUTPUT_GPKG"]  # beside the mosaic
+    result = processing.run("lsgis:buildmosaic", params)
+    mosaic = QgsRasterLayer(result["OUTPUT_MOSAIC"], "mosaic", "gdal")
+    assert mosaic.isValid()
+    assert mosaic.rasterUnitsPerPixelX() == pytest.approx(0.05)
+    assert result["OUTPUT_GPKG"] == str(tmp_path / "mosaic.gpkg")
+    assert QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr").featureCount() == 30
+
+
+def test_run_and_load_results_adds_styled_layers(plugin, survey, tmp_path):
+    processing.runAndLoadResults("lsgis:buildmosaic", mosaic_params(survey, tmp_path))
+    layers = {lyr.name(): lyr for lyr in QgsProject.instance().mapLayers().values()}
+    assert len(layers) == 4, list(layers)
+    footprints = next(lyr for lyr in layers.values() if lyr.customProperty("lsgis/role") == "footprints")
+    assert footprints.labelsEnabled() and footprints.labeling().settings().fieldName == "index"
+    assert footprints.customProperty("lsgis/navigation") == str(survey["navigation"])
+    coverage = next(lyr for lyr in layers.values() if lyr.source().endswith(":coverage"))
+    assert coverage.renderer().type() == "singlebandpseudocolor"
+
+
+def test_footprints_writes_no_mosaic(mode, survey, tmp_path):
+    result = processing.run("lsgis:footprints", {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]),
+                                                 "CRS": "EPSG:32625", "OUTPUT_GPKG": str(tmp_path / "fp.gpkg")})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fp.gpkg"]
+    layer = QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr")
+    assert layer.isValid() and layer.featureCount() == 30
+    assert QgsRasterLayer(result["COVERAGE"], "c", "gdal").isValid()
+
+
+def test_footprints_previews_20k_frames_quickly(plugin, tmp_path):
+    """20 000 frames (empty image files: footprints never decode a frame) in well under a minute."""
+    n, per_line = 20000, 200
+    k = np.arange(n)
+    line, pos = k // per_line, k % per_line
+    x = 564300.0 + line * 1.6
+    y = 4127100.0 + np.where(line % 2 == 0, pos, per_line - 1 - pos) * 1.0
+    heading = np.where(line % 2 == 0, 0.0, np.pi)
+    (tmp_path / "img").mkdir()
+    rows = []
+    for i in range(n):
+        name = f"img/f{i:05d}.png"
+        (tmp_path / name).touch()
+        rows.append(f"{name} {x[i]:.3f} {y[i]:.3f} 4.0 {heading[i]:.6f} 0 0")
+    (tmp_path / "nav.txt").write_text("\n".join(rows) + "\n")
+    (tmp_path / "camera.json").write_text(json.dumps({"width": 192, "height": 128, "hfov_deg": 45, "vfov_deg": 31}))
+    start = time.monotonic()
+    result = processing.run("lsgis:footprints", {"NAV": str(tmp_path / "nav.txt"),
+                                                 "CAMERA": str(tmp_path / "camera.json"), "CRS": "EPSG:32625",
+                                                 "COVERAGE_CELL": 0.25, "OUTPUT_GPKG": str(tmp_path / "fp.gpkg")})
+    elapsed = time.monotonic() - start
+    assert QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr").featureCount() == n
+    assert elapsed < 60, f"{elapsed:.1f} s"
+
+
+def point_layer(points, crs="EPSG:32625"):
+    layer = QgsVectorLayer(f"Point?crs={crs}", "points", "memory")
+    features = []
+    for x, y in points:
+        f = QgsFeature()
+        f.setGeometry(QgsGeometry.fromPointXY(QgsPointXY(x, y)))
+        features.append(f)
+    layer.dataProvider().addFeatures(features)
+    return layer
+
+
+def table_rows(output):
+    """Rows of a Processing table output (a layer, or a layer id in the project)."""
+    layer = output if isinstance(output, QgsVectorLayer) else QgsProject.instance().mapLayer(output)
+    assert layer is not None and layer.isValid(), output
+    return [dict(zip(layer.fields().names(), f.attributes())) for f in layer.getFeatures()]
+
+
+@pytest.fixture
+def survey_gpkg(survey, tmp_path, plugin):
+    processing.run("lsgis:footprints", {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]),
+                                        "CRS": "EPSG:32625", "OUTPUT_GPKG": str(tmp_path / "s.gpkg")})
+    return tmp_path / "s.gpkg"
+
+
+def test_findframes_points(mode, survey, survey_gpkg):
+    import shapely
+
+    from lsgis.query import find_frames
+
+    cx, cy = float(survey["pose"]["x"][4]), float(survey["pose"]["y"][4])
+    # The second point is in WGS 84, far away: transformed, and seen by no frame.
+    layer = point_layer([(cx + 0.3, cy - 0.2)])
+    far = point_layer([(0.0, 0.0)], "EPSG:4326")
+    result = processing.run("lsgis:findframes", {"GPKG": str(survey_gpkg), "INPUT": layer,
+                                                 "NAV": str(survey["navigation"]), "OUTPUT": "TEMPORARY_OUTPUT"})
+    rows = table_rows(result["OUTPUT"])
+    expected = find_frames(survey_gpkg, shapely.Point(cx + 0.3, cy - 0.2), base_dir=survey["dir"])
+    assert [r["frame_index"] for r in rows] == [f["index"] for f in expected]
+    assert rows[0]["frame_index"] == 4 and rows[0]["rank"] == 1
+    assert [r["distance_m"] for r in rows] == sorted(r["distance_m"] for r in rows)
+    assert all(os.path.isfile(r["path"]) for r in rows)
+    result = processing.run("lsgis:findframes", {"GPKG": str(survey_gpkg), "INPUT": far, "OUTPUT": "TEMPORARY_OUTPUT"})
+    assert table_rows(result["OUTPUT"]) == []
+
+
+def test_findframes_extent(mode, survey, survey_gpkg):
+    x, y = survey["pose"]["x"], survey["pose"]["y"]
+    extent = f"{x.min() - 0.1},{x.min() + 0.1},{y.min() - 0.1},{y.min() + 0.1} [EPSG:32625]"
+    result = processing.run("lsgis:findframes", {"GPKG": str(survey_gpkg), "EXTENT": extent, "LIMIT": 3,
+                                                 "OUTPUT": "TEMPORARY_OUTPUT"})
+    rows = table_rows(result["OUTPUT"])
+    assert len(rows) == 3 and rows[0]["query_id"] == -1
+    assert rows[0]["frame_index"] == 0
+
+
+def test_findframes_needs_a_query(plugin, survey_gpkg):
+    with pytest.raises(QgsProcessingException, match="point or polygon layer, or an extent"):
+        processing.run("lsgis:findframes", {"GPKG": str(survey_gpkg), "OUTPUT": "TEMPORARY_OUTPUT"})
+
+
+def test_bad_navigation_is_the_one_line_lsgis_message(mode, survey, tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("images/frame_00000.png 564300 4127100 4.0 0 0 0\nimages/frame_00001.png 564300 north 4 0 0 0\n")
+    with pytest.raises(QgsProcessingException) as err:
+        processing.run("lsgis:buildmosaic", mosaic_params(survey, tmp_path, NAV=str(bad)))
+    message = str(err.value)
+    assert message.startswith(f"{bad}, line 2, field 'y':"), message
+    assert "\n" not in message and "Traceback" not in message
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.txt"]
+
+
+def test_camera_and_fov_together_is_refused(plugin, survey, tmp_path):
+    with pytest.raises(QgsProcessingException, match="not both"):
+        processing.run("lsgis:buildmosaic", mosaic_params(survey, tmp_path, HFOV=40, VFOV=30))
+
+
+def test_cancel_leaves_no_file(mode, survey, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    params = mosaic_params(survey, out, PIXEL_SIZE=0.006)
+    with pytest.raises(QgsProcessingException, match="Cancelled"):
+        processing.run("lsgis:buildmosaic", params, feedback=CancelAtFirstProgress())
+    assert list(out.iterdir()) == []
+
+
+# -- the executable backend itself -------------------------------------------------
+
+
+def test_child_environment_drops_qgis_python_gdal_proj():
+    env = child_environment({"PATH": "/bin", "PYTHONPATH": "/usr/share/qgis/python", "PYTHONHOME": "/x",
+                             "GDAL_DATA": "/usr/share/gdal", "PROJ_DATA": "/usr/share/proj",
+                             "PROJ_LIB": "/usr/share/proj", "HOME": "/root"})
+    assert env == {"PATH": "/bin", "HOME": "/root"}
+
+
+@pytest.fixture
+def fake_lsgis(tmp_path):
+    """An "lsgis" that records its environment and argv, reports progress, then fails like lsgis."""
+    script = tmp_path / "fake-lsgis"
+    script.write_text(f"""#!{sys.executable}
+import json, os, sys
+json.dump({{"env": dict(os.environ), "argv": sys.argv}}, open({str(tmp_path / 'seen.json')!r}, "w"))
+sys.stderr.write(json.dumps({{"progress": 0.5, "message": "half"}}) + "\\n")
+sys.stderr.write("lsgis: warning: something odd\\n")
+sys.stderr.write("lsgis: error: nav.txt, line 3, field 'x': not a number\\n")
+sys.exit(1)
+""")
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    return script
+
+
+def test_executable_gets_clean_env_progress_and_one_line_error(fake_lsgis, tmp_path, monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", "/usr/share/qgis/python")
+    monkeypatch.setenv("PROJ_DATA", "/usr/share/proj")
+    monkeypatch.setenv("GDAL_DATA", "/usr/share/gdal")
+    logged, seen = [], []
+    backend = Backend("executable", str(fake_lsgis), log=logged.append)
+    with pytest.raises(LsgisRunError) as err:
+        backend.footprints("nav.txt", tmp_path / "o.gpkg", "EPSG:32625", camera="c.json",
+                           progress=lambda f, m: seen.append((f, m)))
+    assert str(err.value) == "nav.txt, line 3, field 'x': not a number"
+    assert seen == [(0.5, "half")]
+    assert "lsgis: warning: something odd" in logged
+    record = json.loads((tmp_path / "seen.json").read_text())
+    assert not {"PYTHONPATH", "PROJ_DATA", "GDAL_DATA"} & set(record["env"])
+    assert record["argv"][1:] == ["footprints", "nav.txt", "--crs", "EPSG:32625", "--camera", "c.json", "-o",
+                                  str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--progress", "json"]
+
+
+def test_no_lsgis_anywhere_says_how_to_install(monkeypatch):
+    monkeypatch.setattr("qgis_plugin.backend.library_available", lambda: False)
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(LsgisRunError, match="install it in QGIS's Python"):
+        make_backend("auto", None)
+    assert make_backend("auto", EXECUTABLE).mode == "executable"
+    with pytest.raises(LsgisRunError, match="cannot be imported"):
+        make_backend("library", EXECUTABLE)
+
+
+def test_toolbox_style_background_runs(plugin, survey, tmp_path):
+    """Twice in a row as the toolbox runs algorithms: a QgsProcessingAlgRunnerTask on a pooled QThread.
+
+    The second in-process run on a reused QThread is the one pyproj >= 3.7 crashes on
+    unless the backend gives lsgis a fresh Python thread.
+    """
+    from qgis.core import QgsProcessingAlgRunnerTask, QgsProcessingContext
+
+    from qgis_plugin import settings
+
+    from ._fixtures import wait_for
+
+    settings.set_mode("library")
+    try:
+        for k in range(2):
+            algorithm = QgsApplication.processingRegistry().createAlgorithmById("lsgis:buildmosaic")
+            context, feedback = QgsProcessingContext(), QgsProcessingFeedback()
+            context.setProject(QgsProject.instance())
+            out = tmp_path / f"run{k}"
+            task = QgsProcessingAlgRunnerTask(algorithm, mosaic_params(survey, out), context, feedback)
+            outcome = []
+            task.executed.connect(lambda ok, results: outcome.append((ok, results)))
+            QgsApplication.taskManager().addTask(task)
+            wait_for(lambda: outcome)
+            ok, results = outcome[0]
+            assert ok, k
+            assert QgsRasterLayer(results["OUTPUT_MOSAIC"], "m", "gdal").isValid()
+    finally:
+        settings.set_mode("auto")
+
+
+def test_graphical_modeler_chain(mode, survey):
+    """A model as the graphical modeler builds it: footprints -> its GeoPackage -> findframes."""
+    from qgis.core import (QgsProcessingModelAlgorithm, QgsProcessingModelChildAlgorithm,
+                           QgsProcessingModelChildParameterSource as Source, QgsProcessingModelOutput,
+                           QgsProcessingModelParameter, QgsProcessingParameterFile)
+
+    model = QgsProcessingModelAlgorithm("frames near the start", "lsgis tests")
+    model.addModelParameter(QgsProcessingParameterFile("nav", "Navigation"), QgsProcessingModelParameter("nav"))
+    footprints = QgsProcessingModelChildAlgorithm("lsgis:footprints")
+    footprints.setChildId("fp")
+    footprints.addParameterSources("NAV", [Source.fromModelParameter("nav")])
+    footprints.addParameterSources("CAMERA", [Source.fromStaticValue(str(survey["camera"]))])
+    footprints.addParameterSources("CRS", [Source.fromStaticValue("EPSG:32625")])
+    # What the modeler's widgets fill in from the parameters' defaults.
+    for name, value in (("DEGREES", False), ("SKIP_BAD_FRAMES", False), ("COVERAGE_CELL", 0.1)):
+        footprints.addParameterSources(name, [Source.fromStaticValue(value)])
+    model.addChildAlgorithm(footprints)
+    find = QgsProcessingModelChildAlgorithm("lsgis:findframes")
+    find.setChildId("ff")
+    find.addParameterSources("GPKG", [Source.fromChildOutput("fp", "OUTPUT_GPKG")])
+    x0, y0 = float(survey["pose"]["x"][0]), float(survey["pose"]["y"][0])
+    find.addParameterSources("EXTENT", [Source.fromStaticValue(f"{x0 - 0.1},{x0 + 0.1},{y0 - 0.1},{y0 + 0.1} "
+                                                               "[EPSG:32625]")])
+    find.addParameterSources("NAV", [Source.fromModelParameter("nav")])
+    find.addParameterSources("LIMIT", [Source.fromStaticValue(0)])
+    output = QgsProcessingModelOutput("frames", "Frames")
+    output.setChildOutputName("OUTPUT")
+    find.setModelOutputs({"frames": output})
+    model.addChildAlgorithm(find)
+    model.updateDestinationParameters()
+    assert model.validate()[0], model.validate()[1]
+    result = processing.run(model, {"nav": str(survey["navigation"]), "ff:frames": "TEMPORARY_OUTPUT"})
+    rows = table_rows(result["ff:frames"])
+    assert rows and rows[0]["frame_index"] == 0 and os.path.isfile(rows[0]["path"])
