@@ -29,6 +29,9 @@ COG_PROFILES = {
 
 #: Codecs that only take 8-bit data in GDAL's COG driver.
 BYTE_ONLY = {"JPEG", "WEBP"}
+#: Codecs that only take colour: GDAL's WEBP encoder fails tile by tile on one
+#: band and still returns a (broken) file, so this is checked before copying.
+COLOUR_ONLY = {"WEBP"}
 
 
 def cog_profile(name: str = "DEFLATE", **overrides) -> dict:
@@ -64,11 +67,14 @@ def write_cog(src_path, dst_path, profile: dict) -> None:
         GDAL could not write ``dst_path`` (the message says why).
     """
     with rasterio.open(src_path) as src:
-        dtype = src.dtypes[0]
+        dtype, bands = src.dtypes[0], src.count
         if src.overviews(1):
             profile = dict(profile, overviews="FORCE_USE_EXISTING")
     if profile.get("compress", "").upper() in BYTE_ONLY and dtype != "uint8":
         raise OptionError(f"--compress: {profile['compress']} takes 8-bit frames only, these are {dtype}")
+    if profile.get("compress", "").upper() in COLOUR_ONLY and bands != 3:
+        raise OptionError(f"--compress: {profile['compress']} takes colour (RGB) frames only, these have "
+                          f"{bands} band; use DEFLATE, LZW, ZSTD or JPEG")
     try:
         with rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_TIFF_INTERNAL_MASK=True):
             rasterio.shutil.copy(src_path, dst_path, driver="COG", **profile)

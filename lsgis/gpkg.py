@@ -226,6 +226,8 @@ def write_footprints(path, srs, polygons, fields):
             str(path), geometry, list(fields.values()), list(fields), field_mask=masks,
             layer="footprints", driver="GPKG", geometry_type="Polygon", crs=srs,
             gdal_tz_offsets=offsets,
+            # GeoPackage 1.2: GDAL 3.6 (Debian 12's QGIS) warns on every open of 1.4.
+            dataset_options={"VERSION": "1.2"},
             layer_options={"SPATIAL_INDEX": "YES",
                            "DESCRIPTION": "Seafloor footprint of each frame"})
 

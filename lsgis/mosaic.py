@@ -97,11 +97,11 @@ def tile_frames(survey: Survey, grid: MosaicGrid):
 
 
 class _FrameCache:
-    """Decoded (and undistorted) frames of the current strip."""
+    """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
     def __init__(self, survey, warper, skip_bad_frames, pool):
         self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
-        self.images, self.bad = {}, {}
+        self.images, self.bad, self.pending = {}, {}, {}
         self.kind = None  # (bands, dtype) of the first frame: every frame must match
 
     def _load(self, i):
@@ -109,13 +109,21 @@ class _FrameCache:
         image = read_frame(nav.paths[i], self.survey.camera, where=nav.location(i, "image"))
         return self.warper.undistort(image)
 
-    def fetch(self, needed):
-        """Decode the frames in ``needed`` that are not cached yet (in parallel)."""
-        todo = [i for i in needed if i not in self.images and i not in self.bad]
-        futures = {i: self.pool.submit(self._load, i) for i in todo}
-        for i in todo:
+    def prefetch(self, needed):
+        """Queue the decoding of the frames in ``needed`` not cached or queued yet."""
+        for i in needed:
+            if i not in self.images and i not in self.bad and i not in self.pending:
+                self.pending[i] = self.pool.submit(self._load, i)
+
+    def collect(self, needed):
+        """Wait for the frames in ``needed``; bad ones raise, or are listed with ``skip``."""
+        self.prefetch(needed)
+        for i in needed:
+            future = self.pending.pop(i, None)
+            if future is None:
+                continue
             try:
-                image = futures[i].result()
+                image = future.result()
                 kind = (frame_bands(image), image.dtype)
                 if self.kind is None:
                     self.kind = kind
@@ -127,16 +135,14 @@ class _FrameCache:
                 self.images[i] = image
             except ImageError as exc:
                 if not self.skip:
-                    for f in futures.values():
-                        f.cancel()
                     raise
                 warnings.warn(str(exc), BadFrameWarning, stacklevel=2)
                 self.bad[i] = str(exc)
 
     def evict(self, keep):
-        for i in list(self.images):
-            if i not in keep:
-                del self.images[i]
+        """Forget decoded frames for which ``keep(i)`` is false."""
+        for i in [i for i in self.images if not keep(i)]:
+            del self.images[i]
 
 
 class Compositor:
@@ -210,23 +216,36 @@ class Compositor:
         for key, frames in self.index.items():
             for i in frames:
                 last_row[int(i)] = max(last_row.get(int(i), -1), key[0])
-        with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
+        rows = sorted(by_row)
+        needed = {row: sorted({int(i) for key in by_row[row] for i in self.index[key]}) for row in rows}
+        # Decoding the next strip's frames is queued behind the current strip's
+        # tiles, so the workers stay busy while this thread writes results.
+        pool = concurrent.futures.ThreadPoolExecutor(self.workers)
+        try:
             self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool)
-            done = 0
-            for row in sorted(by_row):
-                keys = sorted(by_row[row])
-                needed = sorted({int(i) for key in keys for i in self.index[key]})
-                self.cache.evict({i for i in self.cache.images if last_row[i] >= row})
-                self.cache.fetch(needed)
-                if self.cache.kind is None:
-                    continue
-                for result in pool.map(lambda key: self._tile(key, transform), keys):
-                    if result is not None:
-                        yield result
-                done += 1
+            if rows:
+                self.cache.prefetch(needed[rows[0]])
+            for n, row in enumerate(rows):
+                self.cache.collect(needed[row])
+                self.cache.evict(lambda i: last_row[i] >= row)
+                if self.cache.kind is not None:
+                    futures = [pool.submit(self._tile, key, transform) for key in sorted(by_row[row])]
+                    if n + 1 < len(rows):
+                        self.cache.prefetch(needed[rows[n + 1]])
+                    for future in futures:
+                        result = future.result()
+                        if result is not None:
+                            yield result
+                elif n + 1 < len(rows):
+                    self.cache.prefetch(needed[rows[n + 1]])
                 if progress is not None:
-                    progress(done / len(by_row), f"compositing tile row {row + 1}/{ntr}")
-        self.cache.images.clear()
+                    progress((n + 1) / len(rows), f"compositing tile row {row + 1}/{ntr}")
+        finally:
+            # On an error or an early close, queued work is dropped, not run.
+            pool.shutdown(wait=True, cancel_futures=True)
+            if self.cache is not None:
+                self.cache.images.clear()
+                self.cache.pending.clear()
 
 
 def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, positions=None,

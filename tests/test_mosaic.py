@@ -254,3 +254,19 @@ def test_memory_does_not_hold_the_mosaic(hard_survey, tmp_path):
         assert all(comp.index and True for _ in [0])
         assert len(comp.cache.images) < len(survey)
     assert seen_rows == sorted(seen_rows)
+
+
+@pytest.mark.parametrize("codec", ["LZW", "ZSTD", "JPEG", "NONE"])
+def test_other_codecs_make_valid_cogs(hard_survey, tmp_path, codec):
+    out = tmp_path / "m.tif"
+    res = cog_cli(hard_survey, out, "--compress", codec)
+    assert res.exit_code == 0, res.output
+    assert cog_validate(str(out), strict=True)[0]
+    with rasterio.open(out) as src:
+        assert src.compression.value == codec if codec != "NONE" else src.compression is None
+
+
+def test_webp_on_greyscale_is_refused_before_writing(hard_survey, tmp_path):
+    res = cog_cli(hard_survey, tmp_path / "m.tif", "--compress", "WEBP")
+    assert res.exit_code == 1 and "colour" in res.output
+    assert list(tmp_path.iterdir()) == []
