@@ -76,7 +76,8 @@ def write_cog(src_path, dst_path, profile: dict) -> None:
         raise OptionError(f"--compress: {profile['compress']} takes colour (RGB) frames only, these have "
                           f"{bands} band; use DEFLATE, LZW, ZSTD or JPEG")
     try:
-        with rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_TIFF_INTERNAL_MASK=True):
+        # A bounded block cache: the copy streams, and GDAL's default (5% of RAM) only grows RSS.
+        with rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_TIFF_INTERNAL_MASK=True, GDAL_CACHEMAX=256):
             rasterio.shutil.copy(src_path, dst_path, driver="COG", **profile)
     except rasterio.errors.RasterioError as exc:
         if os.path.exists(dst_path):

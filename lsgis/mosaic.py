@@ -225,6 +225,8 @@ class Compositor:
             self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool)
             if rows:
                 self.cache.prefetch(needed[rows[0]])
+            if progress is not None:
+                progress(0.0, f"compositing {len(self.index)} tiles in {len(rows)} tile rows")
             for n, row in enumerate(rows):
                 self.cache.collect(needed[row])
                 self.cache.evict(lambda i: last_row[i] >= row)

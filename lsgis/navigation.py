@@ -7,6 +7,7 @@ row, blank lines and ``#`` comments are allowed.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -53,9 +54,9 @@ class Navigation:
     def __len__(self):
         return len(self.images)
 
-    @property
+    @functools.cached_property
     def paths(self) -> list:
-        """Image paths resolved against the navigation file's folder."""
+        """Image paths resolved against the navigation file's folder (computed once)."""
         return [Path(p) if os.path.isabs(p) else self.base_dir / p for p in self.images]
 
     def subset(self, index) -> "Navigation":

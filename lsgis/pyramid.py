@@ -37,9 +37,9 @@ def overview_count(width: int, height: int, block: int = 512) -> int:
     return n
 
 
-#: Levels this coarse (1/1024 of the pixels and less) are kept in memory and
+#: Levels this coarse (1/256 of the pixels and less) are kept in memory and
 #: written once at the end, instead of as thousands of few-pixel windows.
-MEMORY_FACTOR = 32
+MEMORY_FACTOR = 16
 
 
 def reduce_tile(data: np.ndarray, valid: np.ndarray, levels: int) -> list:
@@ -113,6 +113,9 @@ class PyramidWriter:
         self._env = rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True, GDAL_CACHEMAX=GDAL_CACHE_MB)
         self._datasets = {}
         self._memory = {}
+        # Finer levels are gathered for one strip (tile row) and written as runs
+        # of adjacent tiles: rasterio's per-call cost dwarfs a 128-px copy.
+        self._strip = None
 
     def level_path(self, k: int) -> Path:
         return self.path.with_name(f"{self.path.stem}.L{k}.tif")
@@ -141,11 +144,17 @@ class PyramidWriter:
         return self
 
     def write(self, window: Window, data: np.ndarray, mask: np.ndarray, levels=None):
-        """Write one full-resolution tile (tile-aligned) and its reductions."""
+        """Write one full-resolution tile (tile-aligned, strips in order) and its reductions."""
         if levels is None:
             levels = reduce_tile(data, mask > 0, self.tile_levels)
         self._datasets[0].write(data, window=window)
         self._datasets[0].write_mask(mask, window=window)
+        if self._strip is not None and self._strip["row_off"] != window.row_off:
+            self._flush_strip()
+        if self._strip is None:
+            self._strip = {"row_off": window.row_off, "height": window.height, "cols": [], "levels": {}}
+        t = self.grid.tile_size
+        self._strip["cols"].append(window.col_off // t)
         for k, (d, v) in enumerate(levels, start=1):
             f = 2 ** k
             c0, r0 = window.col_off // f, window.row_off // f
@@ -153,10 +162,32 @@ class PyramidWriter:
                 md, mv = self._memory[k]
                 md[:, r0:r0 + d.shape[1], c0:c0 + d.shape[2]] = d
                 mv[r0:r0 + d.shape[1], c0:c0 + d.shape[2]] = v
-            else:
-                w = Window(c0, r0, d.shape[2], d.shape[1])
-                self._datasets[k].write(d, window=w)
-                self._datasets[k].write_mask(v.astype(np.uint8) * 255, window=w)
+                continue
+            if k not in self._strip["levels"]:
+                w = self.level_shape(k)[1]
+                self._strip["levels"][k] = (np.zeros((self.bands, d.shape[1], w), self.dtype),
+                                            np.zeros((d.shape[1], w), np.uint8))
+            bd, bv = self._strip["levels"][k]
+            bd[:, :, c0:c0 + d.shape[2]] = d
+            bv[:, c0:c0 + d.shape[2]] = v * np.uint8(255)
+
+    def _flush_strip(self):
+        strip, self._strip = self._strip, None
+        cols = sorted(strip["cols"])
+        runs, start = [], cols[0]
+        for a, b in zip(cols, cols[1:] + [None]):
+            if b != a + 1:
+                runs.append((start, a + 1))
+                start = b
+        t = self.grid.tile_size
+        for k, (bd, bv) in strip["levels"].items():
+            f = 2 ** k
+            width = self.level_shape(k)[1]
+            for c_start, c_end in runs:
+                x0, x1 = c_start * t // f, min(c_end * t // f, width)
+                w = Window(x0, strip["row_off"] // f, x1 - x0, bd.shape[1])
+                self._datasets[k].write(bd[:, :, x0:x1], window=w)
+                self._datasets[k].write_mask(bv[:, x0:x1], window=w)
 
     def _level_array(self, k):
         if k in self._memory:
@@ -169,6 +200,8 @@ class PyramidWriter:
         """Finish the coarse levels, write the in-memory ones and close every file."""
         if not self._datasets and not self._memory:
             return
+        if self._strip is not None:
+            self._flush_strip()
         if self.levels > self.tile_levels:
             data, valid = self._level_array(self.tile_levels)
             for k, (d, v) in enumerate(reduce_tile(data, valid, self.levels - self.tile_levels),

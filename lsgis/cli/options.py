@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 import traceback
 import warnings
 
@@ -41,10 +42,12 @@ class ProgressDisplay:
     def __init__(self, mode: str):
         self.mode = mode
         self.bar = None
+        self.start = time.monotonic()
 
     def __call__(self, fraction: float, message: str):
         if self.mode == "json":
-            sys.stderr.write(json.dumps({"progress": round(float(fraction), 4), "message": message}) + "\n")
+            sys.stderr.write(json.dumps({"progress": round(float(fraction), 4), "message": message,
+                                         "elapsed": round(time.monotonic() - self.start, 3)}) + "\n")
             sys.stderr.flush()
         elif self.mode == "bar":
             if self.bar is None:
