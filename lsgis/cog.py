@@ -18,8 +18,10 @@ from .errors import OptionError, OutputError
 _COMMON = {"blocksize": 512, "bigtiff": "IF_SAFER", "overview_resampling": "AVERAGE",
            "num_threads": "ALL_CPUS"}
 
+# DEFLATE level 1: on 412 Mpx of the benchmark survey, 14% less COG time than
+# GDAL's default level 6 for 0.4% more bytes (docs/benchmarks.md).
 COG_PROFILES = {
-    "DEFLATE": {"compress": "DEFLATE", "predictor": "YES", "level": 6},
+    "DEFLATE": {"compress": "DEFLATE", "predictor": "YES", "level": 1},
     "LZW": {"compress": "LZW", "predictor": "YES"},
     "ZSTD": {"compress": "ZSTD", "predictor": "YES", "level": 9},
     "JPEG": {"compress": "JPEG", "quality": 90},

@@ -174,3 +174,14 @@ def test_progress_json_lines(small_survey, tmp_path):
     events = [json.loads(line) for line in res.output.splitlines() if line.startswith("{")]
     fractions = [e["progress"] for e in events]
     assert len(events) >= 5 and fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_skip_bad_frames_covers_horizon_frames(small_survey, tmp_path):
+    _set(small_survey, 4, 5, "1.3")
+    out = tmp_path / "out"
+    res = run_cog(small_survey, out, "--skip-bad-frames")
+    assert res.exit_code == 0, res.output
+    assert "skipped 1 bad frame(s):" in res.output and "line 6, field 'pitch'" in res.output
+    assert "sees the horizon" in res.output
+    meta, _, geoms, fields = pyogrio.raw.read(out / "mosaic.gpkg", layer="footprints")
+    assert 4 not in set(dict(zip(meta["fields"], fields))["index"].tolist()) and len(geoms) == 11
