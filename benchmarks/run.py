@@ -54,7 +54,7 @@ TARGET_RSS_BYTES = 2e9
 
 #: ``--progress json`` messages whose first appearance marks a stage boundary, in order.
 STAGE_EVENTS = [
-    ("compositing", "first tile row composited"),
+    ("compositing", "compositing starts"),
     ("writing COG", "compositing done, COG copy starts"),
     ("COG written", "COG written"),
     ("writing footprints", "GeoPackage: footprints"),
@@ -547,8 +547,8 @@ def section_lustre(frames: int) -> tuple[str, list]:
               f"- Survey: `lsgis synth` {frames:,} frames, {LUSTRE['frames_per_line']} a line, --altitude "
               f"{LUSTRE['altitude']:g} --spacing {LUSTRE['spacing']:g} --line-spacing {LUSTRE['line_spacing']:g} "
               f"--attitude-deg {LUSTRE['attitude_deg']:g} --crab-deg {LUSTRE['crab_deg']:g}; pixel size {PIXEL} m.",
-              "- The first 'compositing' message comes after the first tile row is done, so 'process start -> "
-              "first tile row' includes reading the navigation, the frame checks, the spatial index and one row.",
+              "- 'process start -> compositing starts' covers reading the navigation, the frame checks, the "
+              "homographies and the spatial index.",
               f"- Peak RSS is the lsgis process's (os.wait4); machine load average at the start: "
               f"{load} (1, 5, 15 min)."]
     if synth_s is not None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
-import shutil
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path

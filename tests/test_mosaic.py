@@ -1,6 +1,5 @@
 """End-to-end: synthetic surveys through the library and ``lsgis cog``, against ground truth."""
 
-import math
 
 import cv2
 import numpy as np
@@ -11,10 +10,8 @@ from click.testing import CliRunner
 from rio_cogeo.cogeo import cog_validate
 
 from lsgis.blend import BLEND_METHODS
-from lsgis.camera import Camera
 from lsgis.cli.main import cli
-from lsgis.crs import resolve_crs
-from lsgis.mosaic import build_mosaic, survey_grid, write_frame_geotiffs
+from lsgis.mosaic import survey_grid
 from lsgis.navigation import read_navigation
 from lsgis.camera import read_camera
 from lsgis.survey import prepare_survey
@@ -240,7 +237,7 @@ def test_frames_dir_geotiffs_on_the_mosaic_grid(hard_survey, tmp_path):
 
 
 def test_memory_does_not_hold_the_mosaic(hard_survey, tmp_path):
-    """Tiles stream: at most one strip of tiles is in flight (checked through the tile generator)."""
+    """Tiles stream in strip order, and decoded frames are only those of the current strips."""
     nav = read_navigation(hard_survey["navigation"])
     survey = prepare_survey(nav, read_camera(hard_survey["camera"]))
     from lsgis.mosaic import Compositor
@@ -250,8 +247,12 @@ def test_memory_does_not_hold_the_mosaic(hard_survey, tmp_path):
     for window, data, mask in comp.tiles():
         assert data.shape[1:] == (window.height, window.width) and window.width <= 512
         seen_rows.append(window.row_off)
-        # only frames of the current and later strips stay decoded
-        assert all(comp.index and True for _ in [0])
+        # only frames of the current and the next strip stay decoded
+        first_row = {}
+        for (r, _), frames in comp.index.items():
+            for i in frames:
+                first_row[int(i)] = min(first_row.get(int(i), r), r)
+        assert all(first_row[i] <= window.row_off // 512 + 1 for i in comp.cache.images)
         assert len(comp.cache.images) < len(survey)
     assert seen_rows == sorted(seen_rows)
 
