@@ -26,7 +26,8 @@ from .grid import MosaicGrid, plan_grid
 from .images import frame_bands, read_frame
 from .output import OutputSet, check_writable
 from .progress import Stages
-from .pyramid import PyramidWriter, reduce_for_pyramid
+from . import engine
+from .pyramid import PyramidWriter, assemble_pyramid
 from .survey import Survey
 from .warp import FrameWarper
 
@@ -148,7 +149,7 @@ class Compositor:
     """Composites a survey onto a grid, tile by tile (see :meth:`tiles`)."""
 
     def __init__(self, survey: Survey, grid: MosaicGrid, blend: str = "nadir",
-                 skip_bad_frames: bool = False, workers: int | None = None):
+                 skip_bad_frames: bool = False, workers: int | None = None, index: dict | None = None):
         if blend not in BLEND_METHODS:
             raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
         self.survey, self.grid = survey, grid
@@ -156,7 +157,7 @@ class Compositor:
         self.warper = FrameWarper(survey.camera, grid)
         self.workers = workers or os.cpu_count() or 1
         self.skip_bad_frames = skip_bad_frames
-        self.index = tile_frames(survey, grid)
+        self.index = tile_frames(survey, grid) if index is None else index
         self.cache = None
 
     @property
@@ -198,14 +199,14 @@ class Compositor:
         data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
         return Window(c0, r0, w, h), data, valid.astype(np.uint8) * 255
 
-    def tiles(self, progress=None, transform=None):
+    def tiles(self, progress=None, transform=None, rows=None):
         """Yield ``(window, data, mask)`` for every tile some frame sees, strip by strip.
 
         ``data`` is (bands, rows, cols) in the frames' dtype; ``mask`` uint8
         0/255. Frames that fail to decode raise, or with ``skip_bad_frames``
         are left out and listed in :attr:`bad_frames`. ``transform(window,
         data, mask)``, if given, runs in the worker threads and its result is
-        yielded instead.
+        yielded instead. ``rows``, a range of tile rows, limits the work to them.
         """
         ntr, _ = self.grid.tiles_shape
         by_row = {}
@@ -215,7 +216,7 @@ class Compositor:
         for key, frames in self.index.items():
             for i in frames:
                 last_row[int(i)] = max(last_row.get(int(i), -1), key[0])
-        rows = sorted(by_row)
+        rows = sorted(r for r in by_row if rows is None or r in rows)
         needed = {row: sorted({int(i) for key in by_row[row] for i in self.index[key]}) for row in rows}
         # Decoding the next strip's frames is queued behind the current strip's
         # tiles, so the workers stay busy while this thread writes results.
@@ -299,7 +300,7 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
 
 def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend="nadir",
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
-                 workers=None, progress=None) -> MosaicResult:
+                 workers=None, scheduler=None, resume=False, progress=None) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -324,6 +325,13 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Also write each frame as its own GeoTIFF on the mosaic grid.
     skip_bad_frames : bool
         Drop frames that fail to decode, with a warning each, instead of failing.
+    workers : int, optional
+        Local worker processes (default: all cores). The result is the same
+        for any number.
+    scheduler : str, optional
+        Address of a dask.distributed scheduler to run the parts on instead.
+    resume : bool
+        Reuse the parts an interrupted run of the same job finished.
     progress : callable, optional
         ``progress(fraction, message)``.
 
@@ -349,32 +357,44 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     profile = cog_profile(compress)
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
+    if blend not in BLEND_METHODS:
+        raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
     stages = Stages(progress, {"composite": 70, "cog": 20, "gpkg": 8, "frames": 2 if frames_dir else 0})
-    compositor = Compositor(survey, grid, blend, skip_bad_frames, workers)
+    index = tile_frames(survey, grid)
+    parts = engine.plan_parts(index, grid)
+    folder = engine.work_folder(mosaic_path)
+    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index)
+    nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
+    done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
 
-    with OutputSet() as out:
-        tmp_mosaic = out.add(mosaic_path)
-        tmp_gpkg = out.add(gpkg_path)
-        pyramid = None
-        try:
-            pyramid = _write_pyramid(compositor, grid, crs, tmp_mosaic.with_name(tmp_mosaic.name + ".stage.tif"),
-                                     stages.stage("composite"))
-            bad = compositor.bad_frames
-            if pyramid is None:
-                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic")
-            stages.report("cog", 0.0, "writing COG")
-            vrt = pyramid.write_vrt(pyramid.path.with_suffix(".vrt"))
+    keep_folder = False
+    try:
+        with OutputSet() as out:
+            tmp_mosaic = out.add(mosaic_path)
+            tmp_gpkg = out.add(gpkg_path)
             try:
-                write_cog(vrt, tmp_mosaic, profile)
-            finally:
-                vrt.unlink()
-        finally:
-            if pyramid is not None:
-                pyramid.cleanup()
-        stages.report("cog", 1.0, "COG written")
-        used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
-        write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
-                   coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+                summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
+            except KeyboardInterrupt:
+                keep_folder = True  # finished parts stay for --resume
+                raise
+            bad = {int(k): v for s in summaries for k, v in s["bad"].items()}
+            for k in sorted(bad):
+                warnings.warn(bad[k], BadFrameWarning, stacklevel=2)
+            kind = engine.check_kinds(summaries, survey)
+            if kind is None:
+                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic")
+            bands, dtype = kind
+            writers = [PyramidWriter(engine.part_stem(folder, s["rows"]), grid, bands, dtype, crs, s["rows"])
+                       for s in summaries if s["written"]]
+            stages.report("cog", 0.0, "writing COG")
+            write_cog(assemble_pyramid(writers, grid, bands, dtype, crs, folder), tmp_mosaic, profile)
+            stages.report("cog", 1.0, "COG written")
+            used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
+            write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
+                       coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+    finally:
+        if not keep_folder:
+            engine.remove_folder(folder)
     if frames_dir is not None:
         write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
     if progress is not None:
@@ -395,40 +415,20 @@ def footprint_attributes(survey: Survey) -> dict:
     return attrs
 
 
-def _write_pyramid(compositor: Compositor, grid: MosaicGrid, crs, path, progress):
-    """Composite into an uncompressed sparse GeoTIFF plus its overview levels.
-
-    Returns the closed :class:`~lsgis.pyramid.PyramidWriter`, or None when no
-    tile was seen. Uncompressed, because the COG copy reads it straight back;
-    sparse, so tiles no frame sees cost neither time nor disk.
-    """
-    writer = None
-    try:
-        for window, data, mask, levels in compositor.tiles(progress, reduce_for_pyramid(grid)):
-            if writer is None:
-                writer = PyramidWriter(path, grid, data.shape[0], data.dtype, crs).__enter__()
-            writer.write(window, data, mask, levels)
-    except BaseException:
-        if writer is not None:
-            writer.__exit__(None, None, None)
-            writer.cleanup()
-        raise
-    if writer is not None:
-        writer.__exit__(None, None, None)
-    return writer
-
-
-
 def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, skip_bad_frames=False, **kwargs) -> MosaicResult:
+                      degrees=False, skip_bad_frames=False, max_overlap=None, **kwargs) -> MosaicResult:
     """:func:`build_mosaic` from file names and option values, as the CLI gives them.
 
     Reads the navigation, resolves the camera (file or shortcut) and the CRS,
     and checks the outputs can be written, all before any frame is decoded.
+    ``max_overlap`` keeps only the frames :func:`lsgis.select.select_frames` keeps.
     """
+    from .select import subset_survey
+
     check_writable(mosaic_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
+    survey = subset_survey(survey, max_overlap)
     return build_mosaic(survey, crs, mosaic_path, skip_bad_frames=skip_bad_frames, **kwargs)
 
 

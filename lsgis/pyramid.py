@@ -93,23 +93,35 @@ def reduce_for_pyramid(grid: MosaicGrid):
     return lambda window, data, mask: (window, data, mask, reduce_tile(data, mask > 0, levels))
 
 
-class PyramidWriter:
-    """Writes a mosaic and its overview levels tile by tile, then a VRT tying them.
+def _mask_band(v):
+    return v.astype(np.uint8) * np.uint8(255)
 
-    Use as a context manager; files go next to ``path`` (its stem plus
-    ``.L{k}.tif``) and are removed by :meth:`cleanup`. :meth:`reduce` is
-    pure and may run in worker threads; :meth:`write` must be called from
-    one thread.
+
+class PyramidWriter:
+    """Writes one part of a mosaic (a range of tile rows) and its overview levels.
+
+    Full resolution and the finer levels go to uncompressed sparse GeoTIFFs
+    covering the part's rows (``<stem>.tif``, ``<stem>.L{k}.tif``); levels of
+    1/256 of the pixels or less are kept in memory and saved with
+    :meth:`close` as ``<stem>.small.npz``. :func:`assemble_pyramid` ties the
+    parts of a mosaic into one VRT. Tiles must come strip by strip, from one
+    thread.
     """
 
-    def __init__(self, path, grid: MosaicGrid, bands: int, dtype, crs):
+    def __init__(self, path, grid: MosaicGrid, bands: int, dtype, crs, rows=None):
         self.path = Path(path)
         self.grid = grid
-        self.levels = overview_count(grid.width, grid.height, grid.tile_size)
+        ntr = grid.tiles_shape[0]
+        self.rows = (0, ntr) if rows is None else (int(rows[0]), int(rows[1]))
+        t = grid.tile_size
+        self.row0 = self.rows[0] * t  # first full-resolution row of the part
+        self.row1 = min(self.rows[1] * t, grid.height)
+        self.levels = overview_count(grid.width, grid.height, t)
         self.tile_levels = tile_level_count(grid)
         self.bands, self.dtype, self.crs = bands, np.dtype(dtype), crs
-        self.files = [self.path] + [self.level_path(k) for k in range(1, self.levels + 1)]
-        self.in_memory = {k for k in range(1, self.levels + 1) if 2 ** k >= MEMORY_FACTOR}
+        small = [k for k in range(1, self.levels + 1) if 2 ** k >= MEMORY_FACTOR]
+        self.file_levels = [k for k in range(0, self.tile_levels + 1) if k not in small]
+        self.memory_levels = [k for k in small if k <= self.tile_levels]
         self._env = rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True, GDAL_CACHEMAX=GDAL_CACHE_MB)
         self._datasets = {}
         self._memory = {}
@@ -117,59 +129,67 @@ class PyramidWriter:
         # of adjacent tiles: rasterio's per-call cost dwarfs a 128-px copy.
         self._strip = None
 
+    @property
+    def files(self) -> list:
+        return [self.level_path(k) for k in self.file_levels] + [self.small_path]
+
+    @property
+    def small_path(self) -> Path:
+        return self.path.with_name(f"{self.path.stem}.small.npz")
+
     def level_path(self, k: int) -> Path:
-        return self.path.with_name(f"{self.path.stem}.L{k}.tif")
+        return self.path if k == 0 else self.path.with_name(f"{self.path.stem}.L{k}.tif")
 
-    def level_shape(self, k: int) -> tuple:
+    def level_rows(self, k: int) -> tuple:
+        """First row and row count of this part in level ``k``."""
         f = 2 ** k
-        return (-(-self.grid.height // f), -(-self.grid.width // f))
-
-    def _open(self, k):
-        h, w = self.level_shape(k)
-        s, f = self.grid.pixel_size, 2 ** k
-        transform = rasterio.Affine(s * f, 0.0, self.grid.x0, 0.0, -s * f, self.grid.y0)
-        return rasterio.open(self.files[k], "w", driver="GTiff", width=w, height=h, count=self.bands,
-                             dtype=self.dtype, crs=self.crs, transform=transform, tiled=True,
-                             blockxsize=self.grid.tile_size, blockysize=self.grid.tile_size, sparse_ok=True,
-                             bigtiff="IF_SAFER", photometric="RGB" if self.bands == 3 else "MINISBLACK")
+        return self.row0 // f, -(-self.row1 // f) - self.row0 // f
 
     def __enter__(self):
         self._env.__enter__()
-        for k in range(self.levels + 1):
-            if k in self.in_memory:
-                h, w = self.level_shape(k)
-                self._memory[k] = (np.zeros((self.bands, h, w), self.dtype), np.zeros((h, w), bool))
-            else:
-                self._datasets[k] = self._open(k)
+        for k in self.file_levels:
+            r0, h = self.level_rows(k)
+            w = level_shape(self.grid, k)[1]
+            s, f = self.grid.pixel_size, 2 ** k
+            transform = rasterio.Affine(s * f, 0.0, self.grid.x0, 0.0, -s * f, self.grid.y0 - r0 * s * f)
+            self._datasets[k] = rasterio.open(
+                self.level_path(k), "w", driver="GTiff", width=w, height=h, count=self.bands,
+                dtype=self.dtype, crs=self.crs, transform=transform, tiled=True,
+                blockxsize=self.grid.tile_size, blockysize=self.grid.tile_size, sparse_ok=True,
+                bigtiff="IF_SAFER", photometric="RGB" if self.bands == 3 else "MINISBLACK")
+        for k in self.memory_levels:
+            _, h = self.level_rows(k)
+            w = level_shape(self.grid, k)[1]
+            self._memory[k] = (np.zeros((self.bands, h, w), self.dtype), np.zeros((h, w), bool))
         return self
 
     def write(self, window: Window, data: np.ndarray, mask: np.ndarray, levels=None):
         """Write one full-resolution tile (tile-aligned, strips in order) and its reductions."""
         if levels is None:
             levels = reduce_tile(data, mask > 0, self.tile_levels)
-        self._datasets[0].write(data, window=window)
-        self._datasets[0].write_mask(mask, window=window)
+        local = Window(window.col_off, window.row_off - self.row0, window.width, window.height)
+        self._datasets[0].write(data, window=local)
+        self._datasets[0].write_mask(mask, window=local)
         if self._strip is not None and self._strip["row_off"] != window.row_off:
             self._flush_strip()
         if self._strip is None:
-            self._strip = {"row_off": window.row_off, "height": window.height, "cols": [], "levels": {}}
-        t = self.grid.tile_size
-        self._strip["cols"].append(window.col_off // t)
+            self._strip = {"row_off": window.row_off, "cols": [], "levels": {}}
+        self._strip["cols"].append(window.col_off // self.grid.tile_size)
         for k, (d, v) in enumerate(levels, start=1):
             f = 2 ** k
-            c0, r0 = window.col_off // f, window.row_off // f
+            c0, r0 = window.col_off // f, (window.row_off - self.row0) // f
             if k in self._memory:
                 md, mv = self._memory[k]
                 md[:, r0:r0 + d.shape[1], c0:c0 + d.shape[2]] = d
                 mv[r0:r0 + d.shape[1], c0:c0 + d.shape[2]] = v
                 continue
             if k not in self._strip["levels"]:
-                w = self.level_shape(k)[1]
+                w = level_shape(self.grid, k)[1]
                 self._strip["levels"][k] = (np.zeros((self.bands, d.shape[1], w), self.dtype),
                                             np.zeros((d.shape[1], w), np.uint8))
             bd, bv = self._strip["levels"][k]
             bd[:, :, c0:c0 + d.shape[2]] = d
-            bv[:, c0:c0 + d.shape[2]] = v * np.uint8(255)
+            bv[:, c0:c0 + d.shape[2]] = _mask_band(v)
 
     def _flush_strip(self):
         strip, self._strip = self._strip, None
@@ -182,38 +202,26 @@ class PyramidWriter:
         t = self.grid.tile_size
         for k, (bd, bv) in strip["levels"].items():
             f = 2 ** k
-            width = self.level_shape(k)[1]
+            width = level_shape(self.grid, k)[1]
             for c_start, c_end in runs:
                 x0, x1 = c_start * t // f, min(c_end * t // f, width)
-                w = Window(x0, strip["row_off"] // f, x1 - x0, bd.shape[1])
+                w = Window(x0, (strip["row_off"] - self.row0) // f, x1 - x0, bd.shape[1])
                 self._datasets[k].write(bd[:, :, x0:x1], window=w)
                 self._datasets[k].write_mask(bv[:, x0:x1], window=w)
 
-    def _level_array(self, k):
-        if k in self._memory:
-            return self._memory[k]
-        self._datasets[k].close()
-        with rasterio.open(self.files[k]) as src:
-            return src.read(), src.read_masks(1) > 0
-
     def close(self):
-        """Finish the coarse levels, write the in-memory ones and close every file."""
-        if not self._datasets and not self._memory:
-            return
+        """Flush, close every file and save the in-memory levels."""
         if self._strip is not None:
             self._flush_strip()
-        if self.levels > self.tile_levels:
-            data, valid = self._level_array(self.tile_levels)
-            for k, (d, v) in enumerate(reduce_tile(data, valid, self.levels - self.tile_levels),
-                                       start=self.tile_levels + 1):
-                self._memory[k] = (d, v)
-        for k, (d, v) in sorted(self._memory.items()):
-            with self._open(k) as dst:
-                dst.write(d)
-                dst.write_mask(v.astype(np.uint8) * 255)
         for ds in self._datasets.values():
             ds.close()
-        self._datasets, self._memory = {}, {}
+        self._datasets = {}
+        if self._memory is not None:
+            arrays = {}
+            for k, (d, v) in self._memory.items():
+                arrays[f"data{k}"], arrays[f"valid{k}"] = d, v
+            np.savez(self.small_path, **arrays)
+            self._memory = None
 
     def __exit__(self, exc_type, exc, tb):
         try:
@@ -222,38 +230,124 @@ class PyramidWriter:
             self._env.__exit__(exc_type, exc, tb)
         return False
 
-    def write_vrt(self, path) -> Path:
-        """A VRT of the mosaic whose bands and mask list the levels as overviews."""
-        path = Path(path)
-        g = self.grid
-        root = etree.Element("VRTDataset", rasterXSize=str(g.width), rasterYSize=str(g.height))
-        etree.SubElement(root, "SRS").text = self.crs.to_wkt()
-        etree.SubElement(root, "GeoTransform").text = ", ".join(
-            repr(v) for v in (g.x0, g.pixel_size, 0.0, g.y0, 0.0, -g.pixel_size))
-        gdal_type = {"uint8": "Byte", "uint16": "UInt16"}[self.dtype.name]
-        colours = ["Red", "Green", "Blue"] if self.bands == 3 else ["Gray"]
-
-        def band(parent, source_band, dtype, **attrs):
-            el = etree.SubElement(parent, "VRTRasterBand", dataType=dtype, **attrs)
-            src = etree.SubElement(el, "SimpleSource")
-            etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(self.files[0].resolve())
-            etree.SubElement(src, "SourceBand").text = source_band
-            for f in self.files[1:]:
-                ov = etree.SubElement(el, "Overview")
-                etree.SubElement(ov, "SourceFilename", relativeToVRT="0").text = str(f.resolve())
-                etree.SubElement(ov, "SourceBand").text = source_band
-            return el
-
-        for b in range(self.bands):
-            el = band(root, str(b + 1), gdal_type, band=str(b + 1))
-            el.insert(0, etree.Element("ColorInterp"))
-            el[0].text = colours[b]
-        mask = etree.SubElement(root, "MaskBand")
-        band(mask, "mask,1", "Byte")
-        path.write_bytes(etree.tostring(root, pretty_print=True))
-        return path
-
     def cleanup(self):
         for p in self.files:
             with contextlib.suppress(FileNotFoundError):
                 p.unlink()
+
+
+def level_shape(grid: MosaicGrid, k: int) -> tuple:
+    """(rows, cols) of overview level ``k`` (factor ``2**k``), as GDAL sizes them."""
+    f = 2 ** k
+    return (-(-grid.height // f), -(-grid.width // f))
+
+
+def _gdal_type(dtype) -> str:
+    return {"uint8": "Byte", "uint16": "UInt16"}[np.dtype(dtype).name]
+
+
+def _vrt_root(grid, k, crs):
+    rows, cols = level_shape(grid, k)
+    s = grid.pixel_size * 2 ** k
+    root = etree.Element("VRTDataset", rasterXSize=str(cols), rasterYSize=str(rows))
+    etree.SubElement(root, "SRS").text = crs.to_wkt()
+    etree.SubElement(root, "GeoTransform").text = ", ".join(repr(v) for v in (grid.x0, s, 0.0, grid.y0, 0.0, -s))
+    return root
+
+
+def _source(band_el, path, source_band, row_off, rows, cols):
+    src = etree.SubElement(band_el, "SimpleSource")
+    etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
+    etree.SubElement(src, "SourceBand").text = source_band
+    etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    etree.SubElement(src, "DstRect", xOff="0", yOff=str(row_off), xSize=str(cols), ySize=str(rows))
+
+
+def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, folder) -> Path:
+    """One VRT of the whole mosaic from its parts, the overview levels listed as overviews.
+
+    Parameters
+    ----------
+    parts : list of PyramidWriter
+        Closed writers covering the mosaic's tile rows that hold data, in any order.
+    folder : path-like
+        Where the level VRTs, the small levels' GeoTIFFs and ``mosaic.vrt`` go.
+
+    Returns
+    -------
+    Path of the top VRT.
+    """
+    folder = Path(folder)
+    parts = sorted(parts, key=lambda p: p.rows[0])
+    first = parts[0]
+    levels, tile_levels = first.levels, first.tile_levels
+    dtype = np.dtype(dtype)
+    colours = ["Red", "Green", "Blue"] if bands == 3 else ["Gray"]
+
+    # Levels held in memory: stacked from the parts, then the coarse tail below one pixel per tile.
+    small = {}
+    for k in first.memory_levels:
+        data = np.zeros((bands,) + level_shape(grid, k), dtype)
+        valid = np.zeros(level_shape(grid, k), bool)
+        for p in parts:
+            with np.load(p.small_path) as z:
+                r0, h = p.level_rows(k)
+                data[:, r0:r0 + h] = z[f"data{k}"]
+                valid[r0:r0 + h] = z[f"valid{k}"]
+        small[k] = (data, valid)
+    if levels > tile_levels:
+        if tile_levels in small:
+            base = small[tile_levels]
+        else:
+            base = (np.zeros((bands,) + level_shape(grid, tile_levels), dtype), np.zeros(level_shape(grid, tile_levels), bool))
+            for p in parts:
+                with rasterio.open(p.level_path(tile_levels)) as src:
+                    r0, h = p.level_rows(tile_levels)
+                    base[0][:, r0:r0 + h] = src.read()
+                    base[1][r0:r0 + h] = src.read_masks(1) > 0
+        for k, (d, v) in enumerate(reduce_tile(base[0], base[1], levels - tile_levels), start=tile_levels + 1):
+            small[k] = (d, v)
+
+    overview_paths = []
+    with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True):
+        for k in range(1, levels + 1):
+            if k in small:
+                path = folder / f"level{k}.tif"
+                d, v = small[k]
+                s = grid.pixel_size * 2 ** k
+                with rasterio.open(path, "w", driver="GTiff", width=d.shape[2], height=d.shape[1], count=bands,
+                                   dtype=dtype, crs=crs, transform=rasterio.Affine(s, 0, grid.x0, 0, -s, grid.y0),
+                                   tiled=True, blockxsize=grid.tile_size, blockysize=grid.tile_size) as dst:
+                    dst.write(d)
+                    dst.write_mask(_mask_band(v))
+                overview_paths.append(path)
+            else:
+                overview_paths.append(_level_vrt(parts, grid, k, bands, dtype, crs, folder / f"level{k}.vrt"))
+    return _level_vrt(parts, grid, 0, bands, dtype, crs, folder / "mosaic.vrt", overview_paths, colours)
+
+
+def _level_vrt(parts, grid, k, bands, dtype, crs, path, overviews=(), colours=None) -> Path:
+    """A VRT of level ``k`` mosaicking the parts' files, with its mask (and overviews)."""
+    root = _vrt_root(grid, k, crs)
+    cols = level_shape(grid, k)[1]
+
+    def band(parent, source_band, gdal_type, **attrs):
+        el = etree.SubElement(parent, "VRTRasterBand", dataType=gdal_type, **attrs)
+        for p in parts:
+            r0, h = p.level_rows(k)
+            _source(el, p.level_path(k), source_band, r0, h, cols)
+        for ov in overviews:
+            o = etree.SubElement(el, "Overview")
+            etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())
+            etree.SubElement(o, "SourceBand").text = source_band
+        return el
+
+    for b in range(bands):
+        el = band(root, str(b + 1), _gdal_type(dtype), band=str(b + 1))
+        if colours:
+            ci = etree.Element("ColorInterp")
+            ci.text = colours[b]
+            el.insert(0, ci)
+    band(etree.SubElement(root, "MaskBand"), "mask,1", "Byte")
+    path.write_bytes(etree.tostring(root, pretty_print=True))
+    return path

@@ -19,11 +19,14 @@ from .options import progress_option, quiet_option, run, survey_options
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
 @click.option("--frames-dir", type=click.Path(file_okay=False), help="Also write each frame as a GeoTIFF here.")
-@click.option("--workers", type=int, help="Threads [default: all cores].")
+@click.option("--workers", type=int, help="Worker processes [default: all cores]; any number gives the same mosaic.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Run on this dask.distributed scheduler (workers must see the frames and the output folder).")
+@click.option("--resume", is_flag=True, help="Reuse the finished parts of an interrupted run of the same job.")
 @quiet_option
 @progress_option
 def cog(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size, output, gpkg,
-        blend, compress, coverage_cell, frames_dir, workers, quiet, progress_mode):
+        blend, compress, coverage_cell, frames_dir, workers, scheduler, resume, quiet, progress_mode):
     """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout)."""
     from ..mosaic import mosaic_from_files
 
@@ -31,7 +34,8 @@ def cog(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_f
         navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
         resolution_at_1m=resolution_at_1m, degrees=degrees, gpkg_path=gpkg, pixel_size=pixel_size,
         blend=blend, compress=compress, coverage_cell=coverage_cell, frames_dir=frames_dir,
-        skip_bad_frames=skip_bad_frames, workers=workers, progress=progress), quiet, progress_mode)
+        skip_bad_frames=skip_bad_frames, workers=workers, scheduler=scheduler, resume=resume,
+        progress=progress), quiet, progress_mode)
     g = result.grid
     if result.pixel_size_default:
         click.echo(f"pixel size: {g.pixel_size:.6g} m (median ground sampling distance)", err=True)

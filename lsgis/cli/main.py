@@ -4,8 +4,11 @@ import click
 
 from .. import __version__
 from .cog import cog
+from .export import export
 from .footprints import footprints
 from .frames import frames
+from .gmml import gmml
+from .select import select
 from .synth import synth
 
 
@@ -19,6 +22,9 @@ cli.add_command(cog)
 cli.add_command(footprints)
 cli.add_command(frames)
 cli.add_command(synth)
+cli.add_command(gmml)
+cli.add_command(select)
+cli.add_command(export)
 
 if __name__ == "__main__":
     cli()

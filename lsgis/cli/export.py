@@ -1,0 +1,31 @@
+"""``lsgis export``: part of a mosaic as GeoTIFF, PNG or JPEG with world file (the viewer's export)."""
+
+from __future__ import annotations
+
+import click
+
+from .options import progress_option, quiet_option, run
+
+
+@click.command(short_help="Export an area of a mosaic: GeoTIFF/PNG/JPEG + world file.")
+@click.argument("mosaic", type=click.Path(dir_okay=False))
+@click.option("--bbox", nargs=4, type=float, metavar="XMIN YMIN XMAX YMAX",
+              help="Map box (mosaic CRS), snapped outward to the pixel grid.")
+@click.option("--polygon", metavar="FILE[:LAYER]",
+              help="Polygons (any vector format; reprojected): their box, pixels outside masked.")
+@click.option("--window", nargs=4, type=int, metavar="COL ROW WIDTH HEIGHT", help="Mosaic pixels.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help=".tif (+ .tfw, .prj), .png (+ .pgw, .aux.xml) or .jpg (+ .jgw, .aux.xml).")
+@click.option("--quality", default=90, show_default=True, type=int, help="JPEG quality.")
+@quiet_option
+@progress_option
+def export(mosaic, bbox, polygon, window, output, quality, quiet, progress_mode):
+    """Write an area of MOSAIC (a mosaic COG) with its georeferencing, for other GIS software."""
+    from ..export import export_area
+
+    result = run(lambda progress: export_area(mosaic, output, bbox=bbox or None, polygon=polygon,
+                                              window=window or None, quality=quality, progress=progress),
+                 quiet, progress_mode)
+    col, row, w, h = result.window
+    click.echo(f"export: {result.path} ({w} x {h} px from column {col}, row {row}; "
+               f"{result.valid_pixels} valid) + {', '.join(p.name for p in result.sidecars)}")

@@ -1,0 +1,378 @@
+"""Illumination corrections applied to each frame as it is decoded.
+
+Three corrections, each optional, always applied in this order:
+
+1. **Vignetting** (``vignetting``): artificial light and the lens darken the
+   frame edges the same way in every frame. The survey's *median frame* (the
+   per-pixel median of a sample of frames: the seafloor's texture averages
+   out, the fall-off stays), smoothed and normalised to mean 1, is the flat
+   field each frame is divided by.
+2. **CLAHE** (``clahe``): contrast-limited adaptive histogram equalisation
+   (``cv2.createCLAHE``), as the seed's LUSTRE'96 frames were equalised
+   (Escartín et al. 2008, section 2, after Zuiderveld 1994).
+3. **Gain normalisation** (``gain``): one gain per frame so overlapping frames
+   agree. For every overlapping pair, the ratio of their mean brightness over
+   the overlap (sampled on a coarse map grid through the homographies) is one
+   equation ``log g_i - log g_j = log(m_i / m_j)``; the log-gains are solved by
+   least squares (``scipy.sparse.linalg.lsqr``) with a prior pulling their mean
+   to 0, so the mosaic keeps the survey's overall brightness. The gains are
+   estimated on the frames as steps 1-2 leave them, so they fix what is left.
+
+:func:`plan_illumination` estimates what is needed once per survey;
+:meth:`Illumination.apply` corrects one decoded frame (before undistortion,
+where vignetting lives). The mosaic pipeline calls it in ``_FrameCache._load``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+import os
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import ImageError, OptionError
+from .images import read_frame
+
+
+@dataclass
+class Illumination:
+    """Per-survey illumination corrections; :meth:`apply` corrects one frame.
+
+    Attributes
+    ----------
+    clahe : bool
+        Equalise each frame with CLAHE (``clip_limit``, ``tile_grid``).
+    flat : ndarray or None
+        Flat field (rows, cols) or (rows, cols, bands), mean 1 per band: frames are divided by it.
+    gains : ndarray or None
+        One gain per survey position: frames are divided by it.
+    """
+
+    clahe: bool = False
+    clip_limit: float = 2.0
+    tile_grid: tuple = (8, 8)
+    flat: np.ndarray | None = None
+    gains: np.ndarray | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether :meth:`apply` changes anything."""
+        return self.clahe or self.flat is not None or self.gains is not None
+
+    def apply(self, image: np.ndarray, position: int) -> np.ndarray:
+        """The corrected frame, same shape and dtype as ``image``.
+
+        Parameters
+        ----------
+        image : ndarray
+            A decoded frame (:func:`lsgis.images.read_frame`), before undistortion.
+        position : int
+            The frame's position in the survey the corrections were planned for.
+        """
+        return self._correct(image, position, gain=True)
+
+    def _correct(self, image, position, gain=True):
+        if not self.active:
+            return image
+        dtype = image.dtype
+        top = float(np.iinfo(dtype).max)
+        f = image.astype(np.float32)
+        if self.flat is not None:
+            f /= self.flat
+        if self.clahe:
+            f = _clahe(f, dtype, top, self.clip_limit, self.tile_grid)
+        if gain and self.gains is not None:
+            f /= np.float32(self.gains[position])
+        return np.clip(np.rint(f), 0, top).astype(dtype)
+
+
+def _clahe(f, dtype, top, clip_limit, tile_grid):
+    """CLAHE on the luminance (colour: RGB scaled by the luminance ratio, so hues keep)."""
+    op = cv2.createCLAHE(clipLimit=float(clip_limit), tileGridSize=tuple(int(v) for v in tile_grid))
+    lum = f if f.ndim == 2 else f.mean(axis=2)
+    lum_int = np.clip(np.rint(lum), 0, top).astype(dtype)
+    eq = op.apply(lum_int).astype(np.float32)
+    if f.ndim == 2:
+        return eq
+    return f * (eq / np.maximum(lum, 1e-3))[:, :, None]
+
+
+def _luminance(f):
+    return f if f.ndim == 2 else f.mean(axis=2)
+
+
+def _positions(n, sample):
+    return np.unique(np.rint(np.linspace(0, n - 1, min(int(sample), n))).astype(int))
+
+
+def _read(survey, i, skip):
+    nav = survey.nav
+    try:
+        return read_frame(nav.paths[i], survey.camera, where=nav.location(i, "image"))
+    except ImageError:
+        if not skip:
+            raise
+        return None  # the compositor lists it as a bad frame when it meets it
+
+
+def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None, skip_bad_frames=False,
+                        progress=None) -> np.ndarray:
+    """The survey's flat field: median of a sample of frames, smoothed, mean 1.
+
+    Frames are reduced to ``size`` pixels across first: the fall-off is
+    smooth, and 200 full frames would not fit a small machine's memory. The
+    median is smoothed by a degree-4 polynomial surface (:func:`_smooth_surface`).
+
+    Returns
+    -------
+    float32 ndarray (rows, cols[, bands]) at the frames' size, mean 1 per band.
+    """
+    cam = survey.camera
+    W, H = cam.size
+    sw = max(4, min(W, int(size)))
+    sh = max(4, int(round(H * sw / W)))
+    positions = _positions(len(survey), sample)
+
+    def load(i):
+        image = _read(survey, int(i), skip_bad_frames)
+        if image is None:
+            return None
+        small = cv2.resize(image.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+        # Each frame relative to its own mean: frames of a brighter patch or
+        # with a stronger strobe then vote for the shape of the fall-off only.
+        mean = small.reshape(-1, small.shape[2]).mean(0) if small.ndim == 3 else small.mean()
+        return small / np.maximum(mean, 1e-6)
+
+    small = []
+    with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
+        for n, s in enumerate(pool.map(load, positions), start=1):
+            if s is not None:
+                small.append(s)
+            if progress is not None:
+                progress(n / len(positions), f"vignetting: median of {n}/{len(positions)} frames")
+    if not small:
+        raise ImageError(survey.nav.source, "vignetting: no frame could be read")
+    median = np.median(np.stack(small), axis=0).astype(np.float64)
+    flat = _smooth_surface(median, W, H)
+    mean = flat.reshape(-1, flat.shape[2]).mean(0) if flat.ndim == 3 else flat.mean()
+    if np.any(np.asarray(mean) <= 0):
+        raise ImageError(survey.nav.source, "vignetting: the median frame is black")
+    flat = flat / mean
+    # A corner that is almost black in every frame must not be amplified into noise.
+    return np.maximum(flat, 0.05).astype(np.float32)
+
+
+def _poly_terms(u, v, degree):
+    return np.stack([u ** a * v ** b for a in range(degree + 1) for b in range(degree + 1 - a)], axis=-1)
+
+
+def _smooth_surface(small, width, height, degree=4):
+    """A 2-D polynomial fitted to ``small`` by least squares, evaluated at full size.
+
+    Smoothing by a low-degree surface rather than a blur: a blur flattens the
+    fall-off towards the corners (the border has no outside to average
+    with), a polynomial follows it to the edge. Degree 4 holds the usual
+    cos^4-like fall-off and an off-centre light.
+    """
+    sh, sw = small.shape[:2]
+    # Pixel centres in [-1, 1], the same normalisation at both sizes.
+    us = (np.arange(sw) + 0.5) / sw * 2 - 1
+    vs = (np.arange(sh) + 0.5) / sh * 2 - 1
+    A = _poly_terms(*np.meshgrid(us, vs), degree).reshape(sh * sw, -1)
+    bands = small.reshape(sh * sw, -1)
+    coef, *_ = np.linalg.lstsq(A, bands, rcond=None)
+    uf = (np.arange(width) + 0.5) / width * 2 - 1
+    vf = (np.arange(height) + 0.5) / height * 2 - 1
+    full = _poly_terms(*np.meshgrid(uf, vf), degree) @ coef
+    return full[..., 0].astype(np.float32) if small.ndim == 2 else full.astype(np.float32)
+
+
+def overlap_samples(survey, correct=None, points_across: int = 24, workers=None, skip_bad_frames=False,
+                    progress=None):
+    """Each frame's brightness on a coarse map grid (for :func:`estimate_gains`).
+
+    The grid's cell is the median footprint's size over ``points_across``; a
+    frame is reduced (area average) to about one pixel per cell before it is
+    sampled, so that small misregistrations between frames average out.
+
+    Parameters
+    ----------
+    correct : callable, optional
+        ``correct(image, position) -> image`` applied first (e.g. flat field, CLAHE).
+
+    Returns
+    -------
+    point : int64 array, the grid cell of each sample
+    frame : int32 array, the survey position of each sample
+    value : float32 array, the frame's luminance there
+    """
+    from .warp import FrameWarper
+
+    cam = survey.camera
+    W, H = cam.size
+    fp = survey.footprints
+    cell = math.sqrt(float(np.median(survey.areas))) / max(2, int(points_across))
+    x0, y0 = fp[..., 0].min(), fp[..., 1].max()
+    ncols = int(math.ceil((fp[..., 0].max() - x0) / cell)) + 1
+    # Frame pixels per grid cell, from the footprint's size in the image.
+    k = max(1, int(round(math.sqrt(W * H / float(np.median(survey.areas))) * cell)))
+    undistort = FrameWarper(cam, None).undistort
+    margin = 0.02  # the frame's outer 2%: interpolation and the lens edge
+
+    def one(i):
+        image = _read(survey, i, skip_bad_frames)
+        if image is None:
+            return None
+        if correct is not None:
+            image = correct(image, i)
+        f = _luminance(undistort(image).astype(np.float32))
+        small = cv2.resize(f, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA)
+        c0 = int(math.floor((fp[i, :, 0].min() - x0) / cell))
+        c1 = int(math.ceil((fp[i, :, 0].max() - x0) / cell))
+        r0 = int(math.floor((y0 - fp[i, :, 1].max()) / cell))
+        r1 = int(math.ceil((y0 - fp[i, :, 1].min()) / cell))
+        cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
+        X = x0 + (cc.ravel() + 0.5) * cell
+        Y = y0 - (rr.ravel() + 0.5) * cell
+        uvw = survey.H[i] @ np.vstack([X, Y, np.ones_like(X)])
+        u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
+        inside = (u >= margin * W) & (u < (1 - margin) * W) & (v >= margin * H) & (v < (1 - margin) * H)
+        sx, sy = small.shape[1] / W, small.shape[0] / H
+        mx = (u[inside] * sx - 0.5).astype(np.float32).reshape(1, -1)
+        my = (v[inside] * sy - 0.5).astype(np.float32).reshape(1, -1)
+        vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+        pid = rr.ravel()[inside].astype(np.int64) * ncols + cc.ravel()[inside]
+        return pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
+
+    out = []
+    n = len(survey)
+    with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
+        for done, r in enumerate(pool.map(one, range(n)), start=1):
+            if r is not None:
+                out.append(r)
+            if progress is not None and (done % 20 == 0 or done == n):
+                progress(done / n, f"gains: sampled {done}/{n} frames")
+    if not out:
+        raise ImageError(survey.nav.source, "gain normalisation: no frame could be read")
+    return tuple(np.concatenate(a) for a in zip(*out))
+
+
+def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
+    """Per-frame gains from brightness samples on a shared grid (see :func:`overlap_samples`).
+
+    Every pair of frames sharing at least ``min_points`` grid cells gives
+    ``log g_i - log g_j = log(mean_i / mean_j)`` over the cells they share,
+    weighted by the root of that count. A row ``prior * sqrt(total) * mean(log g) = 0``
+    fixes the free overall scale, and a weak pull of each log-gain to 0 gives
+    frames that overlap nothing a gain of 1.
+
+    Returns
+    -------
+    float64 array of ``n_frames`` gains (observed = gain x true brightness).
+
+    Examples
+    --------
+    Two frames seeing the same cells, the second twice as bright:
+
+    >>> import numpy as np
+    >>> p = np.r_[np.arange(10), np.arange(10)]; f = np.r_[np.zeros(10, int), np.ones(10, int)]
+    >>> v = np.r_[np.full(10, 50.0), np.full(10, 100.0)]
+    >>> np.round(estimate_gains(p, f, v, 2), 4).tolist()
+    [0.7071, 1.4142]
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import lsqr
+
+    order = np.lexsort((frame, point))
+    p, f, v = point[order], frame[order], value[order].astype(np.float64)
+    # Pairs of samples of the same cell: shift the sorted arrays against themselves.
+    starts = np.r_[0, np.flatnonzero(p[1:] != p[:-1]) + 1]
+    longest = int(np.diff(np.r_[starts, len(p)]).max()) if len(p) else 0
+    fa, fb, va, vb = [], [], [], []
+    for d in range(1, longest):
+        same = (p[:-d] == p[d:]) & (f[:-d] != f[d:])
+        fa.append(f[:-d][same]), fb.append(f[d:][same]), va.append(v[:-d][same]), vb.append(v[d:][same])
+    if not fa or not sum(len(a) for a in fa):
+        return np.ones(n_frames)
+    fa, fb, va, vb = (np.concatenate(a) for a in (fa, fb, va, vb))
+    key = fa.astype(np.int64) * n_frames + fb
+    keys, inverse = np.unique(key, return_inverse=True)
+    count = np.bincount(inverse)
+    sum_a = np.bincount(inverse, weights=va)
+    sum_b = np.bincount(inverse, weights=vb)
+    ok = (count >= min_points) & (sum_a > 0) & (sum_b > 0)
+    keys, count, sum_a, sum_b = keys[ok], count[ok], sum_a[ok], sum_b[ok]
+    if not len(keys):
+        return np.ones(n_frames)
+    ia, ib = keys // n_frames, keys % n_frames
+    w = np.sqrt(count)
+    rhs = w * np.log(sum_a / sum_b)
+    m = len(keys)
+    rows = np.r_[np.arange(m), np.arange(m), np.full(n_frames, m), m + 1 + np.arange(n_frames)]
+    cols = np.r_[ia, ib, np.arange(n_frames), np.arange(n_frames)]
+    ridge = 1e-3 * float(w.mean())
+    data = np.r_[w, -w, np.full(n_frames, prior * math.sqrt(count.sum()) / n_frames), np.full(n_frames, ridge)]
+    A = coo_matrix((data, (rows, cols)), shape=(m + 1 + n_frames, n_frames)).tocsr()
+    b = np.r_[rhs, 0.0, np.zeros(n_frames)]
+    log_g = lsqr(A, b, atol=1e-12, btol=1e-12, iter_lim=20 * n_frames + 1000)[0]
+    return np.exp(log_g)
+
+
+def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignetting: bool = False,
+                      sample: int = 200, clip_limit: float = 2.0, tile_grid=(8, 8), points_across: int = 24,
+                      workers=None, skip_bad_frames: bool = False, progress=None) -> Illumination:
+    """Plan the illumination corrections of a survey (decodes frames only for what needs them).
+
+    Parameters
+    ----------
+    survey : Survey
+        From :func:`lsgis.survey.prepare_survey`; :meth:`Illumination.apply`
+        takes positions into it.
+    clahe, gain, vignetting : bool
+        Which corrections (``lsgis cog --clahe --normalise-gain --vignetting``).
+    sample : int
+        Frames in the vignetting median (evenly spread through the survey).
+    clip_limit, tile_grid
+        CLAHE parameters (OpenCV's defaults 2.0 and 8 x 8 tiles). The seed's
+        were not published.
+    points_across : int
+        Coarse grid samples across a footprint, for the gains.
+    skip_bad_frames : bool
+        Frames that fail to decode are left out of the estimates (the
+        compositor reports them) instead of raising.
+    progress : callable, optional
+        ``progress(fraction, message)``.
+
+    Returns
+    -------
+    Illumination
+
+    Raises
+    ------
+    ImageError, OptionError
+    """
+    if not (isinstance(clip_limit, (int, float)) and clip_limit > 0):
+        raise OptionError(f"--clahe-clip: must be a positive number, got {clip_limit!r}")
+    if int(sample) < 1:
+        raise OptionError(f"vignetting sample: must be at least 1 frame, got {sample!r}")
+    illum = Illumination(clahe=bool(clahe), clip_limit=float(clip_limit), tile_grid=tuple(tile_grid))
+    share = {"v": 0.3 if vignetting else 0.0, "g": 0.7 if gain else 0.0}
+    total = sum(share.values()) or 1.0
+
+    def stage(offset, weight):
+        if progress is None:
+            return None
+        return lambda f, msg: progress((offset + weight * f) / total, msg)
+
+    if vignetting:
+        illum.flat = estimate_vignetting(survey, sample, workers=workers, skip_bad_frames=skip_bad_frames,
+                                         progress=stage(0.0, share["v"]))
+    if gain:
+        samples = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
+                                  points_across=points_across, workers=workers, skip_bad_frames=skip_bad_frames,
+                                  progress=stage(share["v"], share["g"]))
+        illum.gains = estimate_gains(*samples, n_frames=len(survey))
+    return illum
