@@ -124,7 +124,7 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
 
     Frames are reduced to ``size`` pixels across first: the fall-off is
     smooth, and 200 full frames would not fit a small machine's memory. The
-    median is smoothed by a degree-4 polynomial surface (:func:`_smooth_surface`).
+    median is smoothed by a fitted surface (:func:`_smooth_surface`).
 
     Returns
     -------
@@ -165,28 +165,32 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
     return np.maximum(flat, 0.05).astype(np.float32)
 
 
-def _poly_terms(u, v, degree):
-    return np.stack([u ** a * v ** b for a in range(degree + 1) for b in range(degree + 1 - a)], axis=-1)
+def _poly_terms(u, v):
+    r2 = u * u + v * v
+    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v, r2 * r2, r2 * r2 * r2], axis=-1)
 
 
-def _smooth_surface(small, width, height, degree=4):
-    """A 2-D polynomial fitted to ``small`` by least squares, evaluated at full size.
+def _smooth_surface(small, width, height):
+    """A smooth surface fitted to ``small`` by least squares, evaluated at full size.
 
-    Smoothing by a low-degree surface rather than a blur: a blur flattens the
-    fall-off towards the corners (the border has no outside to average
-    with), a polynomial follows it to the edge. Degree 4 holds the usual
-    cos^4-like fall-off and an off-centre light.
+    Smoothing by a fitted surface rather than a blur: a blur flattens the
+    fall-off towards the corners (the border has nothing outside to average
+    with); a surface follows it to the edge. The terms are a quadratic in
+    (u, v) (an off-centre or tilted light) plus r^4 and r^6 (the radial,
+    cos^4-like lens fall-off). A general degree-4 polynomial fitted the
+    median's leftover texture: 20% error at the corners of a 40-frame test
+    survey, against 5% for these 8 terms.
     """
     sh, sw = small.shape[:2]
     # Pixel centres in [-1, 1], the same normalisation at both sizes.
     us = (np.arange(sw) + 0.5) / sw * 2 - 1
     vs = (np.arange(sh) + 0.5) / sh * 2 - 1
-    A = _poly_terms(*np.meshgrid(us, vs), degree).reshape(sh * sw, -1)
+    A = _poly_terms(*np.meshgrid(us, vs)).reshape(sh * sw, -1)
     bands = small.reshape(sh * sw, -1)
     coef, *_ = np.linalg.lstsq(A, bands, rcond=None)
     uf = (np.arange(width) + 0.5) / width * 2 - 1
     vf = (np.arange(height) + 0.5) / height * 2 - 1
-    full = _poly_terms(*np.meshgrid(uf, vf), degree) @ coef
+    full = _poly_terms(*np.meshgrid(uf, vf)) @ coef
     return full[..., 0].astype(np.float32) if small.ndim == 2 else full.astype(np.float32)
 
 

@@ -10,6 +10,8 @@ from .frames import frames
 from .gmml import gmml
 from .select import select
 from .synth import synth
+from .navjoin import navjoin
+from .compare import compare
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -22,6 +24,8 @@ cli.add_command(cog)
 cli.add_command(footprints)
 cli.add_command(frames)
 cli.add_command(synth)
+cli.add_command(navjoin)
+cli.add_command(compare)
 cli.add_command(gmml)
 cli.add_command(select)
 cli.add_command(export)
