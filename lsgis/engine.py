@@ -16,6 +16,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import pickle
 import shutil
 import warnings
 from dataclasses import dataclass
@@ -45,8 +46,9 @@ class Job:
     blend: str
     skip_bad_frames: bool
     folder: str
-    threads: int = 1
+    threads: int = 2
     index: dict | None = None
+    illumination: object = None
 
 
 def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART) -> list:
@@ -75,7 +77,8 @@ def run_part(job: Job, rows) -> dict:
     from .mosaic import Compositor  # the engine is below the mosaic module
 
     stem = part_stem(job.folder, rows)
-    compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index)
+    compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
+                            job.illumination)
     writer = None
     with warnings.catch_warnings():
         # Bad frames are reported once, by the caller, from the summary.
@@ -131,6 +134,7 @@ def job_fingerprint(job: Job, navigation_bytes: bytes) -> str:
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(repr((survey.camera, job.grid, job.crs.to_wkt(), job.blend, job.skip_bad_frames,
                    ROWS_PER_PART, __version__)).encode())
+    h.update(pickle.dumps(job.illumination))  # its arrays in full (repr would elide them)
     return h.hexdigest()
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import rasterio
 import rasterio.errors
+from affine import Affine
 from rasterio.enums import ColorInterp
 from rasterio.windows import Window
 
@@ -181,6 +182,11 @@ def _check_window(window, width, height) -> tuple:
     return (col, row, w, h)
 
 
+def _window_transform(T, col, row):
+    # Written out: rasterio.windows.transform multiplies Affines with the operator affine deprecates.
+    return Affine(T.a, 0.0, T.c + col * T.a, 0.0, T.e, T.f + row * T.e)
+
+
 def _esri_wkt(crs) -> str:
     import pyproj
 
@@ -288,7 +294,7 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
                                   f"({JPEG_MAX_SIDE}); export to .tif")
         if fmt["driver"] == "PNG" and dtype not in ("uint8", "uint16"):
             raise OptionError(f"-o {output_path.name}: PNG takes 8- or 16-bit data, the mosaic is {dtype}")
-        transform = rasterio.windows.transform(Window(col, row, w, h), T)
+        transform = _window_transform(T, col, row)
 
         alpha = fmt["driver"] == "PNG"
         profile = {"driver": fmt["driver"], "width": w, "height": h, "count": len(bands) + (1 if alpha else 0),
@@ -321,14 +327,15 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
                         mask = src.dataset_mask(window=read_win) > 0
                         if shape is not None:
                             mask &= geometry_mask([shape], out_shape=(n, w), invert=True,
-                                                  transform=rasterio.windows.transform(read_win, T))
+                                                  transform=_window_transform(T, col, row + r))
                         data[:, ~mask] = 0
                         valid_total += int(mask.sum())
                         out_win = Window(0, r, w, n)
                         mask8 = mask.astype(np.uint8) * 255
                         if alpha:
-                            dst.write(np.concatenate([data, mask8.astype(dtype)[None] * (1 if dtype == "uint8" else 257)]),
-                                      window=out_win)
+                            # Alpha spans the data type: 255 for 8-bit, 65535 for 16-bit.
+                            opaque = mask8.astype(dtype)[None] * (1 if dtype == "uint8" else 257)
+                            dst.write(np.concatenate([data, opaque]), window=out_win)
                         else:
                             dst.write(data, indexes=list(range(1, len(bands) + 1)), window=out_win)
                             if fmt["driver"] == "GTiff":

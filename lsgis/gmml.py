@@ -490,7 +490,8 @@ def survey_from_gmml(path, skip_bad_frames=False):
     return doc.crs, survey, doc
 
 
-def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, **kwargs):
+def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, max_overlap=None,
+                     **kwargs):
     """:func:`lsgis.mosaic.build_mosaic` from a GMML file (``lsgis cog --gmml``).
 
     Parameters
@@ -499,6 +500,8 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
     pixel_size : float, optional
         Default the GMML's ``INIT/RESOLUTION``.
     skip_bad_frames : bool
+    max_overlap : float, optional
+        Keep only the frames :func:`lsgis.select.select_frames` keeps (``--max-overlap``).
     **kwargs
         Passed to :func:`~lsgis.mosaic.build_mosaic` (``gpkg_path``, ``blend``,
         ``compress``, ``progress``, ...).
@@ -515,12 +518,14 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
         from the footprints and the resolution, so that it covers every frame.
     """
     from .mosaic import build_mosaic, survey_grid
+    from .select import subset_survey
 
     check_writable(mosaic_path, inputs=[gmml_path])
     crs, survey, doc = survey_from_gmml(gmml_path, skip_bad_frames)
     own = pixel_size is None
     pixel_size = doc.pixel_size if own else pixel_size
-    if own and not survey.skipped:
+    # INIT describes the whole survey: a subset or a different pixel size has another grid.
+    if own and not survey.skipped and max_overlap is None:
         grid = survey_grid(survey, pixel_size)
         if (not math.isclose(grid.x0, doc.grid.x0, abs_tol=1e-9 * max(1.0, abs(grid.x0)))
                 or not math.isclose(grid.y0, doc.grid.y0, abs_tol=1e-9 * max(1.0, abs(grid.y0)))
@@ -529,5 +534,6 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
                           f"{doc.grid.width} x {doc.grid.height} px; the footprints give ({grid.x0:.4f}, "
                           f"{grid.y0:.4f}), {grid.width} x {grid.height} px, which is used", GmmlWarning,
                           stacklevel=2)
+    survey = subset_survey(survey, max_overlap)
     return build_mosaic(survey, crs, mosaic_path, pixel_size=pixel_size, skip_bad_frames=skip_bad_frames,
                         **kwargs)

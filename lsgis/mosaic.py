@@ -99,14 +99,18 @@ def tile_frames(survey: Survey, grid: MosaicGrid):
 class _FrameCache:
     """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
-    def __init__(self, survey, warper, skip_bad_frames, pool):
+    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None):
         self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
+        self.illumination = illumination
         self.images, self.bad, self.pending = {}, {}, {}
         self.kind = None  # (bands, dtype) of the first frame: every frame must match
 
     def _load(self, i):
         nav = self.survey.nav
         image = read_frame(nav.paths[i], self.survey.camera, where=nav.location(i, "image"))
+        if self.illumination is not None:
+            # vignetting is a sensor-plane effect: corrected before undistortion
+            image = self.illumination.apply(image, i)
         return self.warper.undistort(image)
 
     def prefetch(self, needed):
@@ -149,7 +153,8 @@ class Compositor:
     """Composites a survey onto a grid, tile by tile (see :meth:`tiles`)."""
 
     def __init__(self, survey: Survey, grid: MosaicGrid, blend: str = "nadir",
-                 skip_bad_frames: bool = False, workers: int | None = None, index: dict | None = None):
+                 skip_bad_frames: bool = False, workers: int | None = None, index: dict | None = None,
+                 illumination=None):
         if blend not in BLEND_METHODS:
             raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
         self.survey, self.grid = survey, grid
@@ -158,6 +163,7 @@ class Compositor:
         self.workers = workers or os.cpu_count() or 1
         self.skip_bad_frames = skip_bad_frames
         self.index = tile_frames(survey, grid) if index is None else index
+        self.illumination = illumination
         self.cache = None
 
     @property
@@ -222,7 +228,7 @@ class Compositor:
         # tiles, so the workers stay busy while this thread writes results.
         pool = concurrent.futures.ThreadPoolExecutor(self.workers)
         try:
-            self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool)
+            self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool, self.illumination)
             if rows:
                 self.cache.prefetch(needed[rows[0]])
             if progress is not None:
@@ -300,7 +306,8 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
 
 def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend="nadir",
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
-                 workers=None, scheduler=None, resume=False, progress=None) -> MosaicResult:
+                 workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
+                 vignetting=False, progress=None) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -332,6 +339,10 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Address of a dask.distributed scheduler to run the parts on instead.
     resume : bool
         Reuse the parts an interrupted run of the same job finished.
+    clahe, normalise_gain, vignetting : bool
+        Illumination corrections applied to each frame as it is decoded
+        (:mod:`lsgis.illumination`): CLAHE, one gain per frame so overlaps
+        agree, and division by the survey's smoothed median frame.
     progress : callable, optional
         ``progress(fraction, message)``.
 
@@ -359,11 +370,20 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     grid = survey_grid(survey, pixel_size)
     if blend not in BLEND_METHODS:
         raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
-    stages = Stages(progress, {"composite": 70, "cog": 20, "gpkg": 8, "frames": 2 if frames_dir else 0})
+    corrections = clahe or normalise_gain or vignetting
+    stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
+                               "frames": 2 if frames_dir else 0})
+    illumination = None
+    if corrections:
+        from .illumination import plan_illumination
+
+        illumination = plan_illumination(survey, clahe=clahe, gain=normalise_gain, vignetting=vignetting,
+                                         workers=workers, skip_bad_frames=skip_bad_frames,
+                                         progress=stages.stage("illumination"))
     index = tile_frames(survey, grid)
     parts = engine.plan_parts(index, grid)
     folder = engine.work_folder(mosaic_path)
-    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index)
+    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination)
     nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
     done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
 

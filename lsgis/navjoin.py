@@ -5,7 +5,7 @@ fires every few seconds (every 13 s on ARGO II, seed section 2). The pose of
 each image is interpolated in time from the series:
 
 - positions, altitude, pitch and roll linearly;
-- heading on the circle (its unit vector is interpolated and renormalised),
+- heading on the circle (along the shorter arc between the two samples),
   so 359 deg -> 1 deg passes through 0, not through 180;
 - never across a gap in the series longer than ``max_gap`` seconds, nor
   outside the series' time span: such images are errors naming the image
@@ -535,7 +535,8 @@ def interpolate_poses(series: NavSeries, times, x=None, y=None, max_gap: float =
     span = f"[{_fmt_time(t[0])}, {_fmt_time(t[-1])}]"
     for k in np.flatnonzero(before | after):
         problem[k] = f"time {_fmt_time(times[k])} is outside the navigation's time span {span}"
-    gap = (dt > max_gap) & ~(before | after)
+    # A time on a sample needs no interpolation, whatever the gap beside it.
+    gap = (dt > max_gap) & ~(before | after) & (times != t[i]) & (times != t[j])
     for k in np.flatnonzero(gap):
         problem[k] = (f"time {_fmt_time(times[k])} falls in a {dt[k]:g} s gap in the navigation "
                       f"(lines {series.lines[i[k]]}-{series.lines[j[k]]}; --max-gap is {max_gap:g} s)")
@@ -546,9 +547,11 @@ def interpolate_poses(series: NavSeries, times, x=None, y=None, max_gap: float =
     def lin(a):
         return a[i] + w * (a[j] - a[i])
 
-    # Unit vectors: the mean direction, whatever the wrap (359 -> 1 deg passes through 0).
-    c, s = lin(np.cos(series.heading)), lin(np.sin(series.heading))
-    heading = np.mod(np.arctan2(s, c), 2 * math.pi)
+    # Along the shorter arc between the two samples (359 -> 1 deg passes through 0),
+    # linear in angle: unit-vector interpolation would be slightly non-uniform.
+    h = np.asarray(series.heading, float)
+    step = np.mod(h[j] - h[i] + math.pi, 2 * math.pi) - math.pi
+    heading = np.mod(h[i] + w * step, 2 * math.pi)
     poses = {"x": lin(np.asarray(x, float)), "y": lin(np.asarray(y, float)), "altitude": lin(series.altitude),
              "heading": heading, "pitch": lin(series.pitch), "roll": lin(series.roll)}
     return poses, problem

@@ -185,3 +185,33 @@ def test_skip_bad_frames_covers_horizon_frames(small_survey, tmp_path):
     assert "sees the horizon" in res.output
     meta, _, geoms, fields = pyogrio.raw.read(out / "mosaic.gpkg", layer="footprints")
     assert 4 not in set(dict(zip(meta["fields"], fields))["index"].tolist()) and len(geoms) == 11
+
+
+def test_illumination_options_reach_the_frames(small_survey, tmp_path):
+    import rasterio
+    plain, fixed = tmp_path / "plain.tif", tmp_path / "fixed.tif"
+    args = ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]), "--crs", "EPSG:32625",
+            "-q", "--workers", "2"]
+    assert CliRunner().invoke(cli, args + ["-o", str(plain)]).exit_code == 0
+    res = CliRunner().invoke(cli, args + ["-o", str(fixed), "--clahe", "--vignetting", "--normalise-gain"])
+    assert res.exit_code == 0, res.output
+    with rasterio.open(plain) as a, rasterio.open(fixed) as b:
+        assert np.array_equal(a.read_masks(1), b.read_masks(1))
+        assert np.abs(a.read(1).astype(int) - b.read(1).astype(int)).mean() > 2  # CLAHE changes the pixels
+
+
+def test_gmml_round_trip_through_cog(small_survey, tmp_path):
+    import rasterio
+    gmml = tmp_path / "survey.gmml"
+    res = CliRunner().invoke(cli, ["gmml", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]),
+                                   "--crs", "EPSG:32625", "-o", str(gmml), "-q"])
+    assert res.exit_code == 0, res.output
+    a, b = tmp_path / "nav.tif", tmp_path / "gmml.tif"
+    assert run_cog(small_survey, tmp_path).exit_code == 0
+    (tmp_path / "mosaic.tif").rename(a)
+    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "-o", str(b), "-q"])
+    assert res.exit_code == 0, res.output
+    with rasterio.open(a) as x, rasterio.open(b) as y:
+        assert np.array_equal(x.read(), y.read()) and x.transform == y.transform
+    res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--gmml", str(gmml), "-o", str(b), "-q"])
+    assert res.exit_code == 1 and "not both" in res.output

@@ -122,3 +122,9 @@ def test_resume_refuses_another_jobs_parts(tall_survey, tmp_path):
     (folder / "job.json").write_text(json.dumps({"fingerprint": "someone else"}))
     with pytest.raises(OptionError, match="different run"):
         build(tall_survey, out, resume=True)
+
+
+def test_illumination_travels_to_worker_processes(tall_survey, tmp_path):
+    build(tall_survey, tmp_path / "one.tif", workers=1, vignetting=True, normalise_gain=True)
+    build(tall_survey, tmp_path / "two.tif", workers=2, vignetting=True, normalise_gain=True)
+    assert_same(tmp_path / "one.tif", tmp_path / "two.tif")

@@ -8,9 +8,14 @@ from .options import progress_option, quiet_option, run, survey_options
 
 
 @click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
-@click.argument("navigation", type=click.Path(dir_okay=False))
+@click.argument("navigation", type=click.Path(dir_okay=False), required=False)
+@click.option("--gmml", "gmml_path", type=click.Path(dir_okay=False),
+              help="Instead of NAVIGATION: a GMML file (lsgis gmml); it holds the camera and CRS, "
+                   "and its homographies place the frames.")
 @survey_options
 @click.option("--pixel-size", type=float, help="Mosaic pixel size, m [default: median ground sampling distance].")
+@click.option("--max-overlap", type=float, metavar="F",
+              help="Only frames that the kept earlier frames cover at most F of (the seed's subset: 0.05).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Mosaic COG path.")
 @click.option("--gpkg", type=click.Path(dir_okay=False), help="GeoPackage path [default: beside the mosaic].")
 @click.option("--blend", default="nadir", show_default=True,
@@ -22,20 +27,39 @@ from .options import progress_option, quiet_option, run, survey_options
 @click.option("--workers", type=int, help="Worker processes [default: all cores]; any number gives the same mosaic.")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on this dask.distributed scheduler (workers must see the frames and the output folder).")
+@click.option("--clahe", is_flag=True, help="Equalise each frame with CLAHE (as the seed's LUSTRE'96 frames).")
+@click.option("--normalise-gain", is_flag=True, help="One gain per frame so overlapping frames agree.")
+@click.option("--vignetting", is_flag=True, help="Divide frames by the survey's smoothed median frame.")
 @click.option("--resume", is_flag=True, help="Reuse the finished parts of an interrupted run of the same job.")
 @quiet_option
 @progress_option
-def cog(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size, output, gpkg,
-        blend, compress, coverage_cell, frames_dir, workers, scheduler, resume, quiet, progress_mode):
-    """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout)."""
+def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
+        max_overlap, output, gpkg, blend, compress, coverage_cell, frames_dir, workers, scheduler, clahe, normalise_gain, vignetting,
+        resume, quiet, progress_mode):
+    """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE."""
+    from ..errors import OptionError
+    from ..gmml import mosaic_from_gmml
     from ..mosaic import mosaic_from_files
 
-    result = run(lambda progress: mosaic_from_files(
-        navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
-        resolution_at_1m=resolution_at_1m, degrees=degrees, gpkg_path=gpkg, pixel_size=pixel_size,
-        blend=blend, compress=compress, coverage_cell=coverage_cell, frames_dir=frames_dir,
-        skip_bad_frames=skip_bad_frames, workers=workers, scheduler=scheduler, resume=resume,
-        progress=progress), quiet, progress_mode)
+    def task(progress):
+        common = dict(gpkg_path=gpkg, pixel_size=pixel_size, blend=blend, compress=compress,
+                      coverage_cell=coverage_cell, frames_dir=frames_dir, skip_bad_frames=skip_bad_frames,
+                      workers=workers, scheduler=scheduler, resume=resume, max_overlap=max_overlap,
+                      clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting, progress=progress)
+        if (navigation is None) == (gmml_path is None):
+            raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
+                              "give NAVIGATION or --gmml FILE")
+        if gmml_path is not None:
+            extra = [n for n, v in (("--camera", camera_path), ("--fov", fov), ("--crs", crs), ("--degrees", degrees),
+                                    ("--resolution-at-1m", resolution_at_1m)) if v]
+            if extra:
+                raise OptionError("--gmml: the GMML file holds the camera, the CRS and radians; "
+                                  f"drop {', '.join(extra)}")
+            return mosaic_from_gmml(gmml_path, output, **common)
+        return mosaic_from_files(navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
+                                 resolution_at_1m=resolution_at_1m, degrees=degrees, **common)
+
+    result = run(task, quiet, progress_mode)
     g = result.grid
     if result.pixel_size_default:
         click.echo(f"pixel size: {g.pixel_size:.6g} m (median ground sampling distance)", err=True)
