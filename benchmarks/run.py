@@ -562,10 +562,112 @@ def section_lustre(frames: int) -> tuple[str, list]:
 
 # ---------------------------------------------------------------- main
 
+# ---------------------------------------------------------------- section 3: the engine at scale
+
+def tree_rss(root_pids) -> int:
+    """Summed RSS (bytes) of processes ``root_pids`` and all their descendants, from /proc."""
+    children = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(d.name))
+    total, todo = 0, list(root_pids)
+    while todo:
+        pid = todo.pop()
+        todo += children.get(pid, [])
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) * 1024
+        except OSError:
+            pass
+    return total
+
+
+def run_tree_measured(cmd, extra_pids=()):
+    """Wall time and peak summed RSS of ``cmd``'s process tree (plus ``extra_pids``' trees), sampled at 5 Hz."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peak, stop = 0, threading.Event()
+
+    def sample():
+        nonlocal peak
+        while not stop.is_set():
+            peak = max(peak, tree_rss([proc.pid, *extra_pids]))
+            stop.wait(0.2)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    err = proc.stderr.read()
+    proc.wait()
+    stop.set()
+    sampler.join()
+    if proc.returncode != 0:
+        sys.stderr.write(err[-4000:])
+        raise SystemExit(f"benchmarks: failed (exit {proc.returncode}): {fmt_cmd(cmd)}")
+    return time.perf_counter() - t0, peak
+
+
+def nav_subset(survey: Path, frames: int) -> Path:
+    """The first ``frames`` rows of the survey's navigation, beside it (same image paths)."""
+    path = survey / f"navigation-first-{frames}.txt"
+    lines = (survey / "navigation.txt").read_text().splitlines()
+    path.write_text("\n".join(lines[:frames + 1]) + "\n")
+    return path
+
+
+def section_scale(sizes=(5000, 10000, LUSTRE_FULL), dask_frames=5000) -> tuple[str, list]:
+    survey, _, _ = ensure_survey("lustre", LUSTRE, LUSTRE_FULL, truth=False)
+    out = DATA / "runs" / "scale"
+    cmds, rows = [], []
+
+    def cog(nav, tag, *extra, extra_pids=()):
+        if out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True)
+        cmd = lsgis_cmd() + ["cog", nav, "--camera", survey / "camera.json", "--crs", "EPSG:32625",
+                             "--pixel-size", PIXEL, "-o", out / "mosaic.tif", "-q", *extra]
+        log(f"{tag}: {fmt_cmd(cmd)}")
+        wall, peak = run_tree_measured(cmd, extra_pids)
+        log(f"  {wall:.1f} s, peak RSS of the process tree {peak / 2**20:.0f} MiB")
+        cmds.append((tag, fmt_cmd(cmd)))
+        return wall, peak
+
+    for n in sizes:
+        wall, peak = cog(nav_subset(survey, n), f"{n} frames, 2 workers", "--workers", "2")
+        rows.append((f"{n:,} frames, --workers 2", wall, peak, wall / n * 1000))
+    wall1, peak1 = cog(nav_subset(survey, sizes[-1]), f"{sizes[-1]} frames, 1 worker", "--workers", "1")
+    rows.append((f"{sizes[-1]:,} frames, --workers 1", wall1, peak1, wall1 / sizes[-1] * 1000))
+
+    from distributed import Client, LocalCluster
+
+    nav = nav_subset(survey, dask_frames)
+    local_wall, local_peak = cog(nav, f"{dask_frames} frames, local", "--workers", "2")
+    with LocalCluster(n_workers=2, threads_per_worker=2, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+        dask_wall, dask_peak = cog(nav, f"{dask_frames} frames, dask LocalCluster", "--scheduler",
+                                   cluster.scheduler_address, extra_pids=pids)
+    lines = ["### Section 3: the engine at scale (issue 4)", "",
+             "Peak RSS here is the sum over the lsgis process and its worker processes (and, for dask, "
+             "the cluster's workers), sampled from /proc at 5 Hz.", "",
+             "| run | wall s | peak RSS MiB | ms per frame |", "|---|---:|---:|---:|"]
+    lines += [f"| {t} | {w:.1f} | {p / 2**20:.0f} | {ms:.2f} |" for t, w, p, ms in rows]
+    lines += ["", f"1 vs 2 workers at {sizes[-1]:,} frames: {wall1 / rows[len(sizes) - 1][1]:.2f}x.", "",
+              f"| {dask_frames:,} frames | wall s | peak RSS MiB |", "|---|---:|---:|",
+              f"| local, --workers 2 | {local_wall:.1f} | {local_peak / 2**20:.0f} |",
+              f"| dask LocalCluster (2 workers x 2 threads) | {dask_wall:.1f} | {dask_peak / 2**20:.0f} |",
+              "", f"dask / local: {dask_wall / local_wall:.2f}x.", ""]
+    return "\n".join(lines), cmds
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "all"], default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -579,7 +681,7 @@ def main(argv=None) -> int:
     lustre_frames = args.lustre_frames or args.frames or LUSTRE_FULL
     if args.repeat < 1 or min(gdal_frames, lustre_frames) < 2:
         ap.error("--repeat must be >= 1 and the frame counts >= 2")
-    sections = ["gdal", "lustre"] if args.section == "all" else [args.section]
+    sections = ["gdal", "lustre", "scale"] if args.section == "all" else [args.section]
     ensure_gdal(required="gdal" in sections)
     info = machine_info()
     t_start = time.perf_counter()
@@ -587,8 +689,10 @@ def main(argv=None) -> int:
     for section in sections:
         if section == "gdal":
             text, cmds = section_gdal(gdal_frames, args.repeat, keep_tps=not args.no_tps)
-        else:
+        elif section == "lustre":
             text, cmds = section_lustre(lustre_frames)
+        else:
+            text, cmds = section_scale()
         print(text, flush=True)
         parts.append(text)
         commands += [(f"{section}: {what}", c) for what, c in cmds]

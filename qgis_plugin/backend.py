@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -239,6 +240,125 @@ class Backend:
         [found] = json.loads(self._process(args, [], progress, cancelled))
         return found["geotiff"]
 
+    def export_area(self, mosaic, output, bbox=None, polygon=None, window=None, quality=90, progress=None,
+                    cancelled=None) -> dict:
+        """``lsgis export``: an area of a mosaic with its world file and CRS sidecar.
+
+        Give one of ``bbox`` (xmin, ymin, xmax, ymax in the mosaic's CRS),
+        ``polygon`` (``FILE[:LAYER]``) or ``window`` (col, row, width, height).
+        Returns ``{"path": output, "files": [output, world file, CRS file],
+        "window": (col, row, width, height), "valid_pixels": n}``.
+        """
+        files = export_files(output)
+        if self.mode == "library":
+            def call(report):
+                from lsgis.export import export_area
+
+                r = export_area(mosaic, output, bbox=bbox, polygon=polygon, window=window, quality=int(quality),
+                                progress=report)
+                return {"window": tuple(int(v) for v in r.window), "valid_pixels": int(r.valid_pixels)}
+            found = self._library(call, files, progress, cancelled)
+        else:
+            args = ["export", str(mosaic), "-o", str(output), "--quality", str(int(quality))]
+            if bbox is not None:
+                args += ["--bbox", *(repr(float(v)) for v in bbox)]
+            if polygon is not None:
+                args += ["--polygon", str(polygon)]
+            if window is not None:
+                args += ["--window", *(str(int(v)) for v in window)]
+            out = self._process(args, files, progress, cancelled)
+            found = {"window": None, "valid_pixels": None}
+            match = re.search(r"\((\d+) x (\d+) px from column (\d+), row (\d+); (\d+) valid\)", out)
+            if match:
+                w, h, col, row, valid = (int(v) for v in match.groups())
+                found = {"window": (col, row, w, h), "valid_pixels": valid}
+        return {"path": str(output), "files": [str(p) for p in files], **found}
+
+    def select_frames(self, navigation, output, max_overlap, crs=None, camera=None, fov=None, degrees=False,
+                      skip_bad_frames=False, progress=None, cancelled=None) -> dict:
+        """``lsgis select``: the navigation rows of the frames overlapping kept earlier ones at most ``max_overlap``.
+
+        Returns ``{"navigation": output, "selected": n kept, "frames": n in the survey}``.
+        """
+        outputs = [Path(output)]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.select import select_from_files
+
+                survey, kept = select_from_files(navigation, output, float(max_overlap), camera_path=camera,
+                                                 fov=fov, degrees=degrees, skip_bad_frames=skip_bad_frames,
+                                                 crs=crs)
+                return {"selected": int(len(kept)), "frames": int(len(survey))}
+            counts = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["select", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "--max-overlap", repr(float(max_overlap)), "-o", str(output)]
+            out = self._process(args, outputs, progress, cancelled)
+            match = re.search(r"selected (\d+) of (\d+) frames", out)
+            counts = ({"selected": int(match.group(1)), "frames": int(match.group(2))} if match
+                      else {"selected": None, "frames": None})
+        return {"navigation": str(output), **counts}
+
+    def compare_mosaics(self, a, b, output, changes=None, k_sigma=4.0, threshold=None, shift=None, clean_px=1,
+                        progress=None, cancelled=None) -> dict:
+        """``lsgis compare``: ``b`` co-registered onto ``a``, their difference COG and change mask.
+
+        Returns ``{"difference", "changes", "shift": (dx, dy) metres (b minus a),
+        "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
+        "common_area"}`` (numbers the executable does not print are None).
+        """
+        output = Path(output)
+        changes = Path(changes) if changes else output.with_name(output.stem + ".changes.tif")
+        outputs = [output, changes]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.compare import compare_mosaics
+
+                r = compare_mosaics(a, b, output, changes_path=changes, k_sigma=float(k_sigma),
+                                    threshold=threshold, shift=shift, clean_px=int(clean_px), progress=report)
+                return {"shift": tuple(float(v) for v in r.shift), "shift_px": tuple(float(v) for v in r.shift_px),
+                        "sigma": float(r.sigma), "threshold": float(r.threshold),
+                        "changed_fraction": float(r.changed_fraction), "changed_area": float(r.changed_area),
+                        "common_area": float(r.common_area)}
+            found = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["compare", str(a), str(b), "-o", str(output), "--changes", str(changes),
+                    "--k-sigma", repr(float(k_sigma)), "--clean", str(int(clean_px))]
+            if threshold is not None:
+                args += ["--threshold", repr(float(threshold))]
+            if shift is not None:
+                args += ["--shift", *(repr(float(v)) for v in shift)]
+            found = _compare_from_output(self._process(args, outputs, progress, cancelled))
+        return {"difference": str(output), "changes": str(changes), **found}
+
+    def write_gmml(self, navigation, output, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
+                   pixel_size=None, progress=None, cancelled=None) -> dict:
+        """``lsgis gmml``: the survey's GMML file (the mosaic's blueprint).
+
+        Returns ``{"gmml": output, "frames": nodes, "pixel_size": metres, "width": px, "height": px}``.
+        """
+        outputs = [Path(output)]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.gmml import gmml_from_files
+
+                survey, grid = gmml_from_files(navigation, output, crs, camera_path=camera, fov=fov, degrees=degrees,
+                                               skip_bad_frames=skip_bad_frames, pixel_size=pixel_size)
+                return {"frames": int(len(survey)), "pixel_size": float(grid.pixel_size), "width": int(grid.width),
+                        "height": int(grid.height)}
+            found = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["gmml", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "-o", str(output)]
+            if pixel_size:
+                args += ["--pixel-size", repr(float(pixel_size))]
+            out = self._process(args, outputs, progress, cancelled)
+            match = re.search(r"\((\d+) nodes; mosaic (\d+) x (\d+) px, ([0-9.eE+-]+) m\)", out)
+            found = ({"frames": int(match.group(1)), "width": int(match.group(2)), "height": int(match.group(3)),
+                      "pixel_size": float(match.group(4))} if match
+                     else {"frames": None, "width": None, "height": None, "pixel_size": pixel_size})
+        return {"gmml": str(output), **found}
+
     # -- the two ways of running ---------------------------------------------
 
     def _library(self, call, outputs, progress, cancelled):
@@ -402,7 +522,7 @@ def _in_fresh_thread(function, *args):
 
 
 def _survey_args(camera, fov, crs, degrees, skip_bad_frames):
-    args = ["--crs", crs]
+    args = ["--crs", crs] if crs else []
     if camera:
         args += ["--camera", str(camera)]
     if fov:
@@ -412,6 +532,45 @@ def _survey_args(camera, fov, crs, degrees, skip_bad_frames):
     if skip_bad_frames:
         args.append("--skip-bad-frames")
     return args
+
+
+#: ``lsgis export``'s sidecars by extension: (world file suffix, CRS file beside the stem or the name).
+_EXPORT_SIDECARS = {".tif": (".tfw", ".prj"), ".tiff": (".tfw", ".prj"), ".png": (".pgw", None),
+                    ".jpg": (".jgw", None), ".jpeg": (".jgw", None)}
+
+
+def export_files(output) -> list:
+    """The files ``lsgis export -o output`` writes: the image, its world file, its CRS (.prj or .aux.xml).
+
+    As :func:`lsgis.export.export_area` names them; an unknown extension (which
+    lsgis refuses) gives the image alone.
+    """
+    output = Path(output)
+    if output.suffix.lower() not in _EXPORT_SIDECARS:
+        return [output]
+    world, prj = _EXPORT_SIDECARS[output.suffix.lower()]
+    base = output.with_suffix("")
+    meta = base.with_name(base.name + prj) if prj else output.with_name(output.name + ".aux.xml")
+    return [output, base.with_name(base.name + world), meta]
+
+
+def _compare_from_output(stdout) -> dict:
+    """The numbers ``lsgis compare`` prints (shift in metres and pixels, sigma, threshold, changed area)."""
+    number = r"([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf)"
+    found = dict.fromkeys(("shift", "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
+                           "common_area"))
+    m = re.search(rf"dx {number} m, dy {number} m \({number}, {number} px", stdout)
+    if m:
+        found["shift"] = (float(m.group(1)), float(m.group(2)))
+        found["shift_px"] = (float(m.group(3)), float(m.group(4)))
+    m = re.search(rf"robust sigma {number}, threshold {number}\)", stdout)
+    if m:
+        found["sigma"], found["threshold"] = float(m.group(1)), float(m.group(2))
+    m = re.search(rf"\({number} m2 changed, {number}% of {number} m2 in common\)", stdout)
+    if m:
+        found["changed_area"], found["common_area"] = float(m.group(1)), float(m.group(3))
+        found["changed_fraction"] = float(m.group(2)) / 100.0
+    return found
 
 
 def _pixel_size_from_output(stdout, given):

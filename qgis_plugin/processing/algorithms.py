@@ -86,7 +86,7 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
 
     # -- survey inputs -----------------------------------------------------
 
-    def add_survey_parameters(self):
+    def add_survey_parameters(self, coverage=True):
         self.addParameter(QgsProcessingParameterFile(
             self.NAV, self.tr("Navigation file (image, x, y, altitude, heading, pitch, roll)"),
             fileFilter=NAV_FILTER))
@@ -104,6 +104,8 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
             param = QgsProcessingParameterBoolean(name, self.tr(label), defaultValue=False)
             param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
             self.addParameter(param)
+        if not coverage:
+            return
         param = QgsProcessingParameterNumber(self.COVERAGE_CELL, self.tr("Coverage raster cell, m"),
                                              QgsProcessingParameterNumber.Type.Double, defaultValue=0.1,
                                              minValue=0.001)
@@ -145,7 +147,8 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
                 "crs": crs_string(self.parameterAsCrs(parameters, self.CRS, context)),
                 "degrees": self.parameterAsBoolean(parameters, self.DEGREES, context),
                 "skip_bad_frames": self.parameterAsBoolean(parameters, self.SKIP_BAD_FRAMES, context),
-                "coverage_cell": self.parameterAsDouble(parameters, self.COVERAGE_CELL, context)}
+                "coverage_cell": (self.parameterAsDouble(parameters, self.COVERAGE_CELL, context)
+                                  if self.parameterDefinition(self.COVERAGE_CELL) is not None else None)}
 
     def run_backend(self, operation, feedback, **kwargs):
         """Call one backend operation; lsgis errors and Cancel become QgsProcessingException."""

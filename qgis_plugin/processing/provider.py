@@ -11,12 +11,14 @@ from qgis.PyQt.QtGui import QIcon
 from .. import settings
 from ..backend import MODES
 from .algorithms import ALGORITHMS
+from .toolkit import TOOLKIT_ALGORITHMS
 
 ICON = Path(__file__).resolve().parent.parent / "icons" / "lsgis.svg"
 
 
 class LsgisProvider(QgsProcessingProvider):
-    """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``."""
+    """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``, and the
+    toolkit's ``lsgis:exportarea``, ``lsgis:selectframes``, ``lsgis:comparemosaics``, ``lsgis:writegmml``."""
 
     def id(self):
         return "lsgis"
@@ -61,5 +63,5 @@ class LsgisProvider(QgsProcessingProvider):
                 ProcessingConfig.removeSetting(name)
 
     def loadAlgorithms(self):  # noqa: N802
-        for algorithm in ALGORITHMS:
+        for algorithm in (*ALGORITHMS, *TOOLKIT_ALGORITHMS):
             self.addAlgorithm(algorithm())
