@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import hashlib
 import json
 import multiprocessing
 import os
 import pickle
 import shutil
+import signal
+import sys
+import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,38 +72,82 @@ def part_stem(folder, rows) -> Path:
     return Path(folder) / f"part{rows[0]:05d}-{rows[1]:05d}.tif"
 
 
+_PART_LOCK = threading.Lock()
+
+
 def run_part(job: Job, rows) -> dict:
     """Composite tile rows ``rows`` of ``job`` into its folder; returns the part's summary.
 
     The summary is written last, under a temporary name then renamed, so a
-    part killed half way has no marker and is redone on resume.
+    part killed half way has no marker and is redone on resume. Parts run one
+    at a time in a process (a dask worker may offer several threads): rasterio's
+    GDAL configuration is process-wide, and a part already uses ``job.threads``.
+    """
+    return run_part_sequence(job, [rows])[0]
+
+
+def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
+    """Composite several parts one after the other through one compositor.
+
+    One compositor keeps its frame cache and read-ahead across the parts'
+    boundaries, so a frame on a boundary is decoded once; each part still
+    gets its own files and marker. ``on_done(summary)`` follows each part.
     """
     from .mosaic import Compositor  # the engine is below the mosaic module
 
-    stem = part_stem(job.folder, rows)
-    compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
-                            job.illumination)
-    writer = None
-    with warnings.catch_warnings():
-        # Bad frames are reported once, by the caller, from the summary.
-        warnings.simplefilter("ignore", BadFrameWarning)
-        try:
-            for window, data, mask, levels in compositor.tiles(None, reduce_for_pyramid(job.grid), range(*rows)):
-                if writer is None:
-                    writer = PyramidWriter(stem, job.grid, data.shape[0], data.dtype, job.crs, rows).__enter__()
-                writer.write(window, data, mask, levels)
-        except BaseException:
+    parts = sorted(tuple(p) for p in parts)
+    row_part = {r: p for p in parts for r in range(*p)}
+    summaries, writer, current = [], None, None
+    with _PART_LOCK:
+        compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
+                                job.illumination)
+
+        def finish(part):
+            nonlocal writer
             if writer is not None:
                 writer.__exit__(None, None, None)
-                writer.cleanup()
-            raise
-    if writer is not None:
-        writer.__exit__(None, None, None)
+            summary = _mark_done(job, part, compositor, writer is not None)
+            writer = None
+            summaries.append(summary)
+            if on_done is not None:
+                on_done(summary)
+
+        with warnings.catch_warnings():
+            # Bad frames are reported once, by the caller, from the summaries.
+            warnings.simplefilter("ignore", BadFrameWarning)
+            try:
+                for window, data, mask, levels in compositor.tiles(None, reduce_for_pyramid(job.grid),
+                                                                   set(row_part)):
+                    part = row_part[window.row_off // job.grid.tile_size]
+                    while current != part:
+                        if current is not None:
+                            finish(current)
+                        current = parts[parts.index(current) + 1] if current is not None else parts[0]
+                    if writer is None:
+                        writer = PyramidWriter(part_stem(job.folder, part), job.grid, data.shape[0], data.dtype,
+                                               job.crs, part).__enter__()
+                    writer.write(window, data, mask, levels)
+                # parts after the last tile (their frames all bad) still get their markers
+                while current != parts[-1]:
+                    if current is not None:
+                        finish(current)
+                    current = parts[parts.index(current) + 1] if current is not None else parts[0]
+                finish(current)
+            except BaseException:
+                if writer is not None:
+                    writer.__exit__(None, None, None)
+                    writer.cleanup()
+                raise
+    return summaries
+
+
+def _mark_done(job, rows, compositor, written) -> dict:
     kind = compositor.kind
-    summary = {"rows": list(rows), "written": writer is not None,
+    summary = {"rows": list(rows), "written": written,
                "bands": kind[0] if kind else None, "dtype": str(kind[1]) if kind else None,
                "bad": {str(k): v for k, v in compositor.bad_frames.items()},
                "first_frame": _first_good_frame(compositor, rows)}
+    stem = part_stem(job.folder, rows)
     marker = stem.with_name(stem.name + MARKER)
     tmp = marker.with_name(marker.name + ".tmp")
     tmp.write_text(json.dumps(summary))
@@ -119,6 +167,11 @@ _JOB = None
 def _init_worker(job):
     global _JOB
     _JOB = job
+    # A worker must not outlive its parent: a killed run (SIGKILL) would
+    # otherwise leave workers writing into the folder a --resume reads.
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def _run_in_worker(rows):
@@ -172,9 +225,13 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
               progress=None) -> list:
     """Run the parts not in ``done``; returns every part's summary, in part order.
 
-    ``workers`` local processes (default: all cores; 1 runs here), or the
-    dask.distributed cluster at ``scheduler``. Workers must see the frames and
-    ``job.folder`` at the same paths.
+    By default the parts run here, with one thread per core; ``workers``
+    >= 2 runs them in that many local processes, ``workers`` = 1 here on one
+    thread; ``scheduler`` sends them to a dask.distributed cluster. Workers
+    must see the frames and ``job.folder`` at the same paths. Measured on 2
+    cores (docs/benchmarks.md), threads in one process beat 2 processes: a
+    part's threads overlap decoding with compositing, and processes decode
+    the frames on part boundaries twice.
     """
     todo = [p for p in parts if p not in done]
     finished = len(parts) - len(todo)
@@ -185,17 +242,21 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
                      + (f" ({len(done)} reused)" if done else ""))
 
     report()
-    workers = workers or os.cpu_count() or 1
     if scheduler is not None:
         for _ in _run_dask(job, todo, scheduler):
             finished += 1
             report()
-    elif workers == 1 or len(todo) <= 1:
-        local = Job(**{**job.__dict__, "threads": max(workers, 1)})
-        for rows in todo:
-            run_part(local, rows)
+    elif workers is None or workers == 1 or len(todo) <= 1:
+        threads = workers or os.cpu_count() or 1
+        local = Job(**{**job.__dict__, "threads": threads})
+
+        def done_one(_summary):
+            nonlocal finished
             finished += 1
             report()
+
+        if todo:
+            run_part_sequence(local, todo, done_one)
     else:
         # spawn, not fork: the parent may hold GDAL state and threads.
         ctx = multiprocessing.get_context("spawn")
@@ -217,6 +278,7 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
 def _run_dask(job, todo, scheduler):
     try:
         from distributed import Client, as_completed
+        from distributed import wait as distributed_wait
     except ImportError:
         raise OptionError("--scheduler: dask.distributed is not installed (pip install 'lsgis[dask]')") from None
     try:
@@ -226,9 +288,16 @@ def _run_dask(job, todo, scheduler):
     with client:
         remote_job = client.scatter(job, broadcast=True)
         futures = client.map(run_part, [remote_job] * len(todo), todo, pure=False)
-        for future in as_completed(futures):
-            future.result()
-            yield future
+        try:
+            for future in as_completed(futures):
+                future.result()
+                yield future
+        except BaseException:
+            # Parts still running would write into a folder being removed.
+            client.cancel(futures)
+            with contextlib.suppress(Exception):
+                distributed_wait(futures, timeout=60)
+            raise
 
 
 def check_kinds(summaries: list, survey) -> tuple:
@@ -252,5 +321,5 @@ def work_folder(mosaic_path) -> Path:
 
 
 def remove_folder(folder):
-    with contextlib.suppress(FileNotFoundError):
-        shutil.rmtree(folder)
+    """Remove a work folder; never raises (a cleanup must not hide the error that caused it)."""
+    shutil.rmtree(folder, ignore_errors=True)

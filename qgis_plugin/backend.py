@@ -359,6 +359,50 @@ class Backend:
                      else {"frames": None, "width": None, "height": None, "pixel_size": pixel_size})
         return {"gmml": str(output), **found}
 
+    def join_navigation(self, navigation, images, output, crs="auto", max_gap=5.0, degrees=False,
+                        time_format="%y%m%d_%H%M%S", time_regex=None, nav_time_format=None, columns=None,
+                        skip_bad_frames=False, progress=None, cancelled=None) -> dict:
+        """``lsgis navjoin``: each image's pose interpolated from a navigation time series at its time.
+
+        ``images`` is a folder of images (times from their names) or an image
+        list file; ``columns`` maps quantities to header names. Returns
+        ``{"navigation": output, "frames": n, "crs": "EPSG:..." or None (the
+        series' own x/y)}``.
+        """
+        outputs = [Path(output)]
+        if self.mode == "library":
+            def call(report):
+                from lsgis.navjoin import join_navigation
+
+                r = join_navigation(navigation, images, output, crs=crs or "auto", max_gap=float(max_gap),
+                                    degrees=degrees, time_format=time_format, time_regex=time_regex,
+                                    nav_time_format=nav_time_format, columns=columns or None,
+                                    skip_bad_frames=skip_bad_frames, progress=report)
+                epsg = r.crs.to_epsg() if r.crs is not None else None
+                return {"frames": int(r.frames),
+                        "crs": None if r.crs is None else (f"EPSG:{epsg}" if epsg else r.crs.to_string())}
+            found = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["navjoin", str(navigation), "--images", str(images), "-o", str(output), "--crs", crs or "auto",
+                    "--max-gap", repr(float(max_gap)), "--time-pattern", time_format]
+            for flag, value in (("--time-regex", time_regex), ("--nav-time-format", nav_time_format)):
+                if value:
+                    args += [flag, value]
+            for quantity, name in (columns or {}).items():
+                args += ["--column", f"{quantity}={name}"]
+            if degrees:
+                args.append("--degrees")
+            if skip_bad_frames:
+                args.append("--skip-bad-frames")
+            out = self._process(args, outputs, progress, cancelled)
+            first = out.strip().splitlines()[0] if out.strip() else ""
+            match = re.search(r"\((\d+) frames, x/y in (.*?)(?:, projected from lon/lat)?\)$", first)
+            found = {"frames": None, "crs": None}
+            if match:
+                found = {"frames": int(match.group(1)),
+                         "crs": None if match.group(2) == "the series' own x/y CRS" else match.group(2)}
+        return {"navigation": str(output), **found}
+
     # -- the two ways of running ---------------------------------------------
 
     def _library(self, call, outputs, progress, cancelled):
@@ -379,6 +423,8 @@ class Backend:
             try:
                 result = _in_fresh_thread(call, report)
             except CancelledError:
+                # lsgis removes its temporaries; an output it finished before its last report goes too.
+                _remove_new(existed)
                 raise RunCancelled() from None
             except LsgisError as exc:
                 raise LsgisRunError(str(exc)) from None

@@ -71,7 +71,8 @@ def test_two_worker_processes_give_the_same_pixels(tall_survey, reference, tmp_p
 
 def test_dask_local_cluster_gives_the_same_pixels(tall_survey, reference, tmp_path):
     import distributed
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    # two threads a worker: parts that land in one process must not disturb each other
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=2, processes=True, dashboard_address=None) as cluster:
         build(tall_survey, tmp_path / "dask.tif", scheduler=cluster.scheduler_address)
     assert_same(reference, tmp_path / "dask.tif")
 

@@ -186,3 +186,36 @@ def test_cli_usage_errors(survey, args, message):
     assert result.exit_code == 1
     assert message in result.stderr
     assert result.stderr.count("\n") == 1 and result.stderr.startswith("lsgis: error: ")
+
+
+def test_frames_polygon_file_matches_the_same_box(tmp_path):
+    """``--polygon FILE`` (here in EPSG:4326) finds what ``--bbox`` finds for the same area."""
+    import json as _json
+
+    import pyogrio.raw
+    import pyproj
+    import shapely
+    from click.testing import CliRunner
+
+    from lsgis.cli.main import cli
+    from lsgis.mosaic import footprints_from_files
+    from lsgis.synth import SynthOptions, make_survey
+
+    s = make_survey(tmp_path / "s", SynthOptions(frames=12, width=96, height=64, altitude=3.0, spacing=0.8,
+                                                  line_spacing=1.2))
+    gpkg = tmp_path / "fp.gpkg"
+    footprints_from_files(s["navigation"], gpkg, "EPSG:32625", camera_path=s["camera"])
+    x0, y0 = 564300.5, 4127101.0
+    box = (x0, y0, x0 + 0.6, y0 + 0.8)
+    to_ll = pyproj.Transformer.from_crs("EPSG:32625", "EPSG:4326", always_xy=True)
+    ring = [to_ll.transform(x, y) for x, y in [(box[0], box[1]), (box[2], box[1]), (box[2], box[3]),
+                                                (box[0], box[3]), (box[0], box[1])]]
+    poly = tmp_path / "area.gpkg"
+    pyogrio.raw.write(str(poly), shapely.to_wkb(np.array([shapely.Polygon(ring)])), [], [], layer="area",
+                      driver="GPKG", geometry_type="Polygon", crs="EPSG:4326")
+    by_box = CliRunner().invoke(cli, ["frames", str(gpkg), "--bbox", *map(str, box), "--json", "-q"])
+    by_poly = CliRunner().invoke(cli, ["frames", str(gpkg), "--polygon", str(poly), "--json", "-q"])
+    assert by_box.exit_code == 0 and by_poly.exit_code == 0, by_poly.output
+    a = [f["index"] for f in _json.loads(by_box.output)]
+    b = [f["index"] for f in _json.loads(by_poly.output)]
+    assert a and sorted(a) == sorted(b)

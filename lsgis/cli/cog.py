@@ -24,7 +24,9 @@ from .options import progress_option, quiet_option, run, survey_options
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
 @click.option("--frames-dir", type=click.Path(file_okay=False), help="Also write each frame as a GeoTIFF here.")
-@click.option("--workers", type=int, help="Worker processes [default: all cores]; any number gives the same mosaic.")
+@click.option("--workers", type=int,
+              help="Worker processes (N >= 2), or 1 for one thread [default: one process, a thread per core]; "
+                   "any choice gives the same mosaic.")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on this dask.distributed scheduler (workers must see the frames and the output folder).")
 @click.option("--clahe", is_flag=True, help="Equalise each frame with CLAHE (as the seed's LUSTRE'96 frames).")

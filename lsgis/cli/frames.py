@@ -15,6 +15,8 @@ from .options import progress_option, quiet_option, run
 @click.option("--bbox", nargs=4, type=float, metavar="XMIN YMIN XMAX YMAX",
               help="Frames whose footprint meets this box.")
 @click.option("--wkt", help="Frames whose footprint meets this geometry (WKT, the GeoPackage's CRS).")
+@click.option("--polygon", metavar="FILE[:LAYER]",
+              help="Frames whose footprint meets these polygons (any vector file; reprojected if needed).")
 @click.option("--index", "indices", type=int, multiple=True,
               help="These frames (navigation row, 0-based), by number; repeatable.")
 @click.option("--layer", default="footprints", show_default=True)
@@ -33,7 +35,7 @@ from .options import progress_option, quiet_option, run
 @click.option("--pixel-size", type=float, help="GeoTIFF pixel size, m [default: as lsgis cog's].")
 @quiet_option
 @progress_option
-def frames(gpkg, point, bbox, wkt, indices, layer, images_dir, limit, as_json, geotiff_dir, navigation,
+def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, as_json, geotiff_dir, navigation,
            camera_path, fov, resolution_at_1m, crs, degrees, pixel_size, quiet, progress_mode):
     """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first."""
     from pathlib import Path
@@ -43,15 +45,23 @@ def frames(gpkg, point, bbox, wkt, indices, layer, images_dir, limit, as_json, g
 
     def task(progress):
         given = [name for name, v in (("--point", point), ("--bbox", bbox), ("--wkt", wkt),
-                                      ("--index", indices)) if v]
+                                      ("--polygon", polygon), ("--index", indices)) if v]
         if len(given) != 1:
-            raise OptionError("give one of --point X Y, --bbox XMIN YMIN XMAX YMAX, --wkt WKT or --index I"
+            raise OptionError("give one of --point X Y, --bbox XMIN YMIN XMAX YMAX, --wkt WKT, --polygon FILE "
+                              "or --index I"
                               + (f" (got {' and '.join(given)})" if given else ""))
         if geotiff_dir and not navigation:
             raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
         base = images_dir or (Path(navigation).resolve().parent if navigation else None)
         if indices:
             found = frames_by_index(gpkg, indices, layer=layer, base_dir=base)
+        elif polygon:
+            import rasterio.crs
+
+            from ..export import read_polygons
+
+            area = read_polygons(polygon, rasterio.crs.CRS.from_user_input(footprints_crs(gpkg, layer)))
+            found = find_frames(gpkg, area, layer=layer, base_dir=base, limit=limit)
         else:
             found = find_frames(gpkg, _geometry(point, bbox, wkt), layer=layer, base_dir=base, limit=limit)
         if geotiff_dir and found:

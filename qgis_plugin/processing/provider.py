@@ -18,7 +18,8 @@ ICON = Path(__file__).resolve().parent.parent / "icons" / "lsgis.svg"
 
 class LsgisProvider(QgsProcessingProvider):
     """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``, and the
-    toolkit's ``lsgis:exportarea``, ``lsgis:selectframes``, ``lsgis:comparemosaics``, ``lsgis:writegmml``."""
+    toolkit's ``lsgis:exportarea``, ``lsgis:selectframes``, ``lsgis:comparemosaics``, ``lsgis:writegmml``,
+    ``lsgis:joinnavigation``."""
 
     def id(self):
         return "lsgis"

@@ -21,7 +21,7 @@ from qgis.core import (QgsPalettedRasterRenderer, QgsProcessing, QgsProcessingAl
                        QgsVectorFileWriter, QgsWkbTypes)
 from qgis.PyQt.QtGui import QColor
 
-from .algorithms import NAV_FILTER, LsgisAlgorithm, feedback_progress
+from .algorithms import NAV_FILTER, LsgisAlgorithm, crs_string, feedback_progress
 
 EXPORT_FILTER = "GeoTIFF (*.tif *.tiff);;PNG (*.png);;JPEG (*.jpg *.jpeg)"
 EXPORT_EXTENSIONS = (".tif", ".tiff", ".png", ".jpg", ".jpeg")
@@ -258,6 +258,9 @@ class CompareMosaicsAlgorithm(LsgisAlgorithm):
                             (self.CHANGED_FRACTION, "Fraction of the common area changed")):
             self.addOutput(QgsProcessingOutputNumber(name, self.tr(label)))
 
+    def checkParameterValues(self, parameters, context):  # noqa: N802  (no survey parameters here)
+        return QgsProcessingAlgorithm.checkParameterValues(self, parameters, context)
+
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         a = raster_file(self, parameters, self.A, context)
         b = raster_file(self, parameters, self.B, context)
@@ -333,4 +336,98 @@ class WriteGmmlAlgorithm(LsgisAlgorithm):
         return {self.OUTPUT: output, self.FRAMES: result["frames"]}
 
 
-TOOLKIT_ALGORITHMS = (ExportAreaAlgorithm, SelectFramesAlgorithm, CompareMosaicsAlgorithm, WriteGmmlAlgorithm)
+class JoinNavigationAlgorithm(LsgisAlgorithm):
+    """``lsgis:joinnavigation``: image poses interpolated from a navigation time series (``lsgis navjoin``)."""
+
+    IMAGES, IMAGE_LIST, TIME_PATTERN, TIME_REGEX = "IMAGES", "IMAGE_LIST", "TIME_PATTERN", "TIME_REGEX"
+    NAV_TIME_FORMAT, MAX_GAP, COLUMNS, OUTPUT, FRAMES = "NAV_TIME_FORMAT", "MAX_GAP", "COLUMNS", "OUTPUT", "FRAMES"
+
+    def name(self):
+        return "joinnavigation"
+
+    def displayName(self):  # noqa: N802
+        return self.tr("Join navigation to images")
+
+    def shortHelpString(self):  # noqa: N802
+        return self.tr("Gives every image the pose of a navigation time series (CSV: time, x/y or lon/lat, "
+                       "altitude, heading, pitch, roll) at the image's time, read from its name (ESC.960723_014628 "
+                       "with the default pattern) or from an image list ('path [time]' per line). Writes the "
+                       "navigation file the other lsgis algorithms read. A lon/lat series is projected to the CRS "
+                       "given, or to the UTM zone of its median position when none is.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile(
+            self.NAV, self.tr("Navigation time series (CSV with a header)"), fileFilter=NAV_FILTER))
+        self.addParameter(QgsProcessingParameterFile(
+            self.IMAGES, self.tr("Folder of images (times from their names)"),
+            behavior=QgsProcessingParameterFile.Behavior.Folder, optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            self.IMAGE_LIST, self.tr("Or an image list file ('path [time]' per line)"), optional=True,
+            fileFilter="Image list (*.txt *.csv *.lst);;All files (*.*)"))
+        self.addParameter(QgsProcessingParameterString(
+            self.TIME_PATTERN, self.tr("Time stamp in image names (strptime format)"),
+            defaultValue="%y%m%d_%H%M%S"))
+        self.addParameter(QgsProcessingParameterCrs(
+            self.CRS, self.tr("CRS for a lon/lat series (empty: UTM zone of the median position)"), optional=True))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.MAX_GAP, self.tr("No interpolation across gaps in the series longer than, s"),
+            QgsProcessingParameterNumber.Type.Double, defaultValue=5.0, minValue=0.001))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.DEGREES, self.tr("The series' heading, pitch, roll are degrees (default radians)"),
+            defaultValue=False))
+        advanced = [
+            QgsProcessingParameterString(self.TIME_REGEX, self.tr("Regex finding the stamp in a name (its first "
+                                                                  "group; empty: from the pattern)"), optional=True),
+            QgsProcessingParameterString(self.NAV_TIME_FORMAT, self.tr("strptime format of the series' time column "
+                                                                       "(empty: Unix seconds or ISO 8601)"),
+                                         optional=True),
+            QgsProcessingParameterString(self.COLUMNS, self.tr("Header names the aliases miss, e.g. "
+                                                               "altitude=dvl_range, heading=hdg"), optional=True),
+            QgsProcessingParameterBoolean(self.SKIP_BAD_FRAMES, self.tr("Leave out images with no pose instead "
+                                                                        "of failing"), defaultValue=False)]
+        for param in advanced:
+            param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            self.addParameter(param)
+        self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("Navigation file"),
+                                                                "Navigation (*.txt)"))
+        self.addOutput(QgsProcessingOutputNumber(self.FRAMES, self.tr("Frames joined")))
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802
+        ok, message = QgsProcessingAlgorithm.checkParameterValues(self, parameters, context)
+        if not ok:
+            return ok, message
+        given = [name for name in (self.IMAGES, self.IMAGE_LIST) if parameters.get(name) not in (None, "")]
+        if len(given) != 1:
+            return False, self.tr("Give a folder of images or an image list file{}").format(
+                ", not both" if given else "")
+        return True, ""
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        images = (self.parameterAsFile(parameters, self.IMAGES, context) or
+                  self.parameterAsFile(parameters, self.IMAGE_LIST, context))
+        columns = {}
+        for spec in (self.parameterAsString(parameters, self.COLUMNS, context) or "").replace(",", " ").split():
+            quantity, sep, header = spec.partition("=")
+            if not sep or not quantity.strip() or not header.strip():
+                raise QgsProcessingException(self.tr("{}: expected QUANTITY=NAME, got {!r}").format(self.COLUMNS,
+                                                                                                 spec))
+            columns[quantity.strip().lower()] = header.strip()
+        crs = self.parameterAsCrs(parameters, self.CRS, context)
+        output = self.parameterAsFileOutput(parameters, self.OUTPUT, context)
+        result = self.run_backend(
+            "join_navigation", feedback, navigation=self.parameterAsFile(parameters, self.NAV, context),
+            images=images, output=output, crs=crs_string(crs) if crs.isValid() else "auto",
+            max_gap=self.parameterAsDouble(parameters, self.MAX_GAP, context),
+            degrees=self.parameterAsBoolean(parameters, self.DEGREES, context),
+            time_format=self.parameterAsString(parameters, self.TIME_PATTERN, context) or "%y%m%d_%H%M%S",
+            time_regex=self.parameterAsString(parameters, self.TIME_REGEX, context) or None,
+            nav_time_format=self.parameterAsString(parameters, self.NAV_TIME_FORMAT, context) or None,
+            columns=columns, skip_bad_frames=self.parameterAsBoolean(parameters, self.SKIP_BAD_FRAMES, context),
+            progress=feedback_progress(feedback), cancelled=feedback.isCanceled)
+        feedback.pushInfo(self.tr("navigation: {} ({} frames, x/y in {})").format(
+            output, result["frames"], result["crs"] or self.tr("the series' own x/y CRS")))
+        return {self.OUTPUT: output, self.FRAMES: result["frames"]}
+
+
+TOOLKIT_ALGORITHMS = (ExportAreaAlgorithm, SelectFramesAlgorithm, CompareMosaicsAlgorithm, WriteGmmlAlgorithm,
+                      JoinNavigationAlgorithm)

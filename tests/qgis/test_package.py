@@ -55,7 +55,8 @@ def test_plugin_zip_installs_and_loads(tmp_path):
                          env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
                          timeout=120)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert "['lsgis:buildmosaic', 'lsgis:findframes', 'lsgis:footprints']" in run.stdout
+    assert ("['lsgis:buildmosaic', 'lsgis:comparemosaics', 'lsgis:exportarea', 'lsgis:findframes', "
+            "'lsgis:footprints', 'lsgis:joinnavigation', 'lsgis:selectframes', 'lsgis:writegmml']") in run.stdout
 
 
 def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
