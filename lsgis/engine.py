@@ -228,10 +228,11 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
     By default the parts run here, with one thread per core; ``workers``
     >= 2 runs them in that many local processes, ``workers`` = 1 here on one
     thread; ``scheduler`` sends them to a dask.distributed cluster. Workers
-    must see the frames and ``job.folder`` at the same paths. Measured on 2
-    cores (docs/benchmarks.md), threads in one process beat 2 processes: a
-    part's threads overlap decoding with compositing, and processes decode
-    the frames on part boundaries twice.
+    must see the frames and ``job.folder`` at the same paths. Threads are the
+    default because a library caller (a QGIS plugin, a script without a
+    ``__main__`` guard) cannot always spawn processes; on 2 cores they cost
+    little (docs/benchmarks.md: 132 s with threads, 125 s with 2 processes,
+    LUSTRE'96 scale).
     """
     todo = [p for p in parts if p not in done]
     finished = len(parts) - len(todo)
