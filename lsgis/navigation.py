@@ -107,6 +107,36 @@ def _parse_time(token, path, lineno):
     return dt.timestamp()
 
 
+def read_rows(path, expected: str) -> list:
+    """``(line number, content)`` of a text file's rows, ``#`` comments and blank lines dropped.
+
+    Raises
+    ------
+    NavigationError
+        A missing or unreadable file, a binary one, or one that is not UTF-8
+        (naming the line); ``expected`` says what the file should hold.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise NavigationError(path, "file not found") from None
+    except OSError as exc:
+        raise NavigationError(path, f"cannot read: {exc.strerror or exc}") from None
+    if b"\0" in raw[:65536]:
+        raise NavigationError(path, f"binary file, expected {expected}")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise NavigationError(path, "not UTF-8 text", line=raw[: exc.start].count(b"\n") + 1) from None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        content = line.split("#", 1)[0].strip()
+        if content:
+            rows.append((lineno, content))
+    return rows
+
+
 def read_navigation(path, degrees: bool = False) -> Navigation:
     """Read a navigation file.
 
@@ -128,27 +158,10 @@ def read_navigation(path, degrees: bool = False) -> Navigation:
         angle out of range for the unit; or an empty or binary file.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise NavigationError(path, "file not found") from None
-    except OSError as exc:
-        raise NavigationError(path, f"cannot read: {exc.strerror or exc}") from None
-    if b"\0" in raw[:65536]:
-        raise NavigationError(path, "binary file, expected text (image x y altitude heading pitch roll)")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        lineno = raw[: exc.start].count(b"\n") + 1
-        raise NavigationError(path, "not UTF-8 text", line=lineno) from None
-
     limits = ANGLE_LIMITS[bool(degrees)]
     images, numbers, lines, times = [], [], [], []
     seen_data = False
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        content = line.split("#", 1)[0].strip()
-        if not content:
-            continue
+    for lineno, content in read_rows(path, "text (image x y altitude heading pitch roll)"):
         tokens = _split(content)
         if not seen_data and _is_header(tokens):
             seen_data = True

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import BadFrameWarning, FrameError, NavigationError, OptionError
-from .navigation import ANGLE_LIMITS, Navigation, write_navigation
+from .navigation import ANGLE_LIMITS, Navigation, read_rows, write_navigation
 
 #: Accepted header names (lower case, after stripping a trailing unit such as
 #: ``(deg)`` or ``[m]``) for each quantity. Checked in this order.
@@ -136,24 +136,7 @@ def parse_time_token(token: str, time_format: str | None = None) -> float:
 
 
 def _split_rows(path: Path):
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise NavigationError(path, "file not found") from None
-    except OSError as exc:
-        raise NavigationError(path, f"cannot read: {exc.strerror or exc}") from None
-    if b"\0" in raw[:65536]:
-        raise NavigationError(path, "binary file, expected CSV text with a header row")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise NavigationError(path, "not UTF-8 text", line=raw[: exc.start].count(b"\n") + 1) from None
-    rows = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        content = line.split("#", 1)[0].strip()
-        if content:
-            rows.append((lineno, content))
-    return rows
+    return read_rows(path, "CSV text with a header row")
 
 
 def _tokens(content, comma):
