@@ -32,9 +32,10 @@ from rasterio.windows import Window
 
 from .errors import LsgisError, OutputError
 
-#: Coverage is computed and written this many cells square at a time: a
-#: multiple of the 256-cell GPKG tile, and 16 MB of uint32 counts at most.
-COVERAGE_WINDOW = 2048
+#: Coverage is computed and written in full-width strips this many cells
+#: tall: a multiple of the 256-cell GPKG tile (LUSTRE'96 at 0.1 m: 24 MB of
+#: uint32 counts a strip).
+COVERAGE_WINDOW = 512
 
 #: Counts saturate here rather than wrap (a camera hovering for hours).
 MAX_COUNT = np.iinfo(np.uint16).max
@@ -338,9 +339,10 @@ def write_coverage(path, srs, polygons, footprints, cell, progress):
     bounds = np.column_stack([footprints[..., 0].min(1), footprints[..., 1].min(1),
                               footprints[..., 0].max(1), footprints[..., 1].max(1)])
     transform, width, height = coverage_grid(footprints, cell)
+    # Full-width strips: each completes its tiles, so GDAL writes them once,
+    # instead of keeping half-written tiles (measured 2x slower, or 0.3 GB more).
     step = COVERAGE_WINDOW
-    windows = [Window(c, r, min(step, width - c), min(step, height - r))
-               for r in range(0, height, step) for c in range(0, width, step)]
+    windows = [Window(0, r, width, min(step, height - r)) for r in range(0, height, step)]
     crs = rasterio.crs.CRS.from_user_input(srs)
     # UInt16 goes in the GPKG tiled gridded coverage extension; GDAL allows only
     # PNG tiles for 16-bit integers (TIFF is refused with a warning, then ignored).
@@ -351,6 +353,14 @@ def write_coverage(path, srs, polygons, footprints, cell, progress):
                    RASTER_DESCRIPTION="Number of frames whose footprint contains the cell centre",
                    QUANTITY_DEFINITION="Number of frames whose footprint contains the cell centre")
     what = "raster 'coverage'"
+    # A bounded block cache: GDAL's default (5% of RAM) holds every written tile.
+    with rasterio.Env(GDAL_CACHEMAX=64):
+        _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
+                                progress)
+
+
+def _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
+                            progress):
     with gdal_errors(path, what):
         dst = rasterio.open(path, "w", driver="GPKG", width=width, height=height, count=1,
                             dtype="uint16", crs=crs, transform=transform, **options)
