@@ -131,20 +131,10 @@ def read_polygons(spec, dst_crs):
     import pyproj
     import shapely
 
+    from .vector import resolve_layer
+
     path, layer = _parse_polygon_spec(spec)
-    if not path.exists():
-        raise InputError(path, "not found")
-    try:
-        layers = [name for name, _ in pyogrio.list_layers(path)]
-    except pyogrio.errors.DataSourceError as exc:
-        raise InputError(path, f"not a vector file GDAL reads: {exc}") from None
-    if layer is None:
-        if len(layers) != 1:
-            raise InputError(path, f"{len(layers)} layers: name one as {path}:LAYER "
-                             f"(layers: {', '.join(layers) or 'none'})")
-        layer = layers[0]
-    elif layer not in layers:
-        raise InputError(path, f"no layer '{layer}' (layers: {', '.join(layers) or 'none'})")
+    layer = resolve_layer(path, layer)
     try:
         meta, _, wkb, _ = pyogrio.raw.read(path, layer=layer, columns=[])
     except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError) as exc:

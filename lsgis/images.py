@@ -12,9 +12,6 @@ from .errors import ImageError
 
 SUPPORTED_DTYPES = (np.uint8, np.uint16)
 
-# cv2.imread gives no reason for a failure; these are told apart by stat.
-_MAGIC = {b"\x89PNG": "PNG", b"\xff\xd8\xff": "JPEG", b"II*\x00": "TIFF", b"MM\x00*": "TIFF"}
-
 
 def read_frame(path, camera: Camera | None = None, where: dict | None = None) -> np.ndarray:
     """Decode one frame as (rows, cols) or (rows, cols, 3) RGB, uint8 or uint16.
@@ -41,8 +38,7 @@ def read_frame(path, camera: Camera | None = None, where: dict | None = None) ->
 
     path = Path(path)
     if not path.is_file():
-        return_ = "not found" if not path.exists() else "not a file"
-        raise fail(f"image {path}: {return_}")
+        raise fail(f"image {path}: {'not found' if not path.exists() else 'not a file'}")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise fail(f"image {path}: cannot decode (not a PNG, JPEG or TIFF image, or truncated)")

@@ -19,6 +19,7 @@ import pyogrio.raw
 import shapely
 
 from .errors import BadFrameWarning, FrameError, InputError, OptionError
+from .vector import resolve_layer
 
 #: Footprint fields a query needs (``lsgis.gpkg.write_footprints`` writes them).
 QUERY_FIELDS = ("image", "index", "x", "y", "altitude", "heading")
@@ -27,14 +28,7 @@ QUERY_FIELDS = ("image", "index", "x", "y", "altitude", "heading")
 def _open_footprints(gpkg_path, layer):
     """Check the layer exists and has the fields; returns its pyogrio info."""
     path = Path(gpkg_path)
-    if not path.is_file():
-        raise InputError(path, "not found")
-    try:
-        layers = [name for name, _ in pyogrio.list_layers(path)]
-    except pyogrio.errors.DataSourceError as exc:
-        raise InputError(path, f"not a GeoPackage GDAL can read: {exc}") from None
-    if layer not in layers:
-        raise InputError(path, f"no layer '{layer}' (layers: {', '.join(layers) or 'none'})")
+    resolve_layer(path, layer, "a GeoPackage")
     info = pyogrio.read_info(path, layer=layer)
     missing = [f for f in QUERY_FIELDS if f not in list(info["fields"])]
     if missing:

@@ -223,11 +223,12 @@ def test_selectframes_field_of_view(mode, survey, tmp_path):
     assert 1 <= result["SELECTED"] < 30
 
 
-def test_selectframes_bad_navigation_is_the_one_line_lsgis_message(mode, survey, tmp_path):
+@pytest.mark.parametrize("algorithm,output", [("lsgis:selectframes", "s.txt"), ("lsgis:writegmml", "s.gmml")])
+def test_bad_navigation_is_the_one_line_lsgis_message(mode, survey, tmp_path, algorithm, output):
     bad = tmp_path / "bad.txt"
     bad.write_text(BAD_NAV)
     with pytest.raises(QgsProcessingException) as err:
-        processing.run("lsgis:selectframes", survey_params(survey, NAV=str(bad), OUTPUT=str(tmp_path / "s.txt")))
+        processing.run(algorithm, survey_params(survey, NAV=str(bad), OUTPUT=str(tmp_path / output)))
     message = str(err.value)
     assert message.startswith(f"{bad}, line 2, field 'y':"), message
     assert_one_line(message)
@@ -313,15 +314,6 @@ def test_writegmml_default_pixel_size(mode, survey, mosaic, tmp_path):
     assert read_gmml(result["OUTPUT"]).pixel_size == pytest.approx(mosaic["pixel_size"])
 
 
-def test_writegmml_bad_navigation_is_the_one_line_lsgis_message(mode, survey, tmp_path):
-    bad = tmp_path / "bad.txt"
-    bad.write_text(BAD_NAV)
-    with pytest.raises(QgsProcessingException) as err:
-        processing.run("lsgis:writegmml", survey_params(survey, NAV=str(bad), OUTPUT=str(tmp_path / "s.gmml")))
-    message = str(err.value)
-    assert message.startswith(f"{bad}, line 2, field 'y':"), message
-    assert_one_line(message)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.txt"]
 
 
 # -- lsgis:joinnavigation --------------------------------------------------------
