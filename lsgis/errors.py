@@ -38,6 +38,10 @@ class CameraError(InputError):
     """A camera file or camera parameters are malformed."""
 
 
+class FixesError(InputError):
+    """A fixes or fiducials file (``lsgis optimize``) is malformed or names an unknown image."""
+
+
 class FrameError(InputError):
     """A problem with one frame rather than with the whole input.
 
@@ -59,6 +63,10 @@ class OptionError(LsgisError, ValueError):
 
 class OutputError(LsgisError, OSError):
     """An output cannot be written (folder missing or read-only, disk full)."""
+
+
+class OptimizeError(LsgisError, RuntimeError):
+    """Global alignment cannot give a trustworthy result (no overlaps, a worse cost)."""
 
 
 class CancelledError(LsgisError):

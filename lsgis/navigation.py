@@ -107,12 +107,12 @@ def _parse_time(token, path, lineno):
     return dt.timestamp()
 
 
-def read_rows(path, expected: str) -> list:
+def read_rows(path, expected: str, error=NavigationError) -> list:
     """``(line number, content)`` of a text file's rows, ``#`` comments and blank lines dropped.
 
     Raises
     ------
-    NavigationError
+    NavigationError (or ``error``)
         A missing or unreadable file, a binary one, or one that is not UTF-8
         (naming the line); ``expected`` says what the file should hold.
     """
@@ -120,15 +120,15 @@ def read_rows(path, expected: str) -> list:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise NavigationError(path, "file not found") from None
+        raise error(path, "file not found") from None
     except OSError as exc:
-        raise NavigationError(path, f"cannot read: {exc.strerror or exc}") from None
+        raise error(path, f"cannot read: {exc.strerror or exc}") from None
     if b"\0" in raw[:65536]:
-        raise NavigationError(path, f"binary file, expected {expected}")
+        raise error(path, f"binary file, expected {expected}")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise NavigationError(path, "not UTF-8 text", line=raw[: exc.start].count(b"\n") + 1) from None
+        raise error(path, "not UTF-8 text", line=raw[: exc.start].count(b"\n") + 1) from None
     rows = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         content = line.split("#", 1)[0].strip()

@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from .camera import Camera, camera_from_fov, camera_to_dict
 from .errors import OptionError
+from .fixes import write_fixes
 from .navigation import Navigation, write_navigation
 
 #: Image formats ``synth`` writes, with OpenCV encoder flags.
@@ -70,6 +71,19 @@ class SynthOptions:
     seed: int = 0
     degrees: bool = False
     truth: bool = True
+    #: "lawnmower" (north-south lines) or "grid" (the same, then east-west lines crossing them).
+    pattern: str = "lawnmower"
+    #: Navigation errors: the frames are rendered from the true poses, and
+    #: ``navigation.txt`` records these corrupted ones (``navigation_true.txt``
+    #: keeps the truth). Position drift is a random walk whose standard
+    #: deviation reaches ``nav_drift`` metres at the last frame.
+    nav_drift: float = 0.0
+    heading_noise_deg: float = 0.0
+    attitude_noise_deg: float = 0.0
+    altitude_noise: float = 0.0
+    #: Absolute fixes (``fixes.txt``: image x y sigma_m) every this many frames, 0 = none.
+    fix_every: int = 0
+    fix_sigma: float = 0.1
 
     def camera(self) -> Camera:
         """The survey's camera."""
@@ -135,18 +149,41 @@ class Seafloor:
                                    borderMode=cv2.BORDER_WRAP)
 
 
-def lawnmower(opts: SynthOptions, rng) -> dict:
-    """Poses of a north-south lawnmower survey: reference point, attitude (radians)."""
-    n = opts.frames
-    per_line = opts.frames_per_line or max(2, int(round(math.sqrt(n * opts.line_spacing / opts.spacing))))
+def _track_lines(n, per_line, spacing, line_spacing, origin, east_west=False):
+    """Reference points and base headings of ``n`` frames on back-and-forth lines."""
     i = np.arange(n)
     line, k = i // per_line, i % per_line
-    north = line % 2 == 0
-    along = np.where(north, k, per_line - 1 - k) * opts.spacing
-    x = opts.origin[0] + line * opts.line_spacing
-    y = opts.origin[1] + along
-    heading = np.where(north, 0.0, math.pi)
-    t = i / max(1, per_line)
+    forward = line % 2 == 0
+    along = np.where(forward, k, per_line - 1 - k) * spacing
+    across = line * line_spacing
+    if east_west:
+        return origin[0] + along, origin[1] + across, np.where(forward, math.pi / 2, 3 * math.pi / 2), line
+    return origin[0] + across, origin[1] + along, np.where(forward, 0.0, math.pi), line
+
+
+def lawnmower(opts: SynthOptions, rng) -> dict:
+    """True poses of the survey: reference point, attitude (radians).
+
+    ``pattern="lawnmower"``: north-south lines. ``"grid"``: half the frames on
+    north-south lines, then the rest on east-west lines across the same area,
+    so that every east-west line crosses every north-south one (crossovers).
+    """
+    n = opts.frames
+    if opts.pattern not in ("lawnmower", "grid"):
+        raise OptionError("--pattern: lawnmower or grid")
+    n_ns = n if opts.pattern == "lawnmower" else (n + 1) // 2
+    per_line = opts.frames_per_line or max(2, int(round(math.sqrt(n_ns * opts.line_spacing / opts.spacing))))
+    x, y, heading, line = _track_lines(n_ns, per_line, opts.spacing, opts.line_spacing, opts.origin)
+    if n > n_ns:
+        width = (line.max()) * opts.line_spacing
+        height = (per_line - 1) * opts.spacing
+        per_ew = max(2, int(width / opts.spacing) + 1)
+        lines_ew = max(1, math.ceil((n - n_ns) / per_ew))
+        ew_spacing = height / max(1, lines_ew - 1) if lines_ew > 1 else 0.0
+        xe, ye, he, le = _track_lines(n - n_ns, per_ew, opts.spacing, ew_spacing, opts.origin, east_west=True)
+        x, y, heading = np.concatenate([x, xe]), np.concatenate([y, ye]), np.concatenate([heading, he])
+        line = np.concatenate([line, le + line.max() + 1])
+    t = np.arange(n) / max(1, per_line)
 
     def smooth(amplitude):
         if amplitude == 0:
@@ -160,6 +197,29 @@ def lawnmower(opts: SynthOptions, rng) -> dict:
     roll = np.radians(smooth(opts.attitude_deg))
     altitude = opts.altitude + smooth(opts.altitude_wobble)
     return {"x": x, "y": y, "altitude": altitude, "heading": heading, "pitch": pitch, "roll": roll}
+
+
+def corrupt_navigation(opts: SynthOptions, pose: dict, rng) -> dict:
+    """The poses a navigation system would have recorded: truth plus drift and noise.
+
+    Positions drift as a random walk (standard deviation ``nav_drift`` at the
+    last frame); heading, pitch/roll and altitude get white noise.
+    """
+    n = len(pose["x"])
+    step = opts.nav_drift / math.sqrt(max(1, n))
+    drift = np.cumsum(rng.normal(0.0, step, (n, 2)), axis=0)
+    noisy = dict(pose)
+    noisy["x"] = pose["x"] + drift[:, 0]
+    noisy["y"] = pose["y"] + drift[:, 1]
+    noisy["heading"] = (pose["heading"] + np.radians(rng.normal(0.0, opts.heading_noise_deg, n))) % (2 * math.pi)
+    noisy["pitch"] = pose["pitch"] + np.radians(rng.normal(0.0, opts.attitude_noise_deg, n))
+    noisy["roll"] = pose["roll"] + np.radians(rng.normal(0.0, opts.attitude_noise_deg, n))
+    noisy["altitude"] = pose["altitude"] + rng.normal(0.0, opts.altitude_noise, n)
+    return noisy
+
+
+def _noisy(opts: SynthOptions) -> bool:
+    return bool(opts.nav_drift or opts.heading_noise_deg or opts.attitude_noise_deg or opts.altitude_noise)
 
 
 def ray_cast_image_to_map(camera: Camera, pose: dict, k: int):
@@ -266,14 +326,27 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
             if progress is not None and (done % 50 == 0 or done == opts.frames):
                 progress(done / opts.frames, f"rendered {done}/{opts.frames} frames")
 
-    heading, pitch, roll = pose["heading"], pose["pitch"], pose["roll"]
-    nav = Navigation(names, pose["x"], pose["y"], pose["altitude"], heading, pitch, roll,
-                     np.arange(opts.frames) + 2, degrees=opts.degrees, base_dir=out)
-    write_navigation(out / "navigation.txt", nav)
+    def navigation(p):
+        return Navigation(names, p["x"], p["y"], p["altitude"], p["heading"], p["pitch"], p["roll"],
+                          np.arange(opts.frames) + 2, degrees=opts.degrees, base_dir=out)
+
+    # A separate stream, so adding noise does not change the rendered frames.
+    noise_rng = np.random.default_rng([opts.seed, 1])
+    recorded = corrupt_navigation(opts, pose, noise_rng) if _noisy(opts) else pose
+    write_navigation(out / "navigation.txt", navigation(recorded))
     (out / "camera.json").write_text(json.dumps(camera_to_dict(camera), indent=1) + "\n")
     crs = rasterio.crs.CRS.from_user_input(opts.crs)
     paths = {"dir": out, "navigation": out / "navigation.txt", "camera": out / "camera.json",
-             "seafloor": seafloor, "pose": pose}
+             "seafloor": seafloor, "pose": pose, "recorded": recorded}
+    if _noisy(opts):
+        write_navigation(out / "navigation_true.txt", navigation(pose))
+        paths["navigation_true"] = out / "navigation_true.txt"
+    if opts.fix_every > 0:
+        paths["fixes"] = out / "fixes.txt"
+        every = np.arange(0, opts.frames, opts.fix_every)
+        noise = noise_rng.normal(0.0, opts.fix_sigma, (len(every), 2))
+        write_fixes(paths["fixes"], [names[k] for k in every], pose["x"][every] + noise[:, 0],
+                    pose["y"][every] + noise[:, 1], opts.fix_sigma)
     if opts.truth:
         margin = 0.6 * opts.altitude + 2.0
         xmin, xmax = pose["x"].min() - margin, pose["x"].max() + margin

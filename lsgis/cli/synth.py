@@ -29,10 +29,22 @@ from .options import progress_option, quiet_option, run
 @click.option("--degrees", is_flag=True, help="Write angles in degrees.")
 @click.option("--no-truth", is_flag=True, help="Do not write truth.tif.")
 @click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--pattern", type=click.Choice(["lawnmower", "grid"]), default="lawnmower", show_default=True,
+              help="grid: north-south lines, then east-west lines crossing them.")
+@click.option("--nav-drift", default=0.0, show_default=True, type=float,
+              help="Recorded navigation: random-walk position drift reaching this many metres (truth kept in "
+                   "navigation_true.txt).")
+@click.option("--heading-noise", default=0.0, show_default=True, type=float, help="Recorded heading noise, deg.")
+@click.option("--attitude-noise", default=0.0, show_default=True, type=float, help="Recorded pitch/roll noise, deg.")
+@click.option("--altitude-noise", default=0.0, show_default=True, type=float, help="Recorded altitude noise, m.")
+@click.option("--fix-every", default=0, show_default=True, type=int,
+              help="Write fixes.txt with every Nth frame's true position (0: none).")
+@click.option("--fix-sigma", default=0.1, show_default=True, type=float, help="Fix noise, m.")
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
           line_spacing, frames_per_line, origin, crs, colour, bits, image_format, degrees, no_truth, seed,
+          pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR."""
     from ..synth import SynthOptions, make_survey
@@ -41,7 +53,10 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
                         distortion=distortion or None, lever_arm=lever_arm, altitude=altitude,
                         attitude_deg=attitude_deg, crab_deg=crab_deg, spacing=spacing, line_spacing=line_spacing,
                         frames_per_line=frames_per_line, origin=origin, crs=crs, colour=colour, bits=int(bits),
-                        image_format=image_format, degrees=degrees, truth=not no_truth, seed=seed)
+                        image_format=image_format, degrees=degrees, truth=not no_truth, seed=seed,
+                        pattern=pattern, nav_drift=nav_drift, heading_noise_deg=heading_noise,
+                        attitude_noise_deg=attitude_noise, altitude_noise=altitude_noise, fix_every=fix_every,
+                        fix_sigma=fix_sigma)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
     paths = run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode)
