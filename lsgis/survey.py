@@ -40,6 +40,10 @@ class Survey:
         """Footprint areas, m^2."""
         return polygon_areas(self.footprints)
 
+    def moved(self, nav: Navigation) -> "Survey":
+        """The same frames at other poses (``nav`` row for row), geometry recomputed."""
+        return Survey(nav, self.camera, self.index, *_geometry(self.camera, nav), list(self.skipped))
+
     def drop(self, positions, reasons) -> "Survey":
         """A survey without the frames at ``positions`` (into this survey)."""
         positions = np.asarray(positions, dtype=int)
@@ -48,6 +52,13 @@ class Survey:
         skipped = self.skipped + [(int(self.index[p]), r) for p, r in zip(positions, reasons)]
         return Survey(self.nav.subset(keep), self.camera, self.index[keep], self.H[keep],
                       self.footprints[keep], self.centres[keep], sorted(skipped))
+
+
+def _geometry(camera: Camera, nav: Navigation):
+    """``(H, footprints, centres)`` of every frame of ``nav``."""
+    H = frame_homography(camera, nav.x, nav.y, nav.altitude, nav.heading, nav.pitch, nav.roll)
+    centres = np.column_stack(camera_centres(camera, nav.x, nav.y, nav.altitude, nav.heading, nav.pitch, nav.roll))
+    return H, frame_footprints(camera, H), centres
 
 
 def survey_camera(nav: Navigation, camera_path=None, fov=None, resolution_at_1m=None,
@@ -116,8 +127,5 @@ def prepare_survey(nav: Navigation, camera: Camera, skip_bad_frames: bool = Fals
     if not len(index):
         raise FrameError(nav.source, "no usable frames left after skipping bad frames")
     sub = nav.subset(index)
-    H = frame_homography(camera, sub.x, sub.y, sub.altitude, sub.heading, sub.pitch, sub.roll)
-    centres = np.column_stack(camera_centres(camera, sub.x, sub.y, sub.altitude, sub.heading,
-                                             sub.pitch, sub.roll))
     skipped = [(int(i), str(err)) for i, err in errors]
-    return Survey(sub, camera, index, H, frame_footprints(camera, H), centres, skipped)
+    return Survey(sub, camera, index, *_geometry(camera, sub), skipped)

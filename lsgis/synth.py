@@ -378,6 +378,61 @@ def load_seafloor(survey_dir) -> Seafloor:
     return Seafloor(texture, meta["texture_cell"], tuple(meta["texture_origin"]))
 
 
+def overlapping_pairs(camera: Camera, truth: Navigation, min_overlap: float = 0.2) -> np.ndarray:
+    """Frame pairs whose TRUE footprints share at least ``min_overlap`` of a frame, shape (P, 2)."""
+    import shapely
+
+    from .geometry import frame_footprints, frame_homography
+
+    H = frame_homography(camera, truth.x, truth.y, truth.altitude, truth.heading, truth.pitch, truth.roll)
+    polygons = shapely.polygons(frame_footprints(camera, H))
+    a, b = shapely.STRtree(polygons).query(polygons, predicate="intersects")
+    keep = a < b
+    a, b = a[keep], b[keep]
+    shared = shapely.area(shapely.intersection(polygons[a], polygons[b]))
+    ok = shared >= min_overlap * np.minimum(shapely.area(polygons[a]), shapely.area(polygons[b]))
+    return np.column_stack([a[ok], b[ok]])
+
+
+def pair_misalignment(camera: Camera, nav: Navigation, truth: Navigation, pairs, grid: int = 5) -> np.ndarray:
+    """How far apart a mosaic built from ``nav`` puts the same seafloor point seen in two frames, m.
+
+    For each pair (a, b), a grid of pixels of frame a is carried to the
+    seafloor and into frame b with the TRUE poses (so the two pixels see the
+    same point); then both are placed on the map with ``nav``'s poses. The
+    result is each pair's median distance between the two placements over the
+    grid points that fall inside frame b.
+    """
+    from .geometry import apply_homography, frame_homography
+
+    def homographies(n):
+        return frame_homography(camera, n.x, n.y, n.altitude, n.heading, n.pitch, n.roll)
+
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    Ht, Hn = homographies(truth), homographies(nav)
+    u, v = np.meshgrid((np.arange(grid) + 0.5) / grid * camera.width, (np.arange(grid) + 0.5) / grid * camera.height)
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    a, b = pairs[:, 0], pairs[:, 1]
+    ground = apply_homography(np.linalg.inv(Ht[a]), uv)                  # (P, G, 2) true seafloor points
+    uv_b = apply_homography(Ht[b], ground)                               # where frame b sees them
+    inside = (uv_b[..., 0] >= 0) & (uv_b[..., 0] <= camera.width) & (uv_b[..., 1] >= 0) \
+        & (uv_b[..., 1] <= camera.height)
+    placed_a = apply_homography(np.linalg.inv(Hn[a]), uv)
+    placed_b = apply_homography(np.linalg.inv(Hn[b]), uv_b)
+    distance = np.where(inside, np.hypot(*(placed_a - placed_b).transpose(2, 0, 1)), np.nan)
+    return np.nanmedian(distance, axis=1)
+
+
+def position_error(camera: Camera, nav: Navigation, truth: Navigation) -> np.ndarray:
+    """Distance between where ``nav`` and the truth put each frame's principal point on the seafloor, m."""
+    from .geometry import frame_homography, principal_points_on_seafloor
+
+    def ground(n):
+        return principal_points_on_seafloor(camera, frame_homography(camera, n.x, n.y, n.altitude, n.heading,
+                                                                     n.pitch, n.roll))
+    return np.hypot(*(ground(nav) - ground(truth)).T)
+
+
 def _block_shift(truth, data, window, iterations=4):
     """Sub-pixel shift of ``data`` against ``truth``: phase correlation, then Lucas-Kanade.
 

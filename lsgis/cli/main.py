@@ -12,6 +12,8 @@ from .select import select
 from .synth import synth
 from .navjoin import navjoin
 from .compare import compare
+from .heading import heading
+from .optimize import optimize
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -29,6 +31,8 @@ cli.add_command(compare)
 cli.add_command(gmml)
 cli.add_command(select)
 cli.add_command(export)
+cli.add_command(heading)
+cli.add_command(optimize)
 
 if __name__ == "__main__":
     cli()

@@ -1,0 +1,1024 @@
+"""Global alignment: frame poses from correspondences, navigation, fixes and fiducials.
+
+The seed's section 3.2.3: every frame's pose (x, y, altitude, heading, pitch,
+roll of the navigation reference point) is adjusted so that corresponding
+points of overlapping frames land on the same seafloor point, while the
+navigation readings, absolute position fixes (the seed's LBL positions) and
+fiducial landmarks pull it toward what they say, each weighed by its sigma.
+
+The seafloor projection of pixel ``p`` in frame ``i`` is ``inv(H_i) p`` with
+``H_i = frame_homography(camera, pose_i)`` (flat seafloor, lever arm applied).
+It is computed here in closed form, as the ray from the camera centre
+intersected with the seafloor, so that its derivatives with respect to the
+six pose parameters are analytic. Each correspondence residual depends on
+two frames only, and the normal equations have one 6 x 6 block per frame
+and one per pair; they are assembled block-wise and solved by a sparse
+direct factorisation (Levenberg-Marquardt with iteratively reweighted least
+squares for the robust loss).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .camera import Camera
+from .errors import OptionError
+from .geometry import R_BC, rotation_body_to_ned
+from .matches import Matches
+
+#: Order of the six pose parameters of a frame.
+PARAMETERS = ("x", "y", "altitude", "heading", "pitch", "roll")
+NP = len(PARAMETERS)
+
+
+# ---------------------------------------------------------------- robust losses
+
+def _cauchy(z):
+    t = 1.0 / (1.0 + z)
+    return np.log1p(z), t, -t * t
+
+
+def _huber(z):
+    big = z > 1.0
+    sq = np.sqrt(np.where(big, z, 1.0))
+    return np.where(big, 2.0 * sq - 1.0, z), np.where(big, 1.0 / sq, 1.0), np.where(big, -0.5 / (sq * z), 0.0)
+
+
+def _soft_l1(z):
+    t = 1.0 / np.sqrt(1.0 + z)
+    return 2.0 / t - 2.0, t, -0.5 * t ** 3
+
+
+def _linear(z):
+    return z, np.ones_like(z), np.zeros_like(z)
+
+
+#: Robust losses ``rho(z) -> (rho, rho', rho'')`` of a squared, scaled residual
+#: ``z`` (scipy.optimize.least_squares' definitions); ``rho'`` is the IRLS weight.
+LOSSES = {"cauchy": _cauchy, "huber": _huber, "soft_l1": _soft_l1, "linear": _linear}
+
+
+# ---------------------------------------------------------------- inputs
+
+@dataclass
+class Priors:
+    """What the navigation says about each frame's pose, and how much to trust it.
+
+    Attributes
+    ----------
+    x, y, altitude : ndarray, shape (N,)
+        Navigation reference point: easting, northing (m) and altitude (m).
+    heading, pitch, roll : ndarray, shape (N,)
+        Radians (spec conventions).
+    nav_sigma : float
+        Standard deviation of the navigation's x and y, m.
+    heading_sigma : float or None
+        Of the heading, radians; None when the compass is not to be trusted at
+        all (the heading is then set by the matches and the positions alone).
+    attitude_sigma : float
+        Of pitch and roll, radians.
+    altitude_sigma : float
+        Of the altitude, m.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    altitude: np.ndarray
+    heading: np.ndarray
+    pitch: np.ndarray
+    roll: np.ndarray
+    nav_sigma: float = 2.0
+    heading_sigma: float | None = math.radians(5.0)
+    attitude_sigma: float = math.radians(1.0)
+    altitude_sigma: float = 0.3
+
+    @classmethod
+    def from_navigation(cls, nav, **sigmas) -> "Priors":
+        """Priors from a :class:`lsgis.navigation.Navigation` (or anything with the six arrays)."""
+        return cls(*(np.asarray(getattr(nav, name), dtype=float) for name in PARAMETERS), **sigmas)
+
+    def pose_array(self) -> np.ndarray:
+        """The readings as one array, shape (N, 6), in :data:`PARAMETERS` order."""
+        return np.column_stack([np.asarray(getattr(self, name), dtype=float) for name in PARAMETERS])
+
+
+@dataclass
+class Fixes:
+    """Absolute positions of some frames' navigation reference point (the seed's LBL fixes).
+
+    Attributes
+    ----------
+    frame : ndarray of int, shape (F,)
+        Positions of the frames in the survey.
+    x, y : ndarray, shape (F,)
+        Map coordinates, m.
+    sigma : ndarray or float, shape (F,)
+        Standard deviation of each fix, m.
+    """
+
+    frame: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class Fiducials:
+    """Landmarks of known map coordinates seen in frames.
+
+    Attributes
+    ----------
+    frame : ndarray of int, shape (M,)
+        The frame that sees the landmark.
+    u, v : ndarray, shape (M,)
+        Where it sees it, raster pixel coordinates.
+    x, y : ndarray, shape (M,)
+        The landmark's map coordinates, m.
+    sigma : ndarray or float, shape (M,)
+        Their standard deviation, m.
+    """
+
+    frame: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class Alignment:
+    """The result of :func:`align_poses`.
+
+    Attributes
+    ----------
+    x, y, altitude, heading, pitch, roll : ndarray, shape (N,)
+        Optimised poses of the navigation reference point; heading in [0, 2 pi).
+    cost_before, cost_after : float
+        The robust cost (half the sum of the loss of the squared, sigma-scaled
+        residuals) at the navigation and at the solution, same loss and scale.
+    terms_before, terms_after : dict of str -> float
+        The same split by term: ``matches``, ``position`` (navigation x, y),
+        ``heading``, ``attitude`` (pitch and roll), ``altitude``, ``fixes``,
+        ``fiducials``.
+    pair_rms_before, pair_rms_after : ndarray, shape (P,)
+        RMS over each pair's points of the seafloor distance between their two
+        projections, m (NaN for a pair without points).
+    pair_weight : ndarray, shape (P,)
+        Mean robust weight of each pair's points at the solution, in [0, 1]:
+        near 1 for a pair that agrees with the solution, near 0 for an outlier.
+    match_sigma : ndarray, shape (P,)
+        The sigma of each pair's correspondence residuals, m.
+    iterations : int
+        Linearisations (Jacobian evaluations) made.
+    converged : bool
+        Whether the step or the cost change fell below tolerance before
+        ``max_iterations``.
+    message : str
+        Why the iterations stopped.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    altitude: np.ndarray
+    heading: np.ndarray
+    pitch: np.ndarray
+    roll: np.ndarray
+    cost_before: float
+    cost_after: float
+    terms_before: dict
+    terms_after: dict
+    pair_rms_before: np.ndarray
+    pair_rms_after: np.ndarray
+    pair_weight: np.ndarray
+    match_sigma: np.ndarray
+    iterations: int
+    converged: bool
+    message: str = ""
+    history: list = field(default_factory=list, repr=False)
+
+    def pose_array(self) -> np.ndarray:
+        """The poses as one array, shape (N, 6), in :data:`PARAMETERS` order."""
+        return np.column_stack([getattr(self, name) for name in PARAMETERS])
+
+    def outliers(self, threshold: float = 0.5) -> np.ndarray:
+        """Indices of the pairs whose :attr:`pair_weight` is below ``threshold``."""
+        return np.flatnonzero(self.pair_weight < threshold)
+
+
+# ---------------------------------------------------------------- projection and its derivatives
+
+def _rotation_derivatives(heading, pitch, roll):
+    """R_nb and its derivatives with respect to heading, pitch and roll, each (N, 3, 3)."""
+    R = rotation_body_to_ned(heading, pitch, roll)
+    ch, sh, cp, sp_ = np.cos(heading), np.sin(heading), np.cos(pitch), np.sin(pitch)
+    n = len(R)
+    Rz = np.zeros((n, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = ch, -sh, sh, ch, 1.0
+    Ry = np.zeros((n, 3, 3))
+    Ry[:, 0, 0], Ry[:, 0, 2], Ry[:, 1, 1], Ry[:, 2, 0], Ry[:, 2, 2] = cp, sp_, 1.0, -sp_, cp
+    Rx = np.swapaxes(Ry, -1, -2) @ np.swapaxes(Rz, -1, -2) @ R
+    # With [e]x the cross-product matrix of axis e: dRz = [z]x Rz, dRy = Ry [y]x, dRx = Rx [x]x.
+    ex = np.array([[0.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    ey = np.array([[0.0, 0, 1], [0, 0, 0], [-1, 0, 0]])
+    ez = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 0]])
+    return R, (ez @ R, Rz @ Ry @ ey @ Rx, R @ ex)
+
+
+def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
+    """Seafloor points of pixels, and optionally their derivatives with respect to the pose.
+
+    Parameters
+    ----------
+    camera : Camera
+    poses : ndarray, shape (N, 6)
+        Poses in :data:`PARAMETERS` order (radians).
+    frame : ndarray of int, shape (K,)
+        The frame each pixel is in.
+    uv : ndarray, shape (K, 2)
+        Raster pixel coordinates.
+    jacobian : bool
+        Also return the derivatives.
+
+    Returns
+    -------
+    ground : ndarray, shape (K, 2)
+        Easting, northing, m: the same as ``apply_homography(inv(H_i), uv)``
+        with ``H_i = frame_homography(camera, *poses[i])``.
+    d_ground : ndarray, shape (K, 2, 6), only if ``jacobian``
+        d(easting, northing) / d(pose parameters of the pixel's own frame).
+
+    Examples
+    --------
+    >>> cam = Camera(576, 384, 700.0, 700.0)
+    >>> g = ground_points(cam, np.array([[0.0, 0, 10, 0, 0, 0]]), np.array([0]), np.array([[288.0, 0.0]]))
+    >>> np.round(g, 6) + 0.0   # image top edge, 192 px of 700 at 10 m: north of the camera
+    array([[0.      , 2.742857]])
+    """
+    poses = np.asarray(poses, dtype=float)
+    frame = np.asarray(frame, dtype=np.int64)
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    R, dR = _rotation_derivatives(poses[:, 3], poses[:, 4], poses[:, 5])
+    lever = np.asarray(camera.lever_arm, dtype=float)
+    C = R_BC @ np.linalg.inv(camera.K)     # pixel (u, v, 1) -> ray in the body frame
+
+    # The ray of a pixel in NED is M (u, v, 1), M = R_nb R_bc K^-1 per frame;
+    # the camera centre is the reference point plus R_nb l. Per-frame values
+    # are gathered for the points in one fancy index each (rows of 12).
+    def per_frame(Rm, with_position):
+        M = (Rm @ C).reshape(-1, 9)
+        d = Rm @ lever
+        if with_position:     # camera centre (easting, northing, altitude)
+            d = np.column_stack([poses[:, 0] + d[:, 1], poses[:, 1] + d[:, 0], poses[:, 2] - d[:, 2]])
+        else:                 # its derivative, same order
+            d = np.column_stack([d[:, 1], d[:, 0], -d[:, 2]])
+        return np.concatenate([M, d], axis=1)[frame]
+
+    u, v = uv[:, 0], uv[:, 1]
+
+    def rays(m):
+        return (m[:, 0] * u + m[:, 1] * v + m[:, 2], m[:, 3] * u + m[:, 4] * v + m[:, 5],
+                m[:, 6] * u + m[:, 7] * v + m[:, 8])
+
+    m = per_frame(R, True)
+    rn, re, rd = rays(m)
+    inv_d = 1.0 / rd
+    tn, te = rn * inv_d, re * inv_d
+    h = m[:, 11]
+    ground = np.column_stack([m[:, 9] + h * te, m[:, 10] + h * tn])
+    if not jacobian:
+        return ground
+    J = np.zeros((len(uv), 2, NP))
+    J[:, 0, 0] = 1.0
+    J[:, 1, 1] = 1.0
+    J[:, 0, 2] = te
+    J[:, 1, 2] = tn
+    for col, dRa in zip((3, 4, 5), dR):
+        dm = per_frame(dRa, False)
+        dn, de, dd = rays(dm)
+        # d(east) = d(xc) + d(hc) te + hc d(te), d(te) = (de - te dd) / rd; likewise north.
+        J[:, 0, col] = dm[:, 9] + dm[:, 11] * te + h * (de - te * dd) * inv_d
+        J[:, 1, col] = dm[:, 10] + dm[:, 11] * tn + h * (dn - tn * dd) * inv_d
+    return ground, J
+
+
+def wrap_angle(a):
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+# ---------------------------------------------------------------- the problem
+
+class _Problem:
+    """Residuals, Jacobian and normal equations of one alignment problem.
+
+    Residuals are stacked in this order, each already divided by its sigma:
+    matches (K x 2, point-major), position (N x 2), heading (N, if a prior),
+    pitch and roll (N x 2), altitude (N), fixes (F x 2), fiducials (M x 2).
+    Parameters are frame-major: ``theta[6 i + j]`` is parameter j of frame i.
+    """
+
+    def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px):
+        self.camera = camera
+        self.prior = priors.pose_array()
+        self.n = n = len(self.prior)
+        self.matches = matches
+        self.pa = matches.pairs[matches.pair_of_point, 0]
+        self.pb = matches.pairs[matches.pair_of_point, 1]
+        gsd = np.sqrt(camera.fx * camera.fy)
+        self.match_sigma = match_sigma_px * 0.5 * (self.prior[matches.pairs[:, 0], 2]
+                                                   + self.prior[matches.pairs[:, 1], 2]) / gsd
+        self.point_sigma = self.match_sigma[matches.pair_of_point]
+        self.heading_sigma = priors.heading_sigma
+        prior_sig = [priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
+                     priors.heading_sigma if priors.heading_sigma is not None else np.inf,
+                     priors.attitude_sigma, priors.attitude_sigma]
+        self.prior_weight = 1.0 / np.asarray(prior_sig, dtype=float)   # 0 for no heading prior
+        self.fixes = fixes
+        self.fiducials = fiducials
+        self.n_points = len(self.pa)
+
+    # -- the pieces
+
+    def prior_residuals(self, poses):
+        diff = poses - self.prior
+        diff[:, 3] = wrap_angle(diff[:, 3])
+        return diff * self.prior_weight
+
+    def match_residuals(self, poses, jacobian=False):
+        m = self.matches
+        if not jacobian:
+            ga = ground_points(self.camera, poses, self.pa, m.points_a)
+            gb = ground_points(self.camera, poses, self.pb, m.points_b)
+            return (ga - gb) / self.point_sigma[:, None]
+        ga, Ja = ground_points(self.camera, poses, self.pa, m.points_a, jacobian=True)
+        gb, Jb = ground_points(self.camera, poses, self.pb, m.points_b, jacobian=True)
+        s = 1.0 / self.point_sigma
+        return (ga - gb) * s[:, None], Ja * s[:, None, None], -Jb * s[:, None, None]
+
+    def fix_residuals(self, poses):
+        f = self.fixes
+        return (poses[f.frame, :2] - np.column_stack([f.x, f.y])) / f.sigma[:, None]
+
+    def fiducial_residuals(self, poses, jacobian=False):
+        f = self.fiducials
+        out = ground_points(self.camera, poses, f.frame, np.column_stack([f.u, f.v]), jacobian=jacobian)
+        g = out[0] if jacobian else out
+        r = (g - np.column_stack([f.x, f.y])) / f.sigma[:, None]
+        return (r, out[1] / f.sigma[:, None, None]) if jacobian else r
+
+    def pair_misfit(self, poses):
+        """Per pair, the mean squared residual (sigma units) left after the best 2-D similarity.
+
+        Fits ``ground_a = k ground_b + t`` (k complex: rotation and scale) to
+        each pair's seafloor points by least squares, with a degrees-of-freedom
+        correction; NaN for pairs of fewer than three points. A pair of true
+        correspondences is a near-similarity even where the navigation is
+        metres off (the pose errors move and turn it, tilt errors distort it
+        by millimetres); random correspondences leave metres.
+        """
+        m = self.matches
+        P = len(m.pairs)
+        ga = ground_points(self.camera, poses, self.pa, m.points_a)
+        gb = ground_points(self.camera, poses, self.pb, m.points_b)
+        a = (ga[:, 0] + 1j * ga[:, 1]) / self.point_sigma
+        b = (gb[:, 0] + 1j * gb[:, 1]) / self.point_sigma
+        pop = m.pair_of_point
+        count = np.bincount(pop, minlength=P).astype(float)
+        safe = np.maximum(count, 1.0)
+
+        def psum(v):
+            return np.bincount(pop, weights=v.real, minlength=P) + 1j * np.bincount(pop, weights=v.imag, minlength=P)
+
+        a = a - (psum(a) / safe)[pop]
+        b = b - (psum(b) / safe)[pop]
+        bb = np.bincount(pop, weights=np.abs(b) ** 2, minlength=P)
+        k = psum(np.conj(b) * a) / np.where(bb > 0, bb, 1.0)
+        res = np.bincount(pop, weights=np.abs(a - k[pop] * b) ** 2, minlength=P)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count >= 3, res / np.maximum(count - 2.0, 1.0), np.nan)
+
+    # -- costs
+
+    def point_z(self, poses):
+        """Squared norm of each correspondence point's 2-D residual, sigma units, shape (K,)."""
+        r = self.match_residuals(poses)
+        return np.einsum("ki,ki->k", r, r)
+
+    def terms(self, poses, rho, scale, z=None):
+        """Cost by term (half sums; matches through the robust loss at ``scale`` sigma).
+
+        ``z``: :meth:`point_z` at ``poses``, if already known.
+        """
+        out = {}
+        z = self.point_z(poses) if z is None else z
+        out["matches"] = 0.5 * scale ** 2 * float(np.sum(rho(z / scale ** 2)[0]))
+        pr = self.prior_residuals(poses) ** 2
+        out["position"] = 0.5 * float(pr[:, :2].sum())
+        out["heading"] = 0.5 * float(pr[:, 3].sum())
+        out["attitude"] = 0.5 * float(pr[:, 4:].sum())
+        out["altitude"] = 0.5 * float(pr[:, 2].sum())
+        out["fixes"] = 0.5 * float(np.sum(self.fix_residuals(poses) ** 2)) if self.fixes is not None else 0.0
+        out["fiducials"] = (0.5 * float(np.sum(self.fiducial_residuals(poses) ** 2))
+                            if self.fiducials is not None else 0.0)
+        return out
+
+    # -- the stacked residual vector and its Jacobian (for checks and for scipy)
+
+    def residuals(self, theta):
+        poses = theta.reshape(-1, NP)
+        parts = [self.match_residuals(poses).ravel()]
+        pr = self.prior_residuals(poses)
+        cols = [0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]
+        parts += [pr[:, cols[:2]].ravel()] + [pr[:, c] for c in cols[2:]]
+        if self.fixes is not None:
+            parts.append(self.fix_residuals(poses).ravel())
+        if self.fiducials is not None:
+            parts.append(self.fiducial_residuals(poses).ravel())
+        return np.concatenate(parts)
+
+    def jacobian(self, theta):
+        """The sparse Jacobian of :meth:`residuals`, CSR."""
+        poses = theta.reshape(-1, NP)
+        n, k = self.n, self.n_points
+        rows, cols, vals = [], [], []
+        row0 = 0
+        if k:
+            _, Ja, Jb = self.match_residuals(poses, jacobian=True)
+            r = row0 + 2 * np.arange(k)[:, None, None] + np.arange(2)[None, :, None]
+            r = np.broadcast_to(r, (k, 2, NP))
+            for frames, J in ((self.pa, Ja), (self.pb, Jb)):
+                c = np.broadcast_to(NP * frames[:, None, None] + np.arange(NP)[None, None, :], (k, 2, NP))
+                rows.append(r.ravel()), cols.append(c.ravel()), vals.append(J.ravel())
+        row0 += 2 * k
+        order = [0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]
+        # position: (N, 2) frame-major, then one block of N per other parameter
+        idx = np.arange(n)
+        rows.append(row0 + 2 * idx[:, None] + np.arange(2)), cols.append(NP * idx[:, None] + np.arange(2))
+        vals.append(np.broadcast_to(self.prior_weight[:2], (n, 2)))
+        row0 += 2 * n
+        for p in order[2:]:
+            rows.append(row0 + idx), cols.append(NP * idx + p), vals.append(np.full(n, self.prior_weight[p]))
+            row0 += n
+        if self.fixes is not None:
+            f = self.fixes
+            nf = len(f.frame)
+            rows.append(row0 + 2 * np.arange(nf)[:, None] + np.arange(2))
+            cols.append(NP * f.frame[:, None] + np.arange(2))
+            vals.append(np.broadcast_to(1.0 / f.sigma[:, None], (nf, 2)))
+            row0 += 2 * nf
+        if self.fiducials is not None:
+            f = self.fiducials
+            nm = len(f.frame)
+            _, J = self.fiducial_residuals(poses, jacobian=True)
+            r = np.broadcast_to(row0 + 2 * np.arange(nm)[:, None, None] + np.arange(2)[None, :, None], (nm, 2, NP))
+            c = np.broadcast_to(NP * f.frame[:, None, None] + np.arange(NP)[None, None, :], (nm, 2, NP))
+            rows.append(r), cols.append(c), vals.append(J)
+            row0 += 2 * nm
+        rows = np.concatenate([np.ravel(a) for a in rows])
+        cols = np.concatenate([np.ravel(a) for a in cols])
+        vals = np.concatenate([np.ravel(a) for a in vals])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(row0, NP * n))
+
+    def sparsity(self):
+        """The Jacobian's sparsity pattern (for scipy's finite differences)."""
+        J = self.jacobian(np.ravel(self.prior))
+        J.data[:] = 1.0
+        return J
+
+    # -- normal equations, block-wise
+
+    def _indicators(self):
+        """Sparse sums over points: per frame a, per frame b, per pair (built once)."""
+        if not hasattr(self, "_sum_a"):
+            k, ones, idx = self.n_points, np.ones(self.n_points), np.arange(self.n_points)
+            self._sum_a = sp.csr_matrix((ones, (self.pa, idx)), shape=(self.n, k))
+            self._sum_b = sp.csr_matrix((ones, (self.pb, idx)), shape=(self.n, k))
+            self._sum_pair = sp.csr_matrix((ones, (self.matches.pair_of_point, idx)),
+                                           shape=(len(self.matches.pairs), k))
+        return self._sum_a, self._sum_b, self._sum_pair
+
+    def normal_blocks(self, poses, weight):
+        """Blocks of the Gauss-Newton normal equations ``A = J' W J``, ``g = J' W r``.
+
+        Parameters
+        ----------
+        weight : ndarray, shape (K,)
+            The robust loss's ``rho'`` of each correspondence point: the IRLS
+            weight. (Adding the loss's second-order term, as scipy's
+            least_squares does after Triggs et al. 2000, was measured: it
+            needs three times the iterations here, most steps rejected.)
+
+        Returns
+        -------
+        diag : ndarray, shape (N, 6, 6)
+            The frames' blocks.
+        off : ndarray, shape (P, 6, 6)
+            Each pair's (a, b) block.
+        grad : ndarray, shape (6 N,)
+        """
+        n = self.n
+        diag = np.zeros((n, NP, NP))
+        grad = np.zeros((n, NP))
+        diag[:, np.arange(NP), np.arange(NP)] += self.prior_weight ** 2
+        grad += self.prior_residuals(poses) * self.prior_weight
+        if self.fixes is not None:
+            f = self.fixes
+            r = self.fix_residuals(poses)
+            s = 1.0 / f.sigma
+            np.add.at(diag, (f.frame, 0, 0), s ** 2)
+            np.add.at(diag, (f.frame, 1, 1), s ** 2)
+            np.add.at(grad[:, 0], f.frame, r[:, 0] * s)
+            np.add.at(grad[:, 1], f.frame, r[:, 1] * s)
+        if self.fiducials is not None:
+            r, J = self.fiducial_residuals(poses, jacobian=True)
+            np.add.at(diag, self.fiducials.frame, np.matmul(np.swapaxes(J, 1, 2), J))
+            np.add.at(grad, self.fiducials.frame, np.einsum("kri,kr->ki", J, r))
+        off = np.zeros((len(self.matches.pairs), NP, NP))
+        if self.n_points:
+            sum_a, sum_b, sum_pair = self._indicators()
+            r, Ja, Jb = self.match_residuals(poses, jacobian=True)
+            WJa, WJb = Ja * weight[:, None, None], Jb * weight[:, None, None]
+            JaT, JbT = np.swapaxes(Ja, 1, 2), np.swapaxes(Jb, 1, 2)
+            k = self.n_points
+            diag += (sum_a @ np.matmul(JaT, WJa).reshape(k, -1) + sum_b @ np.matmul(JbT, WJb).reshape(k, -1)
+                     ).reshape(n, NP, NP)
+            wr = r * weight[:, None]
+            grad += sum_a @ np.matmul(JaT, wr[:, :, None])[:, :, 0] + sum_b @ np.matmul(JbT, wr[:, :, None])[:, :, 0]
+            off = (sum_pair @ np.matmul(JaT, WJb).reshape(k, -1)).reshape(-1, NP, NP)
+        return diag, off, grad.ravel()
+
+    def normal_equations(self, poses, weight):
+        """``(A, g)``: the normal matrix (CSC) and gradient of :meth:`normal_blocks`."""
+        diag, off, grad = self.normal_blocks(poses, weight)
+        return _Pattern(self.n, self.matches.pairs).matrix(diag, off), grad
+
+
+class _Pattern:
+    """The fixed sparsity pattern of the normal matrix: 6 x 6 blocks at (i, i), (a, b), (b, a).
+
+    Built once; :meth:`values` then fills the CSC data array of new blocks
+    with one ``bincount`` (duplicate pairs summed).
+    """
+
+    def __init__(self, n, pairs):
+        self.size = size = NP * n
+        brow = np.concatenate([np.arange(n), pairs[:, 0], pairs[:, 1]])
+        bcol = np.concatenate([np.arange(n), pairs[:, 1], pairs[:, 0]])
+        i = np.arange(NP)
+        rows = (NP * brow[:, None, None] + i[None, :, None]).repeat(NP, axis=2).ravel()
+        cols = (NP * bcol[:, None, None] + i[None, None, :]).repeat(NP, axis=1).ravel()
+        keys, self.inverse = np.unique(cols * size + rows, return_inverse=True)
+        index = np.int32 if size < 2 ** 31 and len(keys) < 2 ** 31 else np.int64   # SuperLU's own type
+        self.indices = (keys % size).astype(index)
+        self.columns = (keys // size).astype(index)
+        self.indptr = np.searchsorted(self.columns, np.arange(size + 1)).astype(index)
+        self.inverse = self.inverse.astype(index)
+        self.diagonal = np.flatnonzero(self.indices == self.columns)
+
+    def values(self, diag, off):
+        """CSC data of the matrix with these blocks."""
+        vals = np.concatenate([diag.ravel(), off.ravel(), np.swapaxes(off, 1, 2).ravel()])
+        return np.bincount(self.inverse, weights=vals, minlength=len(self.indices))
+
+    def csc(self, data):
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.size, self.size))
+
+    def matrix(self, diag, off):
+        return self.csc(self.values(diag, off))
+
+
+# ---------------------------------------------------------------- the solver
+
+#: Graduated non-convexity: the loss scale starts at this percentile of the
+#: correspondence residuals at the navigation and shrinks by _GNC_SHRINK a step.
+_GNC_PERCENTILE = 50.0
+_GNC_SHRINK = 0.25
+#: Step doublings tried after each accepted step.
+_MAX_EXTRAPOLATIONS = 3
+
+
+def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes | None = None,
+                fiducials: Fiducials | None = None, *, match_sigma_px: float = 1.0, loss: str = "cauchy",
+                loss_scale: float = 3.0, max_iterations: int = 50, tolerance: float = 1e-6,
+                progress=None) -> Alignment:
+    """Globally align frame poses (seed section 3.2.3).
+
+    Minimises half the sum of squared, sigma-scaled residuals of
+    (a) the correspondences, through the robust ``loss``: for point k of pair
+    (a, b), ``ground_a(points_a[k]) - ground_b(points_b[k])`` over
+    ``match_sigma_px`` times the nadir ground sampling distance at the mean
+    prior altitude of the two frames; the loss applies to each point's squared
+    2-D residual norm, with a scale of ``loss_scale`` sigma;
+    (b) the navigation positions, (c) the heading (wrapped), pitch, roll and
+    altitude, against ``priors``; (d) the ``fixes``; (e) the ``fiducials``.
+
+    The solver is Levenberg-Marquardt on the normal equations, assembled from
+    the analytic 6 x 6 pose blocks and factorised with SuperLU; the robust
+    loss enters as iteratively reweighted least squares. Its scale starts
+    wide (from the spread of the residuals at the navigation, so that a
+    correspondence metres off at the start still pulls) and shrinks to
+    ``loss_scale`` in a few iterations (graduated non-convexity): a wrong pair
+    then carries almost no weight.
+
+    Parameters
+    ----------
+    camera : Camera
+    priors : Priors
+        The navigation, one reading per frame (N frames); the starting point.
+    matches : Matches
+        Correspondences, frame indices into the N frames.
+    fixes : Fixes, optional
+        Absolute positions of some frames.
+    fiducials : Fiducials, optional
+        Landmarks of known map coordinates seen in frames.
+    match_sigma_px : float
+        Sigma of a correspondence, pixels.
+    loss : {"cauchy", "huber", "soft_l1", "linear"}
+        Robust loss of the correspondences (``linear``: plain least squares).
+    loss_scale : float
+        Where the loss starts to discount a point, in sigmas.
+    max_iterations : int
+        Most linearisations; 0 evaluates the navigation only.
+    tolerance : float
+        Convergence when the relative cost decrease of a step, or its size
+        relative to the prior sigmas, falls below this.
+    progress : callable(fraction, message), optional
+
+    Returns
+    -------
+    Alignment
+
+    Raises
+    ------
+    OptionError
+        On inconsistent array lengths, frame indices out of range, a pair of a
+        frame with itself, non-finite values, a sigma <= 0 or an unknown loss.
+    """
+    priors, matches, fixes, fiducials = _validate(priors, matches, fixes, fiducials, match_sigma_px, loss,
+                                                  loss_scale, max_iterations, tolerance)
+    rho = LOSSES[loss]
+    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px)
+    poses = problem.prior.copy()
+    final = float(loss_scale)
+
+    def cost(p, scale, z=None):
+        return sum(problem.terms(p, rho, scale, z).values())
+
+    def report(fraction, message):
+        if progress is not None:
+            progress(min(max(fraction, 0.0), 1.0), message)
+
+    terms_before = problem.terms(poses, rho, final)
+    rms_before = _pair_rms(problem, poses)
+    # Graduated non-convexity: start where most correspondences are still in
+    # the loss's quadratic zone, then shrink by `shrink` every accepted step.
+    scale, shrink = final, _GNC_SHRINK
+    z = problem.point_z(poses)
+    if problem.n_points and loss != "linear":
+        scale = max(final, float(np.sqrt(np.percentile(z, _GNC_PERCENTILE))))
+    # Steps are measured against the prior sigmas (metres vs radians).
+    step_unit = np.array([priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
+                          priors.heading_sigma or math.radians(5.0), priors.attitude_sigma,
+                          priors.attitude_sigma])
+    # During the graduated start, a pair that no similarity explains (random
+    # correspondences) is held back: it would otherwise drag a frame with few
+    # other pairs far enough to lose its true pairs once the scale is small.
+    # The final iterations use the loss alone, so the optimum is unchanged.
+    held = np.ones(problem.n_points)
+    if problem.n_points and loss != "linear":
+        misfit = problem.pair_misfit(poses)
+        held = np.where(np.isfinite(misfit), rho(np.nan_to_num(misfit) / final ** 2)[1], 1.0)[matches.pair_of_point]
+    lam, lam_min, lam_max = 1e-5, 1e-12, 1e8
+    current = cost(poses, scale, z)
+    history, converged, message, iterations = [], False, "max_iterations reached", 0
+    report(0.0, "alignment: starting")
+    if max_iterations == 0:
+        message = "max_iterations is 0"
+    pattern = _Pattern(problem.n, matches.pairs)
+    for it in range(max_iterations):
+        iterations = it + 1
+        weight = rho(z / scale ** 2)[1]
+        if scale > final:
+            weight = weight * held
+        diag, off, g = problem.normal_blocks(poses, weight)
+        if not np.any(g):
+            converged, message = True, "gradient is zero"
+            break
+        data = pattern.values(diag, off)
+        d = data[pattern.diagonal]
+        # Jacobi scaling: metres and radians, and a column without any
+        # constraint (no heading prior, no match) gets a unit diagonal.
+        inv = 1.0 / np.sqrt(np.where(d > 0, d, 1.0))
+        data *= inv[pattern.indices] * inv[pattern.columns]
+        rhs = -g * inv
+        while True:
+            trial_data = data.copy()
+            trial_data[pattern.diagonal] += lam
+            lu = spla.splu(pattern.csc(trial_data), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options=dict(SymmetricMode=True))
+            step = (lu.solve(rhs) * inv).reshape(-1, NP)
+            factor_nnz = lu.L.nnz + lu.U.nnz
+            del lu, trial_data        # before the next factorisation or assembly: hundreds of MB at 20k frames
+            trial = poses + step
+            trial_z = problem.point_z(trial)
+            new = cost(trial, scale, trial_z)
+            if new <= current:
+                break
+            lam *= 10.0
+            if lam > lam_max:
+                break
+        if lam > lam_max:
+            converged, message = True, "no step decreases the cost"
+            break
+        # IRLS creeps where a point's weight grows as its residual shrinks:
+        # try longer steps along the same direction (a residual evaluation
+        # each, against a factorisation per iteration).
+        for _ in range(_MAX_EXTRAPOLATIONS):
+            longer = poses + 2.0 * step
+            longer_z = problem.point_z(longer)
+            longer_cost = cost(longer, scale, longer_z)
+            if longer_cost >= new:
+                break
+            step, trial, trial_z, new = 2.0 * step, longer, longer_z, longer_cost
+        decrease = (current - new) / max(current, 1e-300)
+        scaled = np.abs(step) / step_unit
+        worst = np.unravel_index(int(np.argmax(scaled)), scaled.shape)
+        size = float(scaled[worst])
+        poses, current, z = trial, new, trial_z
+        lam = max(lam / 10.0, lam_min)
+        history.append(dict(iteration=iterations, scale=scale, cost=current, step=size,
+                            step_at=(int(worst[0]), PARAMETERS[worst[1]]), lam=lam, factor_nnz=factor_nnz))
+        report(iterations / max_iterations, f"alignment: iteration {iterations}, cost {current:.6g}, "
+               f"loss scale {scale:.3g} sigma")
+        if scale > final:
+            scale = max(final, scale * shrink)
+            current = cost(poses, scale, z)
+        elif decrease < tolerance or size < tolerance:
+            converged, message = True, ("cost decrease below tolerance" if decrease < tolerance
+                                        else "step below tolerance")
+            break
+    terms_after = problem.terms(poses, rho, final, z)
+    if problem.n_points:
+        w = rho(z / final ** 2)[1]
+        counts = np.bincount(matches.pair_of_point, minlength=len(matches.pairs))
+        sums = np.bincount(matches.pair_of_point, weights=w, minlength=len(matches.pairs))
+        pair_weight = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    else:
+        pair_weight = np.full(len(matches.pairs), np.nan)
+    report(1.0, "alignment: done")
+    out = poses.T.copy()
+    out[3] %= 2.0 * np.pi
+    return Alignment(*out, cost_before=sum(terms_before.values()), cost_after=sum(terms_after.values()),
+                     terms_before=terms_before, terms_after=terms_after, pair_rms_before=rms_before,
+                     pair_rms_after=_pair_rms(problem, poses), pair_weight=pair_weight,
+                     match_sigma=problem.match_sigma, iterations=iterations, converged=converged,
+                     message=message, history=history)
+
+
+def _pair_rms(problem, poses):
+    """RMS seafloor distance between the two projections of each pair's points, m."""
+    m = problem.matches
+    if not len(m.pairs):
+        return np.zeros(0)
+    r = problem.match_residuals(poses) * problem.point_sigma[:, None]
+    counts = np.bincount(m.pair_of_point, minlength=len(m.pairs))
+    sq = np.bincount(m.pair_of_point, weights=np.einsum("ki,ki->k", r, r), minlength=len(m.pairs))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, np.sqrt(sq / counts), np.nan)
+
+
+def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scale, max_iterations, tolerance):
+    """Checked copies of the inputs (arrays as float / int64, sigmas broadcast)."""
+    if loss not in LOSSES:
+        raise OptionError(f"loss: unknown {loss!r} (choose from {', '.join(LOSSES)})")
+    for name, value in (("match_sigma_px", match_sigma_px), ("loss_scale", loss_scale), ("tolerance", tolerance)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise OptionError(f"{name}: must be a positive number, got {value!r}")
+    if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 0):
+        raise OptionError(f"max_iterations: must be a whole number >= 0, got {max_iterations!r}")
+    if not isinstance(priors, Priors):
+        raise OptionError("priors: must be a Priors")
+    arrays = {}
+    for name in PARAMETERS:
+        a = np.atleast_1d(np.asarray(getattr(priors, name), dtype=float)).ravel()
+        if not np.all(np.isfinite(a)):
+            raise OptionError(f"priors.{name}: must be finite")
+        arrays[name] = a
+    n = len(arrays["x"])
+    if n == 0:
+        raise OptionError("priors: no frames")
+    for name, a in arrays.items():
+        if len(a) != n:
+            raise OptionError(f"priors.{name}: {len(a)} values for {n} frames")
+    for name in ("nav_sigma", "heading_sigma", "attitude_sigma", "altitude_sigma"):
+        value = getattr(priors, name)
+        if name == "heading_sigma" and value is None:
+            continue
+        if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
+            raise OptionError(f"priors.{name}: must be a positive number"
+                              + (" or None" if name == "heading_sigma" else "") + f", got {value!r}")
+    priors = Priors(**arrays, nav_sigma=float(priors.nav_sigma),
+                    heading_sigma=None if priors.heading_sigma is None else float(priors.heading_sigma),
+                    attitude_sigma=float(priors.attitude_sigma), altitude_sigma=float(priors.altitude_sigma))
+    if matches is None:
+        matches = Matches.empty()
+    if not isinstance(matches, Matches):
+        raise OptionError("matches: must be a Matches")
+    pairs = matches.pairs
+    if len(pairs) and (pairs.min() < 0 or pairs.max() >= n):
+        bad = int(np.flatnonzero((pairs < 0).any(axis=1) | (pairs >= n).any(axis=1))[0])
+        raise OptionError(f"matches: pair {bad} {tuple(int(v) for v in pairs[bad])} names a frame outside "
+                          f"0..{n - 1}")
+    if len(pairs) and np.any(pairs[:, 0] == pairs[:, 1]):
+        bad = int(np.flatnonzero(pairs[:, 0] == pairs[:, 1])[0])
+        raise OptionError(f"matches: pair {bad} pairs frame {int(pairs[bad, 0])} with itself")
+    pop = matches.pair_of_point
+    if len(pop) and (pop.min() < 0 or pop.max() >= len(pairs)):
+        raise OptionError("matches: pair_of_point names a pair that does not exist")
+    if not (np.all(np.isfinite(matches.points_a)) and np.all(np.isfinite(matches.points_b))):
+        raise OptionError("matches: points must be finite")
+    if fixes is not None:
+        fixes = Fixes(*_checked(fixes, "fixes", ("x", "y", "sigma"), n))
+    if fiducials is not None:
+        fiducials = Fiducials(*_checked(fiducials, "fiducials", ("u", "v", "x", "y", "sigma"), n))
+        if not len(fiducials.frame):
+            fiducials = None
+    if fixes is not None and not len(fixes.frame):
+        fixes = None
+    return priors, matches, fixes, fiducials
+
+
+def _checked(obj, what, names, n):
+    frame = np.atleast_1d(np.asarray(obj.frame))
+    if frame.size and not np.issubdtype(frame.dtype, np.integer):
+        if not np.all(np.isfinite(frame.astype(float))) or np.any(frame != np.round(frame)):
+            raise OptionError(f"{what}.frame: must be whole frame positions")
+    frame = frame.astype(np.int64).ravel()
+    if frame.size and (frame.min() < 0 or frame.max() >= n):
+        bad = int(np.flatnonzero((frame < 0) | (frame >= n))[0])
+        raise OptionError(f"{what}.frame: entry {bad} is {int(frame[bad])}, outside 0..{n - 1}")
+    out = [frame]
+    for name in names:
+        try:
+            a = np.asarray(getattr(obj, name), dtype=float)
+        except (TypeError, ValueError):
+            raise OptionError(f"{what}.{name}: must be numbers") from None
+        if name == "sigma" and a.ndim == 0:
+            a = np.full(len(frame), float(a))
+        a = a.ravel()
+        if len(a) != len(frame):
+            raise OptionError(f"{what}.{name}: {len(a)} values for {len(frame)} frames")
+        if not np.all(np.isfinite(a)):
+            raise OptionError(f"{what}.{name}: must be finite")
+        if name == "sigma" and np.any(a <= 0):
+            raise OptionError(f"{what}.sigma: must be > 0 (entry {int(np.flatnonzero(a <= 0)[0])} is "
+                              f"{a[a <= 0][0]!r})")
+        out.append(a)
+    return out
+
+
+# ---------------------------------------------------------------- synthetic problems
+
+@dataclass
+class SyntheticProblem:
+    """An alignment problem built from known true poses (see :func:`synthetic_problem`).
+
+    Attributes
+    ----------
+    camera : Camera
+    truth : ndarray, shape (N, 6)
+        The true poses, :data:`PARAMETERS` order.
+    priors : Priors
+        The corrupted navigation.
+    matches : Matches
+    fixes : Fixes or None
+    fiducials : Fiducials or None
+    outlier_pairs : ndarray of int
+        Rows of ``matches.pairs`` whose correspondences are random.
+    frames_per_line : int
+    """
+
+    camera: Camera
+    truth: np.ndarray
+    priors: Priors
+    matches: Matches
+    fixes: Fixes | None
+    fiducials: Fiducials | None
+    outlier_pairs: np.ndarray
+    frames_per_line: int
+
+
+def synthetic_problem(frames: int = 200, frames_per_line: int | None = None, *, width: int = 576,
+                      height: int = 384, fx: float = 700.0, fy: float = 700.0, lever_arm=(0.0, 0.0, 0.0),
+                      altitude: float = 10.0, spacing: float = 3.0, line_spacing: float = 6.0,
+                      attitude_deg: float = 2.0, crab_deg: float = 5.0, cross_fraction: float = 0.4,
+                      points_per_pair: int = 8, point_noise_px: float = 0.5, drift: float = 2.0,
+                      position_noise: float = 0.3, heading_noise_deg: float = 4.0,
+                      attitude_noise_deg: float = 0.5, altitude_noise: float = 0.1, fix_every: int | None = 25,
+                      fix_sigma: float = 0.1, n_fiducials: int = 0, fiducial_sigma: float = 0.05,
+                      n_outliers: int = 0, seed: int = 0, **prior_sigmas) -> SyntheticProblem:
+    """A lawnmower survey with exact correspondences and a corrupted navigation.
+
+    True poses come from :func:`lsgis.synth.lawnmower` (north-south lines,
+    smooth crab, attitude and altitude wobble). Pairs are consecutive frames
+    plus a random ``cross_fraction`` of the frames facing each other on
+    adjacent lines. Each pair's points are random pixels of frame ``a`` inside
+    frame ``b``'s view, projected to the seafloor with the true pose of ``a``
+    and back into ``b`` with the true pose of ``b``, plus Gaussian noise of
+    ``point_noise_px`` per coordinate. The navigation is the truth plus a 2-D
+    random walk whose largest excursion is ``drift`` metres, white position
+    noise, and heading, attitude and altitude noise; a fix every ``fix_every``
+    frames is the true position plus noise of ``fix_sigma``. ``n_outliers``
+    pairs get random correspondences. Extra keywords go to :class:`Priors`.
+    """
+    from .synth import SynthOptions, lawnmower
+
+    rng = np.random.default_rng(seed)
+    per_line = frames_per_line or max(2, int(round(math.sqrt(frames * line_spacing / spacing))))
+    opts = SynthOptions(frames=frames, width=width, height=height, fx=fx, fy=fy, lever_arm=tuple(lever_arm),
+                        altitude=altitude, attitude_deg=attitude_deg, crab_deg=crab_deg, spacing=spacing,
+                        line_spacing=line_spacing, frames_per_line=per_line, seed=seed)
+    camera = opts.camera()
+    truth = np.column_stack([lawnmower(opts, rng)[name] for name in PARAMETERS])
+    n = frames
+
+    # pairs: consecutive, and frames facing each other on adjacent lines
+    i = np.arange(n)
+    line, k = i // per_line, i % per_line
+    j = (line + 1) * per_line + (per_line - 1 - k)
+    cross = (j < n) & (j != i + 1) & (rng.random(n) < cross_fraction)
+    pairs = np.concatenate([np.column_stack([i[:-1], i[1:]]), np.column_stack([i[cross], j[cross]])])
+    matches, kept = _synthetic_matches(camera, truth, pairs, points_per_pair, point_noise_px, rng)
+    outliers = np.sort(rng.choice(len(matches.pairs), size=min(n_outliers, len(matches.pairs)), replace=False))
+    if len(outliers):
+        bad = np.isin(matches.pair_of_point, outliers)
+        matches.points_b[bad] = rng.random((int(bad.sum()), 2)) * [width, height]
+
+    # the navigation: truth + drift + noise
+    walk = np.cumsum(rng.standard_normal((n, 2)), axis=0)
+    walk -= walk[0]
+    peak = np.max(np.hypot(walk[:, 0], walk[:, 1]))
+    nav = truth.copy()
+    nav[:, :2] += walk * (drift / peak if peak > 0 else 0.0) + rng.normal(0.0, position_noise, (n, 2))
+    nav[:, 2] += rng.normal(0.0, altitude_noise, n)
+    nav[:, 3] = (nav[:, 3] + rng.normal(0.0, math.radians(heading_noise_deg), n)) % (2 * math.pi)
+    nav[:, 4:] += rng.normal(0.0, math.radians(attitude_noise_deg), (n, 2))
+    priors = Priors(*nav.T, **prior_sigmas)
+
+    fixes = None
+    if fix_every:
+        f = np.arange(0, n, fix_every)
+        xy = truth[f, :2] + rng.normal(0.0, fix_sigma, (len(f), 2))
+        fixes = Fixes(f, xy[:, 0], xy[:, 1], np.full(len(f), fix_sigma))
+    fiducials = None
+    if n_fiducials:
+        f = rng.integers(0, n, n_fiducials)
+        uv = rng.random((n_fiducials, 2)) * [width, height]
+        xy = ground_points(camera, truth, f, uv) + rng.normal(0.0, fiducial_sigma, (n_fiducials, 2))
+        fiducials = Fiducials(f, uv[:, 0], uv[:, 1], xy[:, 0], xy[:, 1], np.full(n_fiducials, fiducial_sigma))
+    return SyntheticProblem(camera, truth, priors, matches, fixes, fiducials, outliers, per_line)
+
+
+def _synthetic_matches(camera, truth, pairs, count, noise_px, rng, rounds=20):
+    """``count`` exact correspondences per pair (pairs without enough overlap dropped)."""
+    from .geometry import frame_homography
+
+    H = frame_homography(camera, *truth.T)
+    size = np.array([camera.width, camera.height], dtype=float)
+    pa = np.full((len(pairs), count, 2), np.nan)
+    pb = np.full((len(pairs), count, 2), np.nan)
+    have = np.zeros(len(pairs), dtype=np.int64)
+    c = 4 * count
+    for _ in range(rounds):
+        todo = np.flatnonzero(have < count)
+        if not len(todo):
+            break
+        ua = rng.random((len(todo), c, 2)) * size
+        g = ground_points(camera, truth, np.repeat(pairs[todo, 0], c), ua.reshape(-1, 2))
+        hom = np.einsum("kij,kj->ki", H[np.repeat(pairs[todo, 1], c)], np.column_stack([g, np.ones(len(g))]))
+        ub = (hom[:, :2] / hom[:, 2:]).reshape(len(todo), c, 2)
+        # (the sign of hom[:, 2] says nothing: frame_homography scales H by H[2, 2])
+        inside = np.all((ub > 1.0) & (ub < size - 1.0), axis=2)
+        order = np.argsort(~inside, axis=1, kind="stable")       # valid candidates first
+        ua = np.take_along_axis(ua, order[..., None], axis=1)
+        ub = np.take_along_axis(ub, order[..., None], axis=1)
+        n_valid = inside.sum(axis=1)
+        h = have[todo]
+        for slot in range(count):   # over the few points of a pair, not over pairs
+            t = slot - h
+            ok = (t >= 0) & (t < n_valid)
+            rows = todo[ok]
+            pa[rows, slot] = ua[ok, t[ok]]
+            pb[rows, slot] = ub[ok, t[ok]]
+        have[todo] = np.minimum(count, h + n_valid)
+    keep = have >= count
+    kp = int(keep.sum())
+    pa, pb = pa[keep].reshape(-1, 2), pb[keep].reshape(-1, 2)
+    pb = pb + rng.normal(0.0, noise_px, pb.shape)
+    return Matches(pairs[keep], np.repeat(np.arange(kp), count), pa, pb), keep

@@ -1,0 +1,62 @@
+"""``lsgis optimize``: register overlapping frames and globally align the navigation."""
+
+from __future__ import annotations
+
+import click
+
+from .options import progress_option, quiet_option, run, survey_options
+
+
+@click.command(short_help="Globally aligned navigation from frame registration (seed section 3.2).")
+@click.argument("navigation", type=click.Path(dir_okay=False))
+@survey_options
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Optimised navigation file (same layout, rows and angle unit as NAVIGATION).")
+@click.option("--fixes", "fixes_path", type=click.Path(dir_okay=False),
+              help="Absolute positions of some frames: rows 'image x y sigma_m'.")
+@click.option("--fiducials", "fiducials_path", type=click.Path(dir_okay=False),
+              help="Landmarks: rows 'landmark NAME x y sigma_m' and 'seen NAME image u v'.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+              help="GeoPackage with layers links, fixes, fiducials and the optimised footprints.")
+@click.option("--nav-sigma", default=2.0, show_default=True, type=float, help="Navigation x/y sigma, m.")
+@click.option("--heading-sigma", default=5.0, show_default=True, type=float, help="Heading sigma, degrees.")
+@click.option("--no-heading-prior", is_flag=True, help="Do not trust the compass at all (its sigma is infinite).")
+@click.option("--attitude-sigma", default=1.0, show_default=True, type=float, help="Pitch/roll sigma, degrees.")
+@click.option("--altitude-sigma", default=0.3, show_default=True, type=float, help="Altitude sigma, m.")
+@click.option("--detector", default="sift", show_default=True, type=click.Choice(["sift", "orb", "akaze"]),
+              help="Features for registration.")
+@click.option("--rounds", default=4, show_default=True, type=int,
+              help="At most this many rounds of overlap prediction, registration and solving.")
+@click.option("--workers", type=int, help="Registration threads [all cores].")
+@click.option("--force", is_flag=True, help="Write the result even if it fits worse than the navigation.")
+@quiet_option
+@progress_option
+def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
+             fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
+             altitude_sigma, detector, rounds, workers, force, quiet, progress_mode):
+    """Optimise NAVIGATION so overlapping frames agree; write it to --output.
+
+    Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
+    """
+    from ..errors import OptionError
+    from ..optimize import optimize_from_files
+
+    def task(progress):
+        if crs is None:
+            raise OptionError("--crs is required (the projected CRS of the navigation, e.g. EPSG:32625)")
+        return optimize_from_files(
+            navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
+            degrees=degrees, fixes_path=fixes_path, fiducials_path=fiducials_path, report_path=report_path,
+            skip_bad_frames=skip_bad_frames, nav_sigma=nav_sigma,
+            heading_sigma=None if no_heading_prior else heading_sigma, attitude_sigma=attitude_sigma,
+            altitude_sigma=altitude_sigma, detector=detector, max_rounds=rounds, workers=workers, force=force,
+            progress=progress)
+
+    result = run(task, quiet, progress_mode)
+    for line in result.summary():
+        click.echo(line)
+    click.echo(f"navigation: {output}")
+    if report_path:
+        click.echo(f"report:     {report_path} (layers links, footprints"
+                   + (", fixes" if result.fixes is not None else "")
+                   + (", fiducials" if result.fiducials is not None else "") + ")")

@@ -1,0 +1,355 @@
+"""``lsgis optimize``: the seed's globally aligned mosaic (section 3.2) as one command.
+
+Rounds of (1) predicting which frames overlap from the current poses
+(consecutive frames, crossovers, adjacent lines), (2) registering the pairs
+not tried yet (:mod:`lsgis.registration`), and (3) solving for every frame's
+pose from all the correspondences so far, the navigation, the attitude
+readings, fixes and fiducials (:mod:`lsgis.alignment`) — until a round finds
+no new pair (seed section 3.2.4). The result is a navigation file in the
+input's layout, so ``lsgis cog NAV_OPT.txt`` builds the optimised mosaic.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .alignment import PARAMETERS, Alignment, Fiducials, Fixes, Priors, align_poses, ground_points
+from .camera import Camera
+from .errors import LsgisWarning, OptimizeError, OptionError
+from .matches import Matches
+from .navigation import Navigation
+from .progress import Stages
+from .survey import Survey, prepare_survey
+
+#: After the first solve the poses are good to about this (m), so later rounds
+#: look for overlaps within it rather than within the navigation's sigma.
+SOLVED_MARGIN_M = 0.5
+
+#: Frames this close in navigation order share its error (drift is slow), so
+#: they are paired only where they overlap as the navigation places them;
+#: frames further apart in time may be anywhere within the navigation's sigma.
+NEAR_FRAMES = 10
+
+#: A pair is tried when its (grown) footprints share this fraction of a frame.
+MIN_PREDICTED_OVERLAP = 0.1
+
+
+class OptimizeWarning(LsgisWarning):
+    """Something the user should know about an optimisation that still succeeded."""
+
+
+@dataclass
+class OptimizeResult:
+    """What :func:`optimize_navigation` found.
+
+    Attributes
+    ----------
+    survey : Survey
+        The input survey (usable frames only; ``survey.index`` maps to rows).
+    optimised : Survey
+        The same frames at their optimised poses.
+    nav : Navigation
+        Every input row, with optimised poses where a frame was optimised.
+    alignment : Alignment
+        The final solve (costs, per-pair residuals and weights).
+    links : dict of ndarray
+        One entry per accepted pair: ``pairs`` (survey positions), ``kind``
+        (``consecutive`` or ``overlap``), ``inliers``, ``points``,
+        ``residual_before`` and ``residual_after`` (m), ``weight``.
+    tried, accepted : int
+        Pairs registered, pairs accepted.
+    rejected : dict of str -> int
+        Why the others were rejected.
+    rounds : list of dict
+        Per round: ``tried``, ``accepted``, ``cost``.
+    fixes, fiducials : dict or None
+        The constraints with ``error_before`` / ``error_after`` (m).
+    """
+
+    survey: Survey
+    optimised: Survey
+    nav: Navigation
+    alignment: Alignment
+    links: dict
+    tried: int
+    accepted: int
+    rejected: dict
+    rounds: list = field(default_factory=list)
+    fixes: dict | None = None
+    fiducials: dict | None = None
+    pairs_per_second: float = float("nan")
+
+    @property
+    def shift(self) -> np.ndarray:
+        """How far each frame's position moved, m."""
+        return np.hypot(self.optimised.nav.x - self.survey.nav.x, self.optimised.nav.y - self.survey.nav.y)
+
+    @property
+    def unlinked(self) -> np.ndarray:
+        """Survey positions of frames in no accepted pair (their pose follows the navigation)."""
+        linked = np.zeros(len(self.survey), bool)
+        linked[self.links["pairs"].ravel()] = True
+        return np.flatnonzero(~linked)
+
+    def footprint_attributes(self) -> dict:
+        """Fields of the report's ``footprints`` layer: the optimised pose and the shift."""
+        from .mosaic import footprint_attributes
+
+        attrs = footprint_attributes(self.optimised)
+        heading_change = np.degrees((self.optimised.nav.heading - self.survey.nav.heading + math.pi)
+                                    % (2 * math.pi) - math.pi)
+        degree = np.zeros(len(self.survey), np.int64)
+        np.add.at(degree, self.links["pairs"].ravel(), 1)
+        attrs.update({"shift_m": self.shift, "heading_change_deg": heading_change, "links": degree})
+        return attrs
+
+    def summary(self) -> list:
+        """Lines for a person: pairs, residuals before and after, how far frames moved."""
+        a, links = self.alignment, self.links
+        before, after = links["residual_before"], links["residual_after"]
+        lines = [f"pairs: {self.tried} tried, {self.accepted} accepted "
+                 f"({int(np.sum(links['kind'] == 'consecutive'))} consecutive, "
+                 f"{int(np.sum(links['kind'] == 'overlap'))} overlap) in {len(self.rounds)} round(s)"]
+        if self.rejected:
+            lines.append("rejected: " + ", ".join(f"{n} {r}" for r, n in sorted(self.rejected.items(),
+                                                                               key=lambda kv: -kv[1])))
+        if len(before):
+            lines.append(f"pair residual RMS: before {_rms(before):.3f} m (median {np.nanmedian(before):.3f}), "
+                         f"after {_rms(after):.3f} m (median {np.nanmedian(after):.3f})")
+        shift = self.shift
+        lines.append(f"position change: median {np.median(shift):.3f} m, p90 {np.percentile(shift, 90):.3f} m, "
+                     f"max {shift.max():.3f} m")
+        lines.append(f"cost: {a.cost_before:.6g} before, {a.cost_after:.6g} after "
+                     f"({a.iterations} iterations{'' if a.converged else ', not converged'})")
+        for name, table in (("fixes", self.fixes), ("fiducials", self.fiducials)):
+            if table is not None:
+                lines.append(f"{name}: error median {np.median(table['error_before']):.3f} m before, "
+                             f"{np.median(table['error_after']):.3f} m after")
+        if len(self.unlinked):
+            lines.append(f"{len(self.unlinked)} frame(s) matched no other frame: they keep their navigation")
+        return lines
+
+
+def _rms(values) -> float:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values ** 2))) if values.size else float("nan")
+
+
+def _constraint_positions(table, survey: Survey, what: str):
+    """Map a fixes/fiducials table's navigation rows to survey positions, dropping skipped frames."""
+    position = np.full(int(survey.index.max()) + 1 if len(survey.index) else 0, -1, dtype=np.int64)
+    position[survey.index] = np.arange(len(survey))
+    rows = table["row"]
+    pos = np.where(rows < len(position), position[np.minimum(rows, len(position) - 1)], -1)
+    lost = np.flatnonzero(pos < 0)
+    for k in lost:
+        warnings.warn(f"{what} line {int(table['line'][k])}: frame is skipped, its {what[:-1]} is not used",
+                      OptimizeWarning, stacklevel=3)
+    keep = pos >= 0
+    out = {k: (np.asarray(v)[keep] if not isinstance(v, list) else [x for x, f in zip(v, keep) if f])
+           for k, v in table.items()}
+    out["frame"] = pos[keep]
+    return out
+
+
+def predict_pairs(footprints, sigma_m: float, tried=None) -> np.ndarray:
+    """Pairs worth registering: consecutive frames, frames the navigation shows overlapping,
+    and frames far apart in time (crossovers, adjacent lines) that may overlap within ``sigma_m``.
+
+    Returns
+    -------
+    ndarray (P, 2) int, ``a < b``, none of ``tried``.
+    """
+    from .registration import candidate_pairs
+
+    near = candidate_pairs(footprints, 0.0, tried=tried, min_overlap=MIN_PREDICTED_OVERLAP)
+    far = candidate_pairs(footprints, sigma_m, tried=tried, consecutive=False, min_overlap=MIN_PREDICTED_OVERLAP)
+    far = far[far[:, 1] - far[:, 0] > NEAR_FRAMES]
+    return np.unique(np.concatenate([near, far]), axis=0)
+
+
+def _poses_to_navigation(nav: Navigation, poses) -> Navigation:
+    """A copy of ``nav`` with the poses (N, 6, :data:`PARAMETERS` order) in place of its own."""
+    out = nav.subset(np.arange(len(nav)))
+    for k, name in enumerate(PARAMETERS):
+        setattr(out, name, np.asarray(poses[:, k], dtype=float).copy())
+    out.heading %= 2 * math.pi
+    return out
+
+
+def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = None, fiducials: dict | None = None,
+                        *, nav_sigma: float = 2.0, heading_sigma: float | None = 5.0, attitude_sigma: float = 1.0,
+                        altitude_sigma: float = 0.3, detector: str = "sift", max_rounds: int = 4,
+                        workers: int | None = None, skip_bad_frames: bool = False, force: bool = False,
+                        progress=None) -> OptimizeResult:
+    """Register overlapping frames and globally align the survey (seed section 3.2).
+
+    Parameters
+    ----------
+    nav : Navigation
+    camera : Camera
+    fixes, fiducials : dict, optional
+        As :func:`lsgis.fixes.read_fixes` / :func:`~lsgis.fixes.read_fiducials` return them.
+    nav_sigma : float
+        Navigation x/y sigma, m.
+    heading_sigma : float or None
+        Heading sigma, degrees; None when the compass is not to be trusted.
+    attitude_sigma : float
+        Pitch/roll sigma, degrees.
+    altitude_sigma : float
+        Altitude sigma, m.
+    detector : str
+        A key of :data:`lsgis.registration.DETECTORS`.
+    max_rounds : int
+        Rounds of overlap prediction, registration and solving at most.
+    workers : int, optional
+        Registration threads [all cores].
+    force : bool
+        Return the solution even when its cost is above the navigation's.
+    progress : callable, optional
+
+    Raises
+    ------
+    OptimizeError
+        No pair could be registered, or the solution is worse than the
+        navigation (unless ``force``).
+    OptionError
+        A sigma <= 0, an unknown detector.
+    """
+    from .geometry import frame_footprints, frame_homography
+    from .registration import RegistrationOptions, register_pairs
+
+    for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
+                        ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise OptionError(f"{name}: must be a positive number, got {value}")
+    if max_rounds < 1:
+        raise OptionError(f"--rounds: must be at least 1, got {max_rounds}")
+    stages = Stages(progress, {"registering": 8, "aligning": 2})
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma).check()
+    priors = Priors.from_navigation(survey.nav, nav_sigma=nav_sigma,
+                                    heading_sigma=None if heading_sigma is None else math.radians(heading_sigma),
+                                    attitude_sigma=math.radians(attitude_sigma), altitude_sigma=altitude_sigma)
+    fix_table = _constraint_positions(fixes, survey, "fixes") if fixes is not None else None
+    fid_table = _constraint_positions(fiducials, survey, "fiducials") if fiducials is not None else None
+    fix_arg = None if fix_table is None or not len(fix_table["frame"]) else \
+        Fixes(fix_table["frame"], fix_table["x"], fix_table["y"], fix_table["sigma"])
+    fid_arg = None if fid_table is None or not len(fid_table["frame"]) else \
+        Fiducials(fid_table["frame"], fid_table["u"], fid_table["v"], fid_table["x"], fid_table["y"],
+                  fid_table["sigma"])
+
+    poses = priors.pose_array()
+    tried = np.zeros((0, 2), np.int64)
+    parts, accepted_pairs, reasons, rounds = [], [], {}, []
+    inliers = []
+    alignment, seconds = None, 0.0
+    for round_no in range(max_rounds):
+        H = frame_homography(camera, *poses.T)
+        margin = nav_sigma if round_no == 0 else SOLVED_MARGIN_M
+        candidates = predict_pairs(frame_footprints(camera, H), margin, tried=tried)
+        if not len(candidates):
+            break
+        report_round = lambda f, m, r=round_no: stages.report(  # noqa: E731
+            "registering", (r + f) / max_rounds, f"round {r + 1}: {m}")
+        current = _poses_to_navigation(survey.nav, poses)
+        matches, report = register_pairs(survey.nav, camera, candidates, predicted=current, sigma_m=math.sqrt(2) * margin,
+                                         options=options, workers=workers or os.cpu_count() or 1,
+                                         progress=report_round)
+        seconds += report.seconds
+        tried = np.concatenate([tried, report.pairs])
+        for reason, n in report.reasons().items():
+            reasons[reason] = reasons.get(reason, 0) + n
+        new = int(np.sum(report.accepted))
+        rounds.append({"tried": len(report), "accepted": new})
+        if new:
+            parts.append(matches)
+            inliers.append(report.inliers[report.accepted])
+        if not parts:
+            break
+        if not new and alignment is not None:
+            break
+        alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg,
+                                progress=lambda f, m: stages.report("aligning", f, m))
+        rounds[-1]["cost"] = alignment.cost_after
+        poses = alignment.pose_array()
+        if not new:
+            break
+
+    if alignment is None:
+        common = ", ".join(f"{n} {r}" for r, n in sorted(reasons.items(), key=lambda kv: -kv[1])) or "none predicted"
+        raise OptimizeError(f"{nav.source}: no frame pair could be registered ({len(tried)} pair(s) tried: "
+                            f"{common}); do the frames overlap, and do they show texture?")
+    if alignment.cost_after > alignment.cost_before and not force:
+        raise OptimizeError(f"the optimised poses fit worse than the navigation (cost {alignment.cost_after:.6g} "
+                            f"> {alignment.cost_before:.6g}); nothing written (--force writes them anyway)")
+    matches = Matches.concatenate(parts)
+    pairs = matches.pairs
+    links = {"pairs": pairs,
+             "kind": np.where(np.abs(pairs[:, 1] - pairs[:, 0]) == 1, "consecutive", "overlap").astype(object),
+             "inliers": np.concatenate(inliers), "points": matches.counts,
+             "residual_before": alignment.pair_rms_before, "residual_after": alignment.pair_rms_after,
+             "weight": alignment.pair_weight}
+    optimised = survey.moved(_poses_to_navigation(survey.nav, poses))
+    full = nav.subset(np.arange(len(nav)))
+    for name in PARAMETERS:
+        getattr(full, name)[survey.index] = getattr(optimised.nav, name)
+
+    def errors(table, before_xy, after_xy):
+        if table is None:
+            return None
+        table["error_before"] = np.hypot(before_xy[:, 0] - table["x"], before_xy[:, 1] - table["y"])
+        table["error_after"] = np.hypot(after_xy[:, 0] - table["x"], after_xy[:, 1] - table["y"])
+        return table
+
+    start = priors.pose_array()
+    if fix_table is not None:
+        f = fix_table["frame"]
+        fix_table = errors(fix_table, start[f, :2], poses[f, :2])
+    if fid_table is not None:
+        uv = np.column_stack([fid_table["u"], fid_table["v"]])
+        fid_table = errors(fid_table, ground_points(camera, start, fid_table["frame"], uv),
+                           ground_points(camera, poses, fid_table["frame"], uv))
+    stages.report("aligning", 1.0, "optimised")
+    return OptimizeResult(survey, optimised, full, alignment, links, len(tried), len(pairs), reasons, rounds,
+                          fix_table, fid_table, len(tried) / seconds if seconds > 0 else float("nan"))
+
+
+def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                        degrees=False, fixes_path=None, fiducials_path=None, report_path=None,
+                        skip_bad_frames=False, progress=None, **options) -> OptimizeResult:
+    """:func:`optimize_navigation` from file names, as the CLI gives them; writes the outputs.
+
+    Checks every input and that the outputs can be written before any frame
+    is decoded; the optimised navigation (and the report) appear at their
+    final paths only when complete.
+    """
+    from .crs import resolve_crs
+    from .fixes import read_fiducials, read_fixes
+    from .navigation import read_navigation, write_navigation
+    from .output import OutputSet, check_writable
+    from .report import write_report
+    from .survey import survey_camera
+
+    inputs = [navigation, camera_path, fixes_path, fiducials_path]
+    check_writable(output, inputs=inputs)
+    if report_path is not None:
+        check_writable(report_path, inputs=inputs + [output])
+    crs = resolve_crs(crs)
+    nav = read_navigation(navigation, degrees=degrees)
+    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
+    fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None
+    result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,
+                                 progress=progress, **options)
+    with OutputSet() as out:
+        write_navigation(out.add(output), result.nav)
+        if report_path is not None:
+            write_report(out.add(report_path), crs, result)
+    return result
