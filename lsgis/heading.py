@@ -51,6 +51,11 @@ FITS = {
 STATUS = ("recovered", "interpolated", "unrecovered")
 
 
+#: Frames per set. The seed used 10; on drifting synthetic navigation (1 m,
+#: grid survey, crab 8 deg) 20 brings the worst heading error from 2.8 to
+#: 1.0 deg (median 0.43 -> 0.21 deg): a longer set averages the drift.
+DEFAULT_WINDOW = 20
+
 @dataclass
 class HeadingOptions:
     """How the heading is rebuilt (the window size is an argument of :func:`recover_heading`).
@@ -313,7 +318,8 @@ def _describe(nav: Navigation, frames, limit=5) -> str:
     return ", ".join(names) + more
 
 
-def recover_heading(nav: Navigation, camera: Camera, window: int = 10, options: HeadingOptions | None = None,
+def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDOW,
+                    options: HeadingOptions | None = None,
                     workers: int = 1, progress=None, consecutive: RegistrationReport | None = None) -> HeadingResult:
     """Rebuild the heading of every frame from consecutive registrations and the track.
 
@@ -323,7 +329,7 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = 10, options: 
         Positions, altitude, pitch and roll as recorded; the heading column is ignored.
     camera : Camera
     window : int
-        Frames per set (the seed: 10).
+        Frames per set (:data:`DEFAULT_WINDOW`; the seed used 10).
     options : HeadingOptions, optional
     workers : int
         Registration threads.
@@ -413,7 +419,7 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = 10, options: 
 
 
 def heading_from_files(navigation, output, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
-                       skip_bad_frames=False, crs=None, window=10, options: HeadingOptions | None = None,
+                       skip_bad_frames=False, crs=None, window=DEFAULT_WINDOW, options: HeadingOptions | None = None,
                        workers=1, progress=None):
     """``lsgis heading``: read a navigation, recover its heading, write it in the same layout.
 

@@ -26,9 +26,17 @@ from .navigation import Navigation
 from .progress import Stages
 from .survey import Survey, prepare_survey
 
-#: After the first solve the poses are good to about this (m), so later rounds
-#: look for overlaps within it rather than within the navigation's sigma.
-SOLVED_MARGIN_M = 0.5
+#: The first round grows each footprint by this fraction of the navigation's
+#: sigma when looking for overlaps between frames far apart in time. A whole
+#: sigma doubles the pairs tried for 0.2% more true overlaps (1,000-frame
+#: benchmark survey, 2 m drift: 17,114 candidates cover 6,981 of the 6,993
+#: pairs overlapping >= 10%; a quarter sigma: 8,574 cover 6,865, and every
+#: pair overlapping >= 20%); later rounds find the rest from solved poses.
+FIRST_ROUND_GROWTH = 0.25
+
+#: After a solve the poses are good to about this (m), so later rounds look
+#: for overlaps within it rather than within the navigation's sigma.
+SOLVED_MARGIN_M = 0.2
 
 #: Frames this close in navigation order share its error (drift is slow), so
 #: they are paired only where they overlap as the navigation places them;
@@ -115,6 +123,8 @@ class OptimizeResult:
         lines = [f"pairs: {self.tried} tried, {self.accepted} accepted "
                  f"({int(np.sum(links['kind'] == 'consecutive'))} consecutive, "
                  f"{int(np.sum(links['kind'] == 'overlap'))} overlap) in {len(self.rounds)} round(s)"]
+        if math.isfinite(self.pairs_per_second):
+            lines.append(f"registration: {self.pairs_per_second:.1f} pairs/s")
         if self.rejected:
             lines.append("rejected: " + ", ".join(f"{n} {r}" for r, n in sorted(self.rejected.items(),
                                                                                key=lambda kv: -kv[1])))
@@ -252,14 +262,16 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     alignment, seconds = None, 0.0
     for round_no in range(max_rounds):
         H = frame_homography(camera, *poses.T)
-        margin = nav_sigma if round_no == 0 else SOLVED_MARGIN_M
+        margin = FIRST_ROUND_GROWTH * nav_sigma if round_no == 0 else SOLVED_MARGIN_M
         candidates = predict_pairs(frame_footprints(camera, H), margin, tried=tried)
         if not len(candidates):
             break
         report_round = lambda f, m, r=round_no: stages.report(  # noqa: E731
             "registering", (r + f) / max_rounds, f"round {r + 1}: {m}")
         current = _poses_to_navigation(survey.nav, poses)
-        matches, report = register_pairs(survey.nav, camera, candidates, predicted=current, sigma_m=math.sqrt(2) * margin,
+        # The guided search allows the navigation's whole relative error, whatever the growth.
+        search = math.sqrt(2) * (nav_sigma if round_no == 0 else SOLVED_MARGIN_M)
+        matches, report = register_pairs(survey.nav, camera, candidates, predicted=current, sigma_m=search,
                                          options=options, workers=workers or os.cpu_count() or 1,
                                          progress=report_round)
         seconds += report.seconds

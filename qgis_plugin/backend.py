@@ -155,6 +155,17 @@ class Backend:
 
         Returns ``{"mosaic": path, "gpkg": path, "pixel_size": metres}``.
         """
+        try:
+            return self._build_mosaic(navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
+                                      skip_bad_frames, coverage_cell, progress, cancelled)
+        except RunCancelled:
+            # lsgis keeps a cancelled run's finished parts for ``--resume``; the
+            # plugin offers no resume, so Cancel must leave nothing behind.
+            shutil.rmtree(_work_folder(mosaic), ignore_errors=True)
+            raise
+
+    def _build_mosaic(self, navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
+                      skip_bad_frames, coverage_cell, progress, cancelled) -> dict:
         outputs = [Path(mosaic), Path(gpkg)]
         if self.mode == "library":
             def call(report):
@@ -403,6 +414,124 @@ class Backend:
                          "crs": None if match.group(2) == "the series' own x/y CRS" else match.group(2)}
         return {"navigation": str(output), **found}
 
+    def optimize(self, navigation, output, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
+                 fixes=None, fiducials=None, report=None, nav_sigma=2.0, heading_sigma=5.0, attitude_sigma=1.0,
+                 altitude_sigma=0.3, detector="sift", rounds=4, workers=None, force=False, progress=None,
+                 cancelled=None) -> dict:
+        """``lsgis optimize``: the navigation globally aligned from registered frame pairs.
+
+        ``fixes`` and ``fiducials`` are the optional constraint files, ``report``
+        the optional report GeoPackage; ``heading_sigma`` None trusts the
+        compass not at all (``--no-heading-prior``); ``workers`` None: all cores.
+        Returns ``{"navigation": output, "report": path or None, "report_layers":
+        [names], "tried", "accepted", "rms_before", "rms_after", "median_before",
+        "median_after" (pair residuals, m), "cost_before", "cost_after",
+        "shift_median", "shift_max" (m), "summary": [lines lsgis prints]}``
+        (numbers the executable did not print are None).
+        """
+        outputs = [Path(output)] + ([Path(report)] if report else [])
+        if self.mode == "library":
+            def call(report_progress):
+                import numpy as np
+
+                from lsgis.optimize import optimize_from_files
+
+                r = optimize_from_files(navigation, output, crs, camera_path=camera, fov=fov, degrees=degrees,
+                                        fixes_path=fixes, fiducials_path=fiducials, report_path=report,
+                                        skip_bad_frames=skip_bad_frames, progress=report_progress,
+                                        nav_sigma=float(nav_sigma),
+                                        heading_sigma=None if heading_sigma is None else float(heading_sigma),
+                                        attitude_sigma=float(attitude_sigma), altitude_sigma=float(altitude_sigma),
+                                        detector=detector, max_rounds=int(rounds),
+                                        workers=int(workers) if workers else None, force=force)
+
+                def rms(values):
+                    values = np.asarray(values, float)
+                    values = values[np.isfinite(values)]
+                    return float(np.sqrt(np.mean(values ** 2))) if values.size else None
+
+                before, after, shift = r.links["residual_before"], r.links["residual_after"], r.shift
+                layers = ["links", "footprints"] + [name for name, table in (("fixes", r.fixes),
+                                                                           ("fiducials", r.fiducials))
+                                                    if table is not None]
+                return {"report_layers": layers if report else [], "tried": int(r.tried),
+                        "accepted": int(r.accepted), "rms_before": rms(before), "rms_after": rms(after),
+                        "median_before": float(np.nanmedian(before)) if len(before) else None,
+                        "median_after": float(np.nanmedian(after)) if len(after) else None,
+                        "cost_before": float(r.alignment.cost_before), "cost_after": float(r.alignment.cost_after),
+                        "shift_median": float(np.median(shift)), "shift_max": float(shift.max()),
+                        "summary": list(r.summary())}
+            found = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["optimize", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "-o", str(output), "--nav-sigma", repr(float(nav_sigma)),
+                    "--attitude-sigma", repr(float(attitude_sigma)), "--altitude-sigma", repr(float(altitude_sigma)),
+                    "--detector", detector, "--rounds", str(int(rounds))]
+            args += ["--no-heading-prior"] if heading_sigma is None else ["--heading-sigma", repr(float(heading_sigma))]
+            for flag, path in (("--fixes", fixes), ("--fiducials", fiducials), ("--report", report)):
+                if path:
+                    args += [flag, str(path)]
+            if workers:
+                args += ["--workers", str(int(workers))]
+            if force:
+                args.append("--force")
+            found = _optimize_from_output(self._process(args, outputs, progress, cancelled))
+            if not report:
+                found["report_layers"] = []
+            elif found["report_layers"] is None:  # not printed: the layers the inputs imply
+                found["report_layers"] = ["links", "footprints"] + (["fixes"] if fixes else []) + \
+                    (["fiducials"] if fiducials else [])
+        return {"navigation": str(output), "report": str(report) if report else None, **found}
+
+    def heading(self, navigation, output, camera=None, fov=None, crs=None, degrees=False, skip_bad_frames=False,
+                window=None, step=1, fit="track", detector="sift", max_gap=5, keep_unrecovered=False, workers=None,
+                progress=None, cancelled=None) -> dict:
+        """``lsgis heading``: the navigation with each frame's heading rebuilt from the images and the track.
+
+        ``window`` None: lsgis's default set size; ``workers`` None: lsgis's
+        default (one thread). Returns ``{"navigation": output, "frames": n
+        usable, "recovered", "interpolated", "unrecovered" (frames kept as
+        recorded), "registered", "pairs" (consecutive pairs registered, tried),
+        "residual_median", "residual_max" (sets against the track, m)}``
+        (numbers the executable did not print are None).
+        """
+        outputs = [Path(output)]
+        if self.mode == "library":
+            def call(report):
+                import numpy as np
+
+                from lsgis.heading import HeadingOptions, heading_from_files
+                from lsgis.registration import RegistrationOptions
+
+                options = HeadingOptions(step=int(step), fit=fit, max_gap=int(max_gap),
+                                         keep_unrecovered=bool(keep_unrecovered),
+                                         registration=RegistrationOptions(detector=detector))
+                extra = {"window": int(window)} if window else {}
+                if workers:
+                    extra["workers"] = int(workers)
+                r, rows = heading_from_files(navigation, output, camera_path=camera, fov=fov, degrees=degrees,
+                                             skip_bad_frames=skip_bad_frames, crs=crs, options=options,
+                                             progress=report, **extra)
+                counts = r.counts()
+                residual = r.set_residual_m[r.set_used]
+                return {"frames": int(len(rows)), **{s: int(counts.get(s, 0)) for s in _HEADING_STATUS},
+                        "registered": int(r.registration.accepted.sum()), "pairs": int(len(r.registration)),
+                        "residual_median": float(np.median(residual)) if residual.size else None,
+                        "residual_max": float(residual.max()) if residual.size else None}
+            found = self._library(call, outputs, progress, cancelled)
+        else:
+            args = ["heading", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
+                    "-o", str(output), "--step", str(int(step)), "--fit", fit, "--detector", detector,
+                    "--max-gap", str(int(max_gap))]
+            if window:
+                args += ["--window", str(int(window))]
+            if workers:
+                args += ["--workers", str(int(workers))]
+            if keep_unrecovered:
+                args.append("--keep-unrecovered")
+            found = _heading_from_output(self._process(args, outputs, progress, cancelled))
+        return {"navigation": str(output), **found}
+
     # -- the two ways of running ---------------------------------------------
 
     def _library(self, call, outputs, progress, cancelled):
@@ -567,6 +696,12 @@ def _in_fresh_thread(function, *args):
     return box.get("result")
 
 
+def _work_folder(mosaic) -> Path:
+    """The work folder ``lsgis.engine.work_folder`` names (spelled out: executable mode cannot import lsgis)."""
+    mosaic = Path(mosaic)
+    return mosaic.with_name(f".{mosaic.name}.lsgis-work")
+
+
 def _survey_args(camera, fov, crs, degrees, skip_bad_frames):
     args = ["--crs", crs] if crs else []
     if camera:
@@ -600,9 +735,13 @@ def export_files(output) -> list:
     return [output, base.with_name(base.name + world), meta]
 
 
+#: A number as lsgis prints it (summary lines).
+_NUMBER = r"([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf)"
+
+
 def _compare_from_output(stdout) -> dict:
     """The numbers ``lsgis compare`` prints (shift in metres and pixels, sigma, threshold, changed area)."""
-    number = r"([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf)"
+    number = _NUMBER
     found = dict.fromkeys(("shift", "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
                            "common_area"))
     m = re.search(rf"dx {number} m, dy {number} m \({number}, {number} px", stdout)
@@ -616,6 +755,50 @@ def _compare_from_output(stdout) -> dict:
     if m:
         found["changed_area"], found["common_area"] = float(m.group(1)), float(m.group(3))
         found["changed_fraction"] = float(m.group(2)) / 100.0
+    return found
+
+
+#: ``lsgis heading``'s frame states, as :meth:`Backend.heading` counts them.
+_HEADING_STATUS = ("recovered", "interpolated", "unrecovered")
+
+
+def _optimize_from_output(stdout) -> dict:
+    """The numbers ``lsgis optimize`` prints, and its summary lines (:meth:`lsgis.optimize.OptimizeResult.summary`)."""
+    n = _NUMBER
+    found = {"summary": [line for line in stdout.strip().splitlines()
+                         if not line.startswith(("navigation: ", "report: "))], "report_layers": None}
+    for keys, pattern in (
+            (("tried", "accepted"), r"^pairs: (\d+) tried, (\d+) accepted"),
+            (("rms_before", "median_before", "rms_after", "median_after"),
+             rf"^pair residual RMS: before {n} m \(median {n}\), after {n} m \(median {n}\)"),
+            (("shift_median", "shift_max"), rf"^position change: median {n} m, p90 [^,]+, max {n} m"),
+            (("cost_before", "cost_after"), rf"^cost: {n} before, {n} after")):
+        m = re.search(pattern, stdout, re.M)
+        for k, key in enumerate(keys):
+            found[key] = None if m is None else (int if key in ("tried", "accepted") else float)(m.group(k + 1))
+    m = re.search(r"^report: .*\(layers ([a-z, ]+)\)$", stdout, re.M)
+    if m:
+        found["report_layers"] = [name.strip() for name in m.group(1).split(",")]
+    return found
+
+
+def _heading_from_output(stdout) -> dict:
+    """The numbers ``lsgis heading`` prints: pairs registered, set residuals, frames by state."""
+    found = dict.fromkeys(("frames", *_HEADING_STATUS, "registered", "pairs", "residual_median", "residual_max"))
+    m = re.search(r"^registered (\d+) of (\d+) consecutive pairs", stdout, re.M)
+    if m:
+        found["registered"], found["pairs"] = int(m.group(1)), int(m.group(2))
+    m = re.search(rf"fitted to the track: residual median {_NUMBER} m, max {_NUMBER} m$", stdout, re.M)
+    if m:
+        found["residual_median"], found["residual_max"] = float(m.group(1)), float(m.group(2))
+    m = re.search(r"^heading recovered for (\d+) of (\d+) frames -> ", stdout, re.M)
+    if m:
+        found["recovered"], found["frames"] = int(m.group(1)), int(m.group(2))
+        # The other states are printed only when some frames are in them.
+        for status, words in (("interpolated", "interpolated from neighbours"),
+                              ("unrecovered", "kept as recorded")):
+            n = re.search(rf"^(\d+) frame\(s\) {words}", stdout, re.M)
+            found[status] = int(n.group(1)) if n else 0
     return found
 
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from qgis.core import (QgsColorRampShader, QgsFillSymbol, QgsLineSymbol, QgsPalLayerSettings, QgsProject,
-                       QgsRasterBandStats, QgsRasterLayer, QgsRasterShader, QgsSingleBandPseudoColorRenderer,
-                       QgsSingleSymbolRenderer, QgsStyle, QgsTextFormat, QgsVectorLayer,
-                       QgsVectorLayerSimpleLabeling)
+from qgis.core import (QgsColorRampShader, QgsFillSymbol, QgsLineSymbol, QgsMarkerSymbol, QgsPalLayerSettings,
+                       QgsProject, QgsRasterBandStats, QgsRasterLayer, QgsRasterShader,
+                       QgsSingleBandPseudoColorRenderer, QgsSingleSymbolRenderer, QgsStyle, QgsTextFormat,
+                       QgsVectorLayer, QgsVectorLayerSimpleLabeling)
 from qgis.PyQt.QtGui import QColor
 
 #: Custom-property prefix on layers the plugin made. The map tool reads the
@@ -89,6 +89,25 @@ def style_coverage(layer: QgsRasterLayer):
 
 
 STYLES = {"footprints": style_footprints, "track": style_track, "coverage": style_coverage}
+
+
+def style_links(layer: QgsVectorLayer):
+    """The matched pairs of an ``lsgis optimize`` report: thin blue lines between the frames' principal points."""
+    layer.setRenderer(QgsSingleSymbolRenderer(QgsLineSymbol.createSimple({
+        "line_color": "20,90,220,180", "line_width": "0.25", "line_width_unit": "MM"})))
+    layer.triggerRepaint()
+
+
+def _style_points(layer: QgsVectorLayer, name: str, colour: str):
+    layer.setRenderer(QgsSingleSymbolRenderer(QgsMarkerSymbol.createSimple({
+        "name": name, "color": colour, "outline_color": "0,0,0,255", "size": "3", "size_unit": "MM"})))
+    layer.triggerRepaint()
+
+
+#: The layers of an ``lsgis optimize --report`` GeoPackage (its footprints are a survey's).
+REPORT_STYLES = {"links": style_links, "footprints": style_footprints,
+                 "fixes": lambda layer: _style_points(layer, "cross_fill", "230,30,30,255"),
+                 "fiducials": lambda layer: _style_points(layer, "star", "30,200,80,255")}
 
 
 def tag_footprints(layer, survey: dict):

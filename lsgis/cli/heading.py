@@ -15,8 +15,8 @@ LIST_LIMIT = 20
 @survey_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Navigation file with the new heading (the input's layout and angle unit).")
-@click.option("--window", default=10, show_default=True, type=int,
-              help="Consecutive frames per set fitted to the track (the seed: 10).")
+@click.option("--window", default=20, show_default=True, type=int,
+              help="Consecutive frames per set fitted to the track (the seed: 10; 20 averages drift better).")
 @click.option("--step", default=1, show_default=True, type=int,
               help="A set starts every STEP frames (the window: disjoint sets, as the seed).")
 @click.option("--fit", type=click.Choice(["track", "seed"]), default="track", show_default=True,

@@ -86,7 +86,9 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
 
     # -- survey inputs -----------------------------------------------------
 
-    def add_survey_parameters(self, coverage=True):
+    def add_survey_parameters(self, coverage=True, crs=True):
+        """Navigation, camera or field of view, CRS (unless ``crs`` is False: an operation that needs none),
+        the advanced angle-unit and bad-frame flags, and the coverage cell (if ``coverage``)."""
         self.addParameter(QgsProcessingParameterFile(
             self.NAV, self.tr("Navigation file (image, x, y, altitude, heading, pitch, roll)"),
             fileFilter=NAV_FILTER))
@@ -97,8 +99,9 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
             self.addParameter(QgsProcessingParameterNumber(
                 name, self.tr(label), QgsProcessingParameterNumber.Type.Double, optional=True,
                 minValue=0.1, maxValue=179.0))
-        self.addParameter(QgsProcessingParameterCrs(
-            self.CRS, self.tr("CRS of the navigation's x, y (projected, metres)"), defaultValue="ProjectCrs"))
+        if crs:
+            self.addParameter(QgsProcessingParameterCrs(
+                self.CRS, self.tr("CRS of the navigation's x, y (projected, metres)"), defaultValue="ProjectCrs"))
         for name, label in ((self.DEGREES, "Navigation angles are degrees (default radians)"),
                             (self.SKIP_BAD_FRAMES, "Skip bad frames instead of failing")):
             param = QgsProcessingParameterBoolean(name, self.tr(label), defaultValue=False)
@@ -128,8 +131,8 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
             return False, self.tr("Give a camera file or the field of view, not both")
         if not camera and any(v is None for v in fov):
             return False, self.tr("Give a camera file, or both the horizontal and vertical field of view")
-        crs = self.parameterAsCrs(parameters, self.CRS, context)
-        if not crs.isValid():
+        if self.parameterDefinition(self.CRS) is not None and \
+                not self.parameterAsCrs(parameters, self.CRS, context).isValid():
             return False, self.tr("Choose the CRS of the navigation")
         return True, ""
 
@@ -144,7 +147,8 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         fov = tuple(self.optional_number(parameters, n, context) for n in (self.HFOV, self.VFOV))
         return {"navigation": self.parameterAsFile(parameters, self.NAV, context), "camera": camera,
                 "fov": None if camera or None in fov else fov,
-                "crs": crs_string(self.parameterAsCrs(parameters, self.CRS, context)),
+                "crs": (crs_string(self.parameterAsCrs(parameters, self.CRS, context))
+                        if self.parameterDefinition(self.CRS) is not None else None),
                 "degrees": self.parameterAsBoolean(parameters, self.DEGREES, context),
                 "skip_bad_frames": self.parameterAsBoolean(parameters, self.SKIP_BAD_FRAMES, context),
                 "coverage_cell": (self.parameterAsDouble(parameters, self.COVERAGE_CELL, context)

@@ -11,15 +11,16 @@ from qgis.PyQt.QtGui import QIcon
 from .. import settings
 from ..backend import MODES
 from .algorithms import ALGORITHMS
+from .alignment import ALIGNMENT_ALGORITHMS
 from .toolkit import TOOLKIT_ALGORITHMS
 
 ICON = Path(__file__).resolve().parent.parent / "icons" / "lsgis.svg"
 
 
 class LsgisProvider(QgsProcessingProvider):
-    """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``, and the
+    """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``, the
     toolkit's ``lsgis:exportarea``, ``lsgis:selectframes``, ``lsgis:comparemosaics``, ``lsgis:writegmml``,
-    ``lsgis:joinnavigation``."""
+    ``lsgis:joinnavigation``, and the alignment's ``lsgis:optimize``, ``lsgis:heading``."""
 
     def id(self):
         return "lsgis"
@@ -64,5 +65,5 @@ class LsgisProvider(QgsProcessingProvider):
                 ProcessingConfig.removeSetting(name)
 
     def loadAlgorithms(self):  # noqa: N802
-        for algorithm in (*ALGORITHMS, *TOOLKIT_ALGORITHMS):
+        for algorithm in (*ALGORITHMS, *TOOLKIT_ALGORITHMS, *ALIGNMENT_ALGORITHMS):
             self.addAlgorithm(algorithm())

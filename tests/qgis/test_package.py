@@ -56,7 +56,8 @@ def test_plugin_zip_installs_and_loads(tmp_path):
                          timeout=120)
     assert run.returncode == 0, run.stderr[-3000:]
     assert ("['lsgis:buildmosaic', 'lsgis:comparemosaics', 'lsgis:exportarea', 'lsgis:findframes', "
-            "'lsgis:footprints', 'lsgis:joinnavigation', 'lsgis:selectframes', 'lsgis:writegmml']") in run.stdout
+            "'lsgis:footprints', 'lsgis:heading', 'lsgis:joinnavigation', 'lsgis:optimize', 'lsgis:selectframes', "
+            "'lsgis:writegmml']") in run.stdout
 
 
 def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
