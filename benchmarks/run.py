@@ -7,6 +7,8 @@ Run with the project's venv (``make benchmark`` does)::
     .venv/bin/python benchmarks/run.py --section gdal        # 400 frames, lsgis vs GDAL
     .venv/bin/python benchmarks/run.py --section lustre      # 20,823 frames, lsgis alone
     .venv/bin/python benchmarks/run.py --section gdal --frames 40 --repeat 1   # quick check
+    .venv/bin/python benchmarks/run.py --section align       # global alignment, 20,000 frames, vs scipy
+    .venv/bin/python benchmarks/run.py --section align --frames 2000 --align-baseline-frames 300  # quick
 
 Surveys are rendered with ``lsgis synth`` into ``benchmarks/data/`` (git-ignored)
 and reused while their ``synth.json`` matches. The tables go to stdout and,
@@ -20,6 +22,7 @@ import argparse
 import concurrent.futures
 import datetime
 import json
+import math
 import os
 import platform
 import shlex
@@ -664,24 +667,257 @@ def section_scale(sizes=(5000, 10000, LUSTRE_FULL), dask_frames=5000) -> tuple[s
     return "\n".join(lines), cmds
 
 
+
+# ---------------------------------------------------------------- section 4: global alignment (issue 5)
+
+#: LUSTRE'96's alignment problem (seed 3.2.3): ~20,000 frames, ~28,000 pairs, 8 points a pair.
+#: 40 lines of 500 frames, 3 m apart along a line and 6 m between lines (footprints ~8.2 x 5.5 m
+#: at 10 m), consecutive pairs plus 40% of the frames facing each other on adjacent lines.
+ALIGN = dict(frames=20000, frames_per_line=500, n_outliers=20, seed=0)
+#: The baseline (scipy least_squares, finite differences over jac_sparsity) on smaller cuts.
+ALIGN_BASELINE_FRAMES = (500, 1000, 2000)
+ALIGN_BASELINE_TIMEOUT_S = 900
+TARGET_ALIGN_S = 120.0
+
+
+def _peak_rss_reset() -> bool:
+    """Reset this process's peak RSS (VmHWM) to its current RSS (Linux >= 4.0)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _vm(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+def align_worker(spec: dict) -> dict:
+    """One alignment run in this (child) process: build, solve, measure against the truth."""
+    import gc
+    import resource
+
+    import numpy as np
+
+    from lsgis.alignment import _pair_rms, _Problem, align_poses, ground_points, synthetic_problem
+
+    frames = spec["frames"]
+    per_line = spec.get("frames_per_line") or None
+    t0 = time.perf_counter()
+    prob = synthetic_problem(frames, per_line, n_outliers=spec["n_outliers"], seed=spec["seed"])
+    build_s = time.perf_counter() - t0
+    gc.collect()
+    reset = _peak_rss_reset()
+    rss_start = _vm("VmRSS")
+    t0, c0 = time.perf_counter(), time.process_time()
+    if spec["solver"] == "lsgis":
+        res = align_poses(prob.camera, prob.priors, prob.matches, prob.fixes)
+        poses = res.pose_array()
+        info = dict(iterations=res.iterations, converged=res.converged, message=res.message,
+                    cost_before=res.cost_before, cost_after=res.cost_after)
+        weight = res.pair_weight
+    else:
+        from scipy.optimize import least_squares
+
+        problem = _Problem(prob.camera, prob.priors, prob.matches, prob.fixes, None, 1.0)
+        out = least_squares(problem.residuals, prob.priors.pose_array().ravel(), jac_sparsity=problem.sparsity(),
+                            loss=spec["loss"], f_scale=3.0, x_scale="jac", method="trf")
+        poses = out.x.reshape(-1, 6)
+        info = dict(iterations=int(out.njev), nfev=int(out.nfev), converged=bool(out.status > 0),
+                    message=out.message)
+        weight = None
+    solve_s, solve_cpu = time.perf_counter() - t0, time.process_time() - c0
+    peak = _vm("VmHWM") if reset else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    problem = _Problem(prob.camera, prob.priors, prob.matches, None, None, 1.0)
+    nav = prob.priors.pose_array()
+    good = np.setdiff1d(np.arange(len(prob.matches.pairs)), prob.outlier_pairs)
+    before, after = _pair_rms(problem, nav)[good], _pair_rms(problem, poses)[good]
+    gsd = float(np.median(prob.priors.altitude)) / math.sqrt(prob.camera.fx * prob.camera.fy)
+    far = before >= 1.0
+    idx = np.arange(frames)
+    centre = np.repeat([[prob.camera.cx, prob.camera.cy]], frames, axis=0)
+
+    def position(p):
+        return np.hypot(p[:, 0] - prob.truth[:, 0], p[:, 1] - prob.truth[:, 1])
+
+    def footprint(p):
+        return np.hypot(*(ground_points(prob.camera, p, idx, centre) - ground_points(prob.camera, prob.truth, idx,
+                                                                                      centre)).T)
+
+    def stats(a):
+        return [float(np.median(a)), float(np.percentile(a, 90)), float(np.max(a))]
+
+    fixes = prob.fixes.frame
+    result = dict(spec=spec, frames=frames, pairs=len(prob.matches.pairs), points=len(prob.matches.pair_of_point),
+                  parameters=6 * frames, build_s=build_s, solve_s=solve_s, solve_cpu_s=solve_cpu,
+                  rss_start=rss_start, rss_peak=peak, peak_is_solve=reset, gsd=gsd,
+                  rms_before=stats(before), rms_after=stats(after),
+                  far_pairs=int(far.sum()), far_after_median=float(np.median(after[far])) if far.any() else None,
+                  pos_before=stats(position(nav)), pos_after=stats(position(poses)),
+                  pos_fix_after=stats(position(poses)[fixes]), fp_before=stats(footprint(nav)),
+                  fp_after=stats(footprint(poses)), fix_sigma=float(prob.fixes.sigma[0]),
+                  worse_than_nav=int(np.sum(position(poses) > np.maximum(position(nav), 4 * prob.fixes.sigma[0]))),
+                  heading_err_deg=float(np.degrees(np.max(np.abs((poses[:, 3] - prob.truth[:, 3] + np.pi)
+                                                                  % (2 * np.pi) - np.pi)))),
+                  n_outliers=len(prob.outlier_pairs), **info)
+    if weight is not None:
+        result["outlier_weight_max"] = float(np.max(weight[prob.outlier_pairs])) if len(prob.outlier_pairs) else None
+        result["good_weight_above_0_8"] = float(np.mean(weight[good] > 0.8))
+    return result
+
+
+def run_align(spec: dict, timeout: float | None = None):
+    """``align_worker(spec)`` in a child process (its own peak RSS); None on timeout."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--align-worker", json.dumps(spec)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return None, cmd
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-4000:])
+        raise SystemExit(f"benchmarks: alignment worker failed: {fmt_cmd(cmd)}")
+    return json.loads(proc.stdout.strip().splitlines()[-1]), cmd
+
+
+def section_align(frames: int, baseline_frames=ALIGN_BASELINE_FRAMES) -> tuple[str, list]:
+    spec = dict(ALIGN, frames=frames, solver="lsgis")
+    if frames != ALIGN["frames"]:
+        spec["frames_per_line"] = None
+    load = "%.2f %.2f %.2f" % os.getloadavg()
+    log(f"alignment, {frames} frames (lsgis)")
+    r, cmd = run_align(spec)
+    log(f"  solve {r['solve_s']:.1f} s, {r['iterations']} iterations, peak RSS {mib(r['rss_peak'])} MiB")
+    cmds = [(f"lsgis align_poses, {frames} frames", fmt_cmd(cmd))]
+    full = frames == ALIGN["frames"]
+    px = r["gsd"]
+
+    def mpx(v):
+        return f"{v:.3f} m ({v / px:.1f} px)" if v >= 0.1 else f"{v * 1000:.1f} mm ({v / px:.2f} px)"
+
+    ok = "yes" if r["solve_s"] <= TARGET_ALIGN_S else "NO"
+    lines = [f"### Section 4: global alignment (issue 5), {frames:,} frames", "",
+             f"{r['frames']:,} frames ({r['parameters']:,} parameters), {r['pairs']:,} pairs, {r['points']:,} "
+             f"correspondences ({2 * r['points']:,} residuals), {r['n_outliers']} pairs with random "
+             f"correspondences; nadir pixel {px * 1000:.1f} mm.", "",
+             "| measure | target | measured |", "|---|---:|---:|",
+             f"| build the synthetic problem, s | | {r['build_s']:.1f} |",
+             f"| solve, wall s | <= {TARGET_ALIGN_S:g} (2 cores) | {r['solve_s']:.1f} "
+             f"({ok if full else 'n/a, not full scale'}) |",
+             f"| solve, CPU s (this process) | | {r['solve_cpu_s']:.1f} |",
+             f"| iterations (linearisations) | | {r['iterations']} "
+             f"({'converged' if r['converged'] else 'NOT converged'}: {r['message']}) |",
+             f"| peak RSS of the solve, MiB | | {mib(r['rss_peak'])} (from {mib(r['rss_start'])} at its start"
+             f"{'' if r['peak_is_solve'] else '; process peak, includes the build'}) |",
+             f"| pair RMS before, median / p90 | | {mpx(r['rms_before'][0])} / {mpx(r['rms_before'][1])} |",
+             f"| pair RMS after, median / p90 | <= 30 mm (2 px) | {mpx(r['rms_after'][0])} / "
+             f"{mpx(r['rms_after'][1])} |",
+             f"| pair RMS after, median over the {r['far_pairs']:,} pairs >= 1 m before | <= 30 mm | "
+             f"{mpx(r['far_after_median']) if r['far_after_median'] is not None else 'n/a'} |",
+             f"| position error before, median / p90 / max, m | | "
+             + " / ".join(f"{v:.3f}" for v in r["pos_before"]) + " |",
+             f"| position error after, median / p90 / max, m | no worse than the navigation | "
+             + " / ".join(f"{v:.3f}" for v in r["pos_after"]) + " |",
+             f"| position error after at the fixes, median / p90 / max, m | ~ fix sigma {r['fix_sigma']:g} | "
+             + " / ".join(f"{v:.3f}" for v in r["pos_fix_after"]) + " |",
+             f"| frames worse than the navigation (by more than 4 fix sigma) | 0 | {r['worse_than_nav']} |",
+             f"| image-centre seafloor error before / after, median / max, m | | {r['fp_before'][0]:.3f} / "
+             f"{r['fp_before'][2]:.3f} -> {r['fp_after'][0]:.3f} / {r['fp_after'][2]:.3f} |",
+             f"| largest heading error after, deg | | {r['heading_err_deg']:.2f} |",
+             f"| wrong pairs: largest weight; good pairs with weight > 0.8 | low; ~all | "
+             f"{r['outlier_weight_max']:.3f}; {100 * r['good_weight_above_0_8']:.2f}% |", ""]
+
+    log("baseline: scipy least_squares, finite differences over jac_sparsity")
+    rows = []
+    for n in baseline_frames:
+        for loss in ("cauchy", "linear"):
+            small = dict(ALIGN, frames=n, frames_per_line=None, n_outliers=max(1, n // 1000), solver="scipy",
+                         loss=loss)
+            b, bcmd = run_align(small, timeout=ALIGN_BASELINE_TIMEOUT_S)
+            cmds.append((f"baseline, {n} frames, loss {loss}", fmt_cmd(bcmd)))
+            o, _ = run_align(dict(small, solver="lsgis"))
+            if b is None:
+                log(f"  {n} frames, {loss}: timed out after {ALIGN_BASELINE_TIMEOUT_S} s")
+                rows.append((n, loss, None, o))
+                continue
+            log(f"  {n} frames, {loss}: {b['solve_s']:.1f} s (lsgis {o['solve_s']:.2f} s)")
+            rows.append((n, loss, b, o))
+    lines += ["Baseline: `scipy.optimize.least_squares` (trf, sparse, so LSMR) on the same residual vector "
+              "with `jac_sparsity` and its default finite differences, `x_scale='jac'`, `f_scale=3`; the loss "
+              "there applies to every residual component (lsgis: to each correspondence's 2-D norm, priors "
+              "quadratic) and there is no graduated start. Same problem generator, smaller cuts, each "
+              "beside lsgis on the very same problem:", "",
+              "| frames | scipy loss | scipy s | scipy Jacobians / residual evals | scipy pair RMS median / p90 "
+              "| scipy position error median, m | lsgis s | lsgis iterations | lsgis pair RMS median / p90 "
+              "| lsgis position error median, m | scipy / lsgis time |",
+              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for n, loss, b, o in rows:
+        lsg = (f"{o['solve_s']:.2f} | {o['iterations']} | {mpx(o['rms_after'][0])} / {mpx(o['rms_after'][1])} | "
+               f"{o['pos_after'][0]:.3f}")
+        if b is None:
+            lines.append(f"| {n:,} | {loss} | > {ALIGN_BASELINE_TIMEOUT_S} (stopped) | | | | {lsg} | > "
+                         f"{ALIGN_BASELINE_TIMEOUT_S / o['solve_s']:.0f}x |")
+        else:
+            lines.append(f"| {n:,} | {loss} | {b['solve_s']:.1f} | {b['iterations']} / {b['nfev']} | "
+                         f"{mpx(b['rms_after'][0])} / {mpx(b['rms_after'][1])} | {b['pos_after'][0]:.3f} | {lsg} | "
+                         f"{b['solve_s'] / o['solve_s']:.0f}x |")
+    lines += ["", "The cauchy baseline stops (xtol) with the pairs still decimetres apart: with no graduated "
+              "start every correspondence begins deep in the loss's tail, so its time is that of giving up. The "
+              "linear one reaches the pairs but is dragged by the wrong pairs (its p90) and stops short in "
+              "absolute position."]
+    done = [(n, b) for n, loss, b, _ in rows if b is not None and loss == "linear"]
+    if done:
+        n, b = done[-1]
+        lines += ["", f"Extrapolated, not measured: the scipy baseline (loss linear) at {frames:,} frames, linear "
+                  f"in frames from its {n:,}-frame time, would take >= {b['solve_s'] * frames / n / 60:.0f} min "
+                  "(a lower bound: LSMR's iterations grow with the problem), against lsgis's "
+                  f"{r['solve_s']:.0f} s measured."]
+    lines += ["", "Notes:",
+              "- Navigation: truth + a 2-D random walk peaking at 2 m + 0.3 m white noise; heading noise 4 deg, "
+              "pitch/roll 0.5 deg, altitude 0.1 m; priors nav_sigma 2 m, heading 5 deg, attitude 1 deg, "
+              "altitude 0.3 m. A fix (sigma 0.1 m) every 25th frame. Correspondences: the true projection "
+              "plus 0.5 px noise. Errors are against the true poses.",
+              "- Position error is that of the navigation reference point; part of it trades with pitch and roll "
+              "(a 1 deg tilt moves the footprint 17 cm at 10 m), which is why the image-centre error on the "
+              "seafloor is quoted too.",
+              "- Peak RSS is read from /proc (VmHWM reset just before the solve) in a child process that "
+              "builds and solves one problem.",
+              f"- Machine load average at the start: {load} (1, 5, 15 min): other work on the machine "
+              "stretches wall times; CPU seconds are quoted beside them."]
+    return "\n".join(lines) + "\n", cmds
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "all"], default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
     ap.add_argument("--gdal-frames", type=int, help="Frames of the gdal section only (beats --frames).")
     ap.add_argument("--lustre-frames", type=int, help="Frames of the lustre section only (beats --frames).")
+    ap.add_argument("--align-frames", type=int, help="Frames of the align section only (beats --frames) "
+                    f"[{ALIGN['frames']}].")
+    ap.add_argument("--align-baseline-frames", type=int, nargs="+", default=list(ALIGN_BASELINE_FRAMES),
+                    help="Problem sizes of the scipy baseline in the align section "
+                    f"[{' '.join(map(str, ALIGN_BASELINE_FRAMES))}].")
+    ap.add_argument("--align-worker", help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=3, help="Repeats of the gdal section; medians quoted [3].")
     ap.add_argument("--no-tps", action="store_true", help="Skip the gdalwarp -tps variant.")
     ap.add_argument("--output", type=Path, default=RESULTS, help=f"Markdown report [{RESULTS.relative_to(ROOT)}].")
     args = ap.parse_args(argv)
+    if args.align_worker:
+        print(json.dumps(align_worker(json.loads(args.align_worker))))
+        return 0
     gdal_frames = args.gdal_frames or args.frames or SMALL["frames"]
     lustre_frames = args.lustre_frames or args.frames or LUSTRE_FULL
     if args.repeat < 1 or min(gdal_frames, lustre_frames) < 2:
         ap.error("--repeat must be >= 1 and the frame counts >= 2")
-    sections = ["gdal", "lustre", "scale"] if args.section == "all" else [args.section]
+    align_frames = args.align_frames or args.frames or ALIGN["frames"]
+    sections = ["gdal", "lustre", "scale", "align"] if args.section == "all" else [args.section]
     ensure_gdal(required="gdal" in sections)
     info = machine_info()
     t_start = time.perf_counter()
@@ -691,6 +927,8 @@ def main(argv=None) -> int:
             text, cmds = section_gdal(gdal_frames, args.repeat, keep_tps=not args.no_tps)
         elif section == "lustre":
             text, cmds = section_lustre(lustre_frames)
+        elif section == "align":
+            text, cmds = section_align(align_frames, args.align_baseline_frames)
         else:
             text, cmds = section_scale()
         print(text, flush=True)

@@ -323,8 +323,9 @@ class _Problem:
     Parameters are frame-major: ``theta[6 i + j]`` is parameter j of frame i.
     """
 
-    def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px):
+    def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point"):
         self.camera = camera
+        self.robust_unit = robust_unit
         self.prior = priors.pose_array()
         self.n = n = len(self.prior)
         self.matches = matches
@@ -405,6 +406,19 @@ class _Problem:
 
     # -- costs
 
+    def loss_z(self, z):
+        """What the robust loss sees for each point: its own ``z``, or its pair's mean.
+
+        With ``robust_unit="pair"`` the loss is ``n_p rho(mean z)`` for a pair
+        of ``n_p`` points, so a pair is kept or discounted as a whole; its
+        IRLS weight ``rho'(mean z)`` is then the same for all its points.
+        """
+        if self.robust_unit == "point" or not self.n_points:
+            return z
+        pop = self.matches.pair_of_point
+        count = np.bincount(pop, minlength=len(self.matches.pairs))
+        return (np.bincount(pop, weights=z, minlength=len(count)) / np.maximum(count, 1))[pop]
+
     def point_z(self, poses):
         """Squared norm of each correspondence point's 2-D residual, sigma units, shape (K,)."""
         r = self.match_residuals(poses)
@@ -417,7 +431,7 @@ class _Problem:
         """
         out = {}
         z = self.point_z(poses) if z is None else z
-        out["matches"] = 0.5 * scale ** 2 * float(np.sum(rho(z / scale ** 2)[0]))
+        out["matches"] = 0.5 * scale ** 2 * float(np.sum(rho(self.loss_z(z) / scale ** 2)[0]))
         pr = self.prior_residuals(poses) ** 2
         out["position"] = 0.5 * float(pr[:, :2].sum())
         out["heading"] = 0.5 * float(pr[:, 3].sum())
@@ -601,12 +615,18 @@ _GNC_PERCENTILE = 50.0
 _GNC_SHRINK = 0.25
 #: Step doublings tried after each accepted step.
 _MAX_EXTRAPOLATIONS = 3
+#: SuperLU's supernode relaxation and panel size. Its default relaxation (10)
+#: factors the 120,000-unknown normal matrix of 20,000 frames in 6.5 s; up to
+#: the pose block size (6) it takes 0.55 s, the same factor (measured, scipy
+#: 1.17; the fill and the residual are identical).
+_SUPERLU_RELAX = NP
+_SUPERLU_PANEL = 10
 
 
 def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes | None = None,
                 fiducials: Fiducials | None = None, *, match_sigma_px: float = 1.0, loss: str = "cauchy",
-                loss_scale: float = 3.0, max_iterations: int = 50, tolerance: float = 1e-6,
-                progress=None) -> Alignment:
+                loss_scale: float = 3.0, robust_unit: str = "point", max_iterations: int = 50,
+                tolerance: float = 1e-6, progress=None) -> Alignment:
     """Globally align frame poses (seed section 3.2.3).
 
     Minimises half the sum of squared, sigma-scaled residuals of
@@ -621,10 +641,12 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     The solver is Levenberg-Marquardt on the normal equations, assembled from
     the analytic 6 x 6 pose blocks and factorised with SuperLU; the robust
     loss enters as iteratively reweighted least squares. Its scale starts
-    wide (from the spread of the residuals at the navigation, so that a
+    wide (the median correspondence residual at the navigation, so that a
     correspondence metres off at the start still pulls) and shrinks to
-    ``loss_scale`` in a few iterations (graduated non-convexity): a wrong pair
-    then carries almost no weight.
+    ``loss_scale`` in a few iterations (graduated non-convexity); meanwhile a
+    pair that no 2-D similarity explains (see ``_Problem.pair_misfit``) is
+    held back. From there on the loss alone weighs the points: a wrong pair
+    ends with almost no weight.
 
     Parameters
     ----------
@@ -643,6 +665,14 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         Robust loss of the correspondences (``linear``: plain least squares).
     loss_scale : float
         Where the loss starts to discount a point, in sigmas.
+    robust_unit : {"point", "pair"}
+        What the loss discounts: each correspondence on its own (a pair keeps
+        its good points when a few are wrong; a pair of random points may
+        keep the one it happens to fit), or each pair as a whole, on the mean
+        of its points (wrong pairs end with no weight at all, in fewer
+        iterations, but one wrong point costs its pair). Measured at 20,000
+        frames with 5% of the pairs holding one wrong point: "point" 0.36 m
+        largest position error, "pair" 0.90 m.
     max_iterations : int
         Most linearisations; 0 evaluates the navigation only.
     tolerance : float
@@ -663,7 +693,9 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     priors, matches, fixes, fiducials = _validate(priors, matches, fixes, fiducials, match_sigma_px, loss,
                                                   loss_scale, max_iterations, tolerance)
     rho = LOSSES[loss]
-    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px)
+    if robust_unit not in ("point", "pair"):
+        raise OptionError(f"robust_unit: must be 'point' or 'pair', got {robust_unit!r}")
+    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit)
     poses = problem.prior.copy()
     final = float(loss_scale)
 
@@ -703,7 +735,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     pattern = _Pattern(problem.n, matches.pairs)
     for it in range(max_iterations):
         iterations = it + 1
-        weight = rho(z / scale ** 2)[1]
+        weight = rho(problem.loss_z(z) / scale ** 2)[1]
         if scale > final:
             weight = weight * held
         diag, off, g = problem.normal_blocks(poses, weight)
@@ -721,7 +753,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
             trial_data = data.copy()
             trial_data[pattern.diagonal] += lam
             lu = spla.splu(pattern.csc(trial_data), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options=dict(SymmetricMode=True))
+                           options=dict(SymmetricMode=True), relax=_SUPERLU_RELAX, panel_size=_SUPERLU_PANEL)
             step = (lu.solve(rhs) * inv).reshape(-1, NP)
             factor_nnz = lu.L.nnz + lu.U.nnz
             del lu, trial_data        # before the next factorisation or assembly: hundreds of MB at 20k frames
@@ -765,7 +797,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
             break
     terms_after = problem.terms(poses, rho, final, z)
     if problem.n_points:
-        w = rho(z / final ** 2)[1]
+        w = rho(problem.loss_z(z) / final ** 2)[1]
         counts = np.bincount(matches.pair_of_point, minlength=len(matches.pairs))
         sums = np.bincount(matches.pair_of_point, weights=w, minlength=len(matches.pairs))
         pair_weight = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
