@@ -9,6 +9,7 @@ Run with the project's venv (``make benchmark`` does)::
     .venv/bin/python benchmarks/run.py --section gdal --frames 40 --repeat 1   # quick check
     .venv/bin/python benchmarks/run.py --section align       # global alignment, 20,000 frames, vs scipy
     .venv/bin/python benchmarks/run.py --section align --frames 2000 --align-baseline-frames 300  # quick
+    .venv/bin/python benchmarks/run.py --section optimize    # lsgis optimize + heading, 1,000 drifting frames
 
 Surveys are rendered with ``lsgis synth`` into ``benchmarks/data/`` (git-ignored)
 and reused while their ``synth.json`` matches. The tables go to stdout and,
@@ -211,6 +212,10 @@ def synth_args(spec: dict, frames: int) -> list:
             "--line-spacing", spec["line_spacing"], "--seed", spec["seed"]]
     if spec["frames_per_line"]:
         args += ["--frames-per-line", spec["frames_per_line"]]
+    flags = {"pattern": "--pattern", "nav_drift": "--nav-drift", "heading_noise_deg": "--heading-noise",
+             "fix_every": "--fix-every", "fix_sigma": "--fix-sigma"}
+    for key, value in spec.get("extra", {}).items():
+        args += [flags[key], value]
     return [str(a) for a in args]
 
 
@@ -224,7 +229,7 @@ def survey_matches(survey: Path, spec: dict, frames: int) -> bool:
             "vfov_deg": spec["fov"][1], "altitude": spec["altitude"], "attitude_deg": spec["attitude_deg"],
             "crab_deg": spec["crab_deg"], "spacing": spec["spacing"], "line_spacing": spec["line_spacing"],
             "frames_per_line": spec["frames_per_line"], "seed": spec["seed"], "image_format": "png", "bits": 8,
-            "colour": False, "distortion": None}
+            "colour": False, "distortion": None, **spec.get("extra", {})}
     for key, value in want.items():
         got = meta.get(key)
         if isinstance(value, float) or isinstance(got, float):
@@ -890,10 +895,152 @@ def section_align(frames: int, baseline_frames=ALIGN_BASELINE_FRAMES) -> tuple[s
     return "\n".join(lines) + "\n", cmds
 
 
+# ---------------------------------------------------------------- section 5: lsgis optimize and lsgis heading
+
+#: A seed-like survey with drifting navigation: 576 x 384 frames at 10 m (~15 mm pixels), 3 m apart,
+#: north-south lines 6 m apart and then east-west lines across them; the recorded navigation drifts
+#: (random walk reaching 2 m), its heading has 4 deg of noise; a fix every 25th frame (sigma 0.1 m).
+OPTIMIZE = dict(frames=1000, size=(576, 384), fov=(45.0, 31.0), altitude=10.0, attitude_deg=1.5, crab_deg=5.0,
+                spacing=3.0, line_spacing=6.0, frames_per_line=None, seed=0,
+                extra={"pattern": "grid", "nav_drift": 2.0, "heading_noise_deg": 4.0, "fix_every": 25,
+                       "fix_sigma": 0.1})
+#: The issue's targets.
+TARGET_MISALIGNMENT_PX = 2.0
+TARGET_HEADING_DEG = 2.0
+
+
+def _angle_error_deg(a, b):
+    import numpy as np
+
+    return np.degrees(np.abs((a - b + np.pi) % (2 * np.pi) - np.pi))
+
+
+def _stats(values, digits=3) -> str:
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return (f"{np.median(v):.{digits}f} / {np.percentile(v, 90):.{digits}f} / {v.max():.{digits}f}"
+            if v.size else "n/a")
+
+
+def section_optimize(frames: int) -> tuple[str, list]:
+    import math
+
+    import numpy as np
+
+    from lsgis.camera import read_camera
+    from lsgis.navigation import read_navigation, write_navigation
+    from lsgis.synth import overlapping_pairs, pair_misalignment, position_error
+
+    survey, synth_s, synth_cmd = ensure_survey("optimize", OPTIMIZE, frames, truth=False)
+    out_dir = DATA / "runs" / f"optimize-{frames}"
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True)
+    camera = read_camera(survey / "camera.json")
+    truth = read_navigation(survey / "navigation_true.txt")
+    recorded = read_navigation(survey / "navigation.txt")
+    gsd = OPTIMIZE["altitude"] / math.sqrt(camera.fx * camera.fy)
+
+    # 1. lsgis optimize
+    cmd = lsgis_cmd() + ["optimize", survey / "navigation.txt", "--camera", survey / "camera.json", "--crs", CRS,
+                         "-o", out_dir / "nav_opt.txt", "--fixes", survey / "fixes.txt",
+                         "--report", out_dir / "report.gpkg", "--progress", "json"]
+    shown = {"t": -1e9}
+
+    def on_line(t, line):
+        try:
+            msg = json.loads(line)["message"]
+        except (ValueError, KeyError, TypeError):
+            return
+        if t - shown["t"] > 30:
+            shown["t"] = t
+            log(f"  {t:6.1f} s  {msg}")
+
+    log(f"lsgis optimize, {frames} frames: {fmt_cmd(cmd)}")
+    m = check(run_measured(cmd, on_line), "lsgis optimize")
+    log(f"  {m.wall:.1f} s, peak RSS {mib(m.rss_bytes)} MiB")
+    optimised = read_navigation(out_dir / "nav_opt.txt")
+    summary = [line for line in m.stdout.splitlines() if line.strip()]
+
+    pairs = overlapping_pairs(camera, truth, min_overlap=0.2)
+    mis_before = pair_misalignment(camera, recorded, truth, pairs)
+    mis_after = pair_misalignment(camera, optimised, truth, pairs)
+    far = mis_before >= 1.0
+    err_before = position_error(camera, recorded, truth)
+    err_after = position_error(camera, optimised, truth)
+    fixed = np.arange(0, frames, OPTIMIZE["extra"]["fix_every"])
+    near_fix = np.zeros(frames, bool)
+    near_fix[np.clip(np.concatenate([fixed - 1, fixed, fixed + 1]), 0, frames - 1)] = True
+
+    # 2. lsgis heading, with the compass replaced by garbage (uniform on 0..2 pi)
+    rng = np.random.default_rng(1)
+    garbage = recorded.subset(np.arange(frames))
+    garbage.heading = rng.uniform(0, 2 * math.pi, frames)
+    write_navigation(survey / "navigation-garbage-heading.txt", garbage)
+    heading_runs = []
+    for label, extra in (("lsgis heading (window 20, least-squares fit)", []),
+                         ("the seed's rule (window 10, first three frames, disjoint sets)",
+                          ["--window", "10", "--step", "10", "--fit", "seed"])):
+        out = out_dir / f"nav_heading{'_seed' if extra else ''}.txt"
+        hcmd = lsgis_cmd() + ["heading", survey / "navigation-garbage-heading.txt", "--camera",
+                              survey / "camera.json", "-o", out, "-q", *extra]
+        log(f"{label}: {fmt_cmd(hcmd)}")
+        hm = check(run_measured(hcmd), "lsgis heading")
+        err = _angle_error_deg(read_navigation(out).heading, truth.heading)
+        heading_runs.append((label, hm, err, hcmd))
+    compass_err = _angle_error_deg(recorded.heading, truth.heading)
+
+    px = lambda v: np.asarray(v) / gsd  # noqa: E731
+    after_far = np.nanmedian(mis_after[far]) / gsd if far.any() else float("nan")
+    lines = [f"### Section 5: lsgis optimize and lsgis heading, {frames:,} frames with drifting navigation", "",
+             f"Survey: `lsgis synth --pattern grid` ({frames:,} frames of {OPTIMIZE['size'][0]} x "
+             f"{OPTIMIZE['size'][1]} at {OPTIMIZE['altitude']:g} m, {gsd * 1000:.1f} mm pixels; north-south lines "
+             f"{OPTIMIZE['line_spacing']:g} m apart, then east-west lines across them). The frames are rendered "
+             f"from the true poses; the recorded navigation drifts as a random walk reaching "
+             f"{OPTIMIZE['extra']['nav_drift']:g} m, with {OPTIMIZE['extra']['heading_noise_deg']:g} deg of heading "
+             f"noise; fixes every {OPTIMIZE['extra']['fix_every']}th frame, sigma "
+             f"{OPTIMIZE['extra']['fix_sigma']:g} m. Errors are measured against the truth "
+             "(`navigation_true.txt`), which lsgis never sees.", "",
+             f"Misalignment: for each of the {len(pairs):,} truly overlapping pairs (>= 20% overlap), the median "
+             "distance between where the mosaic puts the same seafloor point from its two frames "
+             "(`lsgis.synth.pair_misalignment`). Median / p90 / max.", "",
+             "| measure | recorded navigation (baseline) | lsgis optimize | target |", "|---|---:|---:|---|",
+             f"| misalignment, m | {_stats(mis_before)} | {_stats(mis_after, 4)} | |",
+             f"| misalignment, px | {_stats(px(mis_before), 1)} | {_stats(px(mis_after), 2)} | "
+             f"<= {TARGET_MISALIGNMENT_PX:g} px median |",
+             f"| misalignment of the pairs >= 1 m off before ({int(far.sum())}), px median | "
+             f"{np.nanmedian(px(mis_before[far])) if far.any() else float('nan'):.1f} | {after_far:.2f} | "
+             f"<= {TARGET_MISALIGNMENT_PX:g} px: {'yes' if after_far <= TARGET_MISALIGNMENT_PX else 'NO'} |",
+             f"| absolute error (principal point on the seafloor), m | {_stats(err_before)} | {_stats(err_after)} | |",
+             f"| absolute error at and next to fixes, m | {_stats(err_before[near_fix])} | "
+             f"{_stats(err_after[near_fix])} | within the fixes' sigma ({OPTIMIZE['extra']['fix_sigma']:g} m) |",
+             f"| frames worse than the navigation by > 5 cm | | {int(np.sum(err_after > err_before + 0.05))} | 0 |",
+             f"| heading error, deg | {_stats(compass_err, 2)} | "
+             f"{_stats(_angle_error_deg(optimised.heading, truth.heading), 2)} | |",
+             f"| wall time, s / peak RSS, MiB | | {m.wall:.1f} / {mib(m.rss_bytes)} | |", ""]
+    lines += ["`lsgis optimize` printed (its `registration:` line splits the time between registering "
+              "and solving):", "", "```", *summary, "```", "",
+              "Heading recovery with the compass column replaced by uniform noise (median / p90 / max error "
+              "against the truth, deg):", "",
+              "| method | heading error, deg | wall s | target |", "|---|---:|---:|---|",
+              f"| recorded compass (4 deg noise), for reference | {_stats(compass_err, 2)} | | |"]
+    for label, hm, err, _ in heading_runs:
+        lines.append(f"| {label} | {_stats(err, 2)} | {hm.wall:.1f} | <= {TARGET_HEADING_DEG:g} deg: "
+                     f"{'yes' if err.max() <= TARGET_HEADING_DEG else 'NO (max)'} |")
+    lines.append("")
+    if synth_s is not None:
+        lines.append(f"Rendering the survey (not benchmarked) took {synth_s:.0f} s.")
+    commands = [("survey", fmt_cmd(synth_cmd)), ("optimize", fmt_cmd(cmd))]
+    commands += [(f"heading: {label}", fmt_cmd(c)) for label, _, _, c in heading_runs]
+    return "\n".join(lines) + "\n", commands
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "all"], default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -904,6 +1051,8 @@ def main(argv=None) -> int:
     ap.add_argument("--align-baseline-frames", type=int, nargs="+", default=list(ALIGN_BASELINE_FRAMES),
                     help="Problem sizes of the scipy baseline in the align section "
                     f"[{' '.join(map(str, ALIGN_BASELINE_FRAMES))}].")
+    ap.add_argument("--optimize-frames", type=int, help="Frames of the optimize section only (beats --frames) "
+                    f"[{OPTIMIZE['frames']}].")
     ap.add_argument("--align-worker", help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=3, help="Repeats of the gdal section; medians quoted [3].")
     ap.add_argument("--no-tps", action="store_true", help="Skip the gdalwarp -tps variant.")
@@ -917,7 +1066,8 @@ def main(argv=None) -> int:
     if args.repeat < 1 or min(gdal_frames, lustre_frames) < 2:
         ap.error("--repeat must be >= 1 and the frame counts >= 2")
     align_frames = args.align_frames or args.frames or ALIGN["frames"]
-    sections = ["gdal", "lustre", "scale", "align"] if args.section == "all" else [args.section]
+    optimize_frames = args.optimize_frames or args.frames or OPTIMIZE["frames"]
+    sections = ["gdal", "lustre", "scale", "align", "optimize"] if args.section == "all" else [args.section]
     ensure_gdal(required="gdal" in sections)
     info = machine_info()
     t_start = time.perf_counter()
@@ -929,6 +1079,8 @@ def main(argv=None) -> int:
             text, cmds = section_lustre(lustre_frames)
         elif section == "align":
             text, cmds = section_align(align_frames, args.align_baseline_frames)
+        elif section == "optimize":
+            text, cmds = section_optimize(optimize_frames)
         else:
             text, cmds = section_scale()
         print(text, flush=True)

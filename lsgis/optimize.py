@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import warnings
 from dataclasses import dataclass, field
 
@@ -90,7 +91,13 @@ class OptimizeResult:
     rounds: list = field(default_factory=list)
     fixes: dict | None = None
     fiducials: dict | None = None
-    pairs_per_second: float = float("nan")
+    registration_seconds: float = 0.0
+    alignment_seconds: float = 0.0
+
+    @property
+    def pairs_per_second(self) -> float:
+        """Registration throughput over every round."""
+        return self.tried / self.registration_seconds if self.registration_seconds > 0 else float("nan")
 
     @property
     def shift(self) -> np.ndarray:
@@ -124,13 +131,15 @@ class OptimizeResult:
                  f"({int(np.sum(links['kind'] == 'consecutive'))} consecutive, "
                  f"{int(np.sum(links['kind'] == 'overlap'))} overlap) in {len(self.rounds)} round(s)"]
         if math.isfinite(self.pairs_per_second):
-            lines.append(f"registration: {self.pairs_per_second:.1f} pairs/s")
+            solves = sum("cost" in r for r in self.rounds)
+            lines.append(f"registration: {self.pairs_per_second:.1f} pairs/s ({self.registration_seconds:.1f} s); "
+                         f"alignment: {solves} solve(s), {self.alignment_seconds:.1f} s")
         if self.rejected:
             lines.append("rejected: " + ", ".join(f"{n} {r}" for r, n in sorted(self.rejected.items(),
                                                                                key=lambda kv: -kv[1])))
         if len(before):
-            lines.append(f"pair residual RMS: before {_rms(before):.3f} m (median {np.nanmedian(before):.3f}), "
-                         f"after {_rms(after):.3f} m (median {np.nanmedian(after):.3f})")
+            lines.append(f"pair residual RMS: before {_rms(before):.4f} m (median {np.nanmedian(before):.4f}), "
+                         f"after {_rms(after):.4f} m (median {np.nanmedian(after):.4f})")
         shift = self.shift
         lines.append(f"position change: median {np.median(shift):.3f} m, p90 {np.percentile(shift, 90):.3f} m, "
                      f"max {shift.max():.3f} m")
@@ -259,7 +268,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     tried = np.zeros((0, 2), np.int64)
     parts, accepted_pairs, reasons, rounds = [], [], {}, []
     inliers = []
-    alignment, seconds = None, 0.0
+    alignment, seconds, solving = None, 0.0, 0.0
     for round_no in range(max_rounds):
         H = frame_homography(camera, *poses.T)
         margin = FIRST_ROUND_GROWTH * nav_sigma if round_no == 0 else SOLVED_MARGIN_M
@@ -287,8 +296,10 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
             break
         if not new and alignment is not None:
             break
+        started = time.perf_counter()
         alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg,
                                 progress=lambda f, m: stages.report("aligning", f, m))
+        solving += time.perf_counter() - started
         rounds[-1]["cost"] = alignment.cost_after
         poses = alignment.pose_array()
         if not new:
@@ -330,7 +341,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                            ground_points(camera, poses, fid_table["frame"], uv))
     stages.report("aligning", 1.0, "optimised")
     return OptimizeResult(survey, optimised, full, alignment, links, len(tried), len(pairs), reasons, rounds,
-                          fix_table, fid_table, len(tried) / seconds if seconds > 0 else float("nan"))
+                          fix_table, fid_table, seconds, solving)
 
 
 def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,
