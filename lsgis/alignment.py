@@ -327,7 +327,7 @@ class _Problem:
         self.camera = camera
         self.robust_unit = robust_unit
         self.prior = priors.pose_array()
-        self.n = n = len(self.prior)
+        self.n = len(self.prior)
         self.matches = matches
         self.pa = matches.pairs[matches.pair_of_point, 0]
         self.pb = matches.pairs[matches.pair_of_point, 1]

@@ -135,7 +135,9 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
                 finish(current)
             except BaseException:
                 if writer is not None:
-                    writer.__exit__(None, None, None)
+                    # Closing may fail too (a full disk): the error that stopped the part is the one to report.
+                    with contextlib.suppress(Exception):
+                        writer.__exit__(None, None, None)
                     writer.cleanup()
                 raise
     return summaries

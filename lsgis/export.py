@@ -24,11 +24,12 @@ import numpy as np
 import rasterio
 import rasterio.errors
 from affine import Affine
+from rasterio._err import CPLE_BaseError
 from rasterio.enums import ColorInterp
 from rasterio.windows import Window
 
-from .errors import InputError, OptionError, OutputError
-from .output import OutputSet, check_writable
+from .errors import InputError, LsgisError, OptionError, OutputError
+from .output import OutputSet, check_writable, write_error
 
 #: Rows read and written at a time: memory stays a strip whatever the area.
 STRIP_ROWS = 1024
@@ -345,11 +346,14 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
                     if not aux.exists():
                         raise OutputError(f"{output_path}: GDAL wrote no .aux.xml")
                     os.replace(aux, tmp_meta)
-            except BaseException:
+            except BaseException as exc:
                 # GDAL's world file is named after the temporary, not covered by OutputSet's clean-up.
                 for stray in (gdal_world, tmp.with_name(tmp.name + ".aux.xml"), tmp.with_name(tmp.name + ".msk")):
                     if stray.exists():
                         stray.unlink()
+                if isinstance(exc, (OSError, rasterio.errors.RasterioError, CPLE_BaseError)) and \
+                        not isinstance(exc, LsgisError):
+                    raise write_error(output_path, exc) from None  # a full disk, say
                 raise
     return ExportResult(output_path, [world, meta], (col, row, w, h), transform, valid_total,
                         [output_path, world, meta])

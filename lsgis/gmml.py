@@ -37,8 +37,8 @@ from .camera import Camera
 from .errors import InputError, LsgisWarning, OptionError
 from .geometry import apply_homography, frame_footprints, frame_homography, image_corners
 from .grid import MosaicGrid
-from .navigation import Navigation
-from .output import atomic_path, check_writable
+from .navigation import ALTITUDE_RANGE, MAX_COORDINATE, Navigation
+from .output import atomic_path, check_writable, refuse_inputs, write_error
 from .survey import Survey
 
 GMML_VERSION = "1.0"
@@ -48,6 +48,8 @@ MAX_GMML_BYTES = 1 << 30
 #: newline), so a parsed tree with more elements than size / this did not come
 #: from the bytes alone: an expansion the parser should not have done.
 MIN_ELEMENT_BYTES = 4
+#: Node ids (and the EDGE references to them) are held as 64-bit integers.
+MAX_NODE_ID = int(np.iinfo(np.int64).max)
 #: Node homographies and poses agree when they differ by less than this (relative).
 HOMOGRAPHY_RTOL = 1e-6
 SCHEMA_RESOURCE = "gmml.xsd"
@@ -246,7 +248,10 @@ def write_gmml(path, survey: Survey, crs, pixel_size=None) -> MosaicGrid:
         image_base = str(base)
     tree = gmml_tree(survey, crs, grid, image_base=Path(image_base).as_posix(), source=nav.source)
     with atomic_path(path) as tmp:
-        tree.write(str(tmp), xml_declaration=True, encoding="UTF-8", pretty_print=True)
+        try:
+            tree.write(str(tmp), xml_declaration=True, encoding="UTF-8", pretty_print=True)
+        except (OSError, etree.SerialisationError) as exc:  # lxml says IO_ENOSPC for a full disk
+            raise write_error(path, exc) from None
     return grid
 
 
@@ -263,6 +268,7 @@ def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, reso
     check_writable(gmml_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
+    refuse_inputs(gmml_path, [str(p) for p in survey.nav.paths], "frame")
     return survey, write_gmml(gmml_path, survey, crs, pixel_size)
 
 
@@ -331,9 +337,35 @@ def parse_gmml(path) -> etree._ElementTree:
     return tree
 
 
-def _floats(el, names):
-    # The schema already checked these are finite numbers.
-    return [float(el.get(n)) for n in names]
+def _node_number(path, el, name) -> int:
+    # The schema's nonNegativeInteger is unbounded; ids are navigation rows, held as int64.
+    value = int(el.get(name))
+    if value > MAX_NODE_ID:
+        raise GmmlError(path, f"{value} is larger than a node id can be ({MAX_NODE_ID})", line=el.sourceline,
+                        field=name)
+    return value
+
+
+def _floats(path, el, names, default=None) -> list:
+    """The attributes ``names`` of ``el`` as finite numbers (the schema's pattern lets 1e999 through)."""
+    values = []
+    for name in names:
+        value = float(el.get(name, default))
+        if not math.isfinite(value):
+            raise GmmlError(path, f"{el.get(name)} is not a finite number", line=el.sourceline, field=name)
+        values.append(value)
+    return values
+
+
+def _place(path, el, names) -> list:
+    """A position's x, y, altitude, ..., finite and within what a survey can have (as in navigation files)."""
+    values = _floats(path, el, names)
+    low, high = ALTITUDE_RANGE
+    for name, value in zip(names, values):
+        if (name in ("x", "y") and abs(value) > MAX_COORDINATE) or (name == "altitude" and not low <= value <= high):
+            raise GmmlError(path, f"{value:g} is out of range for {name} (|x|, |y| <= {MAX_COORDINATE:g} m, "
+                            f"altitude {low:g} to {high:g} m)", line=el.sourceline, field=name)
+    return values
 
 
 def read_gmml(path) -> GmmlDocument:
@@ -376,16 +408,20 @@ def read_gmml(path) -> GmmlDocument:
     try:
         camera = Camera(int(cam_el.get("width")), int(cam_el.get("height")), float(cam_el.get("fx")),
                         float(cam_el.get("fy")), float(cam_el.get("cx")), float(cam_el.get("cy")),
-                        lever_arm=tuple(_floats(arm, ("forward", "starboard", "down"))),
-                        distortion=None if dist is None else tuple(float(dist.get(k, "0")) for k in _DISTORTION),
+                        lever_arm=tuple(_floats(path, arm, ("forward", "starboard", "down"))),
+                        distortion=None if dist is None else tuple(_floats(path, dist, _DISTORTION, "0")),
                         source=str(path))
     except InputError as exc:
         raise GmmlError(path, exc.reason, line=cam_el.sourceline, field=exc.field) from None
     origin = init.find("ORIGIN")
     size = init.find("SIZE")
-    pixel_size = float(init.find("RESOLUTION").text)
-    grid = MosaicGrid(float(origin.get("x")), float(origin.get("y")), pixel_size, int(size.get("width")),
-                      int(size.get("height")))
+    resolution = init.find("RESOLUTION")
+    pixel_size = float(resolution.text)
+    if not math.isfinite(pixel_size):
+        raise GmmlError(path, f"{resolution.text.strip()} is not a finite number", line=resolution.sourceline,
+                        field="RESOLUTION")
+    x0, y0 = _floats(path, origin, ("x", "y"))
+    grid = MosaicGrid(x0, y0, pixel_size, int(size.get("width")), int(size.get("height")))
     base = Path(init.find("IMAGES").get("base") or ".")
     base_dir = base if base.is_absolute() else path.parent / base
 
@@ -399,18 +435,18 @@ def read_gmml(path) -> GmmlDocument:
     H = np.empty((n, 3, 3))
     images, edges = [], []
     for k, node in enumerate(nodes):
-        ids[k] = int(node.get("id"))
+        ids[k] = _node_number(path, node, "id")
         lines[k] = node.sourceline
         if k and ids[k] <= ids[k - 1]:
             raise GmmlError(path, f"node id {ids[k]} after {ids[k - 1]}: ids must ascend (navigation order)",
                             line=node.sourceline, field="id")
         images.append(node.findtext("IMAGE"))
         pose = node.find("POSE")
-        poses[k] = _floats(pose, _POSE)
-        times.append(pose.get("time"))
-        centres[k] = _floats(node.find("CAMERA_POSITION"), ("x", "y", "altitude"))
+        poses[k] = _place(path, pose, _POSE)
+        times.append(None if pose.get("time") is None else _floats(path, pose, ("time",))[0])
+        centres[k] = _place(path, node.find("CAMERA_POSITION"), ("x", "y", "altitude"))
         H[k] = np.array(node.findtext("HOMOGRAPHY").split(), dtype=float).reshape(3, 3)
-        refs = np.array([int(e.get("node")) for e in node.iterfind("EDGES/EDGE")], dtype=np.int64)
+        refs = np.array([_node_number(path, e, "node") for e in node.iterfind("EDGES/EDGE")], dtype=np.int64)
         if len(refs) and refs.max() >= ids[k]:
             bad = next(e for e in node.iterfind("EDGES/EDGE") if int(e.get("node")) >= ids[k])
             raise GmmlError(path, f"edge to node {bad.get('node')}, not earlier than node {ids[k]} "

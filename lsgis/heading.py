@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -447,5 +448,5 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
     result = recover_heading(nav.subset(rows), camera, window, options, workers, progress)
     heading = nav.heading.copy()
     heading[rows] = result.heading
-    write_navigation(output, dataclasses.replace(nav, heading=heading))
+    write_navigation(output, dataclasses.replace(nav, heading=heading).relocated(Path(output).resolve().parent))
     return result, rows

@@ -1,16 +1,125 @@
-"""Reading frames: PNG, JPEG and TIFF; greyscale or RGB; 8- or 16-bit."""
+"""Reading frames: PNG, JPEG and TIFF; greyscale or RGB; 8- or 16-bit.
+
+A frame's size is read from its header before it is decoded, so a file whose
+header claims 100000 x 100000 pixels is refused before anything is allocated,
+and a frame of the wrong size costs no decoding.
+"""
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import MAX_FRAME_PIXELS, Camera
 from .errors import ImageError
 
 SUPPORTED_DTYPES = (np.uint8, np.uint16)
+#: A frame file larger than this is refused unread (an uncompressed 16-bit RGB frame of
+#: :data:`~lsgis.camera.MAX_FRAME_PIXELS` is 1.5 GiB).
+MAX_FRAME_BYTES = 1 << 31
+
+# lsgis reports what is wrong with a frame on one line; OpenCV's own log lines (TIFF tags it
+# does not know, decoder errors) would only repeat it on stderr.
+if hasattr(cv2, "setLogLevel"):  # OpenCV 4
+    cv2.setLogLevel(0)
+else:  # OpenCV 5 moved it
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
+def _png_size(data: bytes):
+    # The IHDR chunk comes first: length, b"IHDR", width, height (big-endian).
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        return None
+    return struct.unpack(">II", data[16:24])
+
+
+def _jpeg_size(data: bytes):
+    # Walk the marker segments to the first start-of-frame (SOF0-15 but DHT, JPG, DAC).
+    k = 2
+    while k + 9 <= len(data):
+        if data[k] != 0xFF:
+            return None
+        marker = data[k + 1]
+        if marker == 0xFF:  # fill byte
+            k += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # standalone markers
+            k += 2
+            continue
+        if marker == 0xD9:  # end of image before any frame header
+            return None
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height, width = struct.unpack(">HH", data[k + 5:k + 9])
+            return width, height
+        if marker == 0xDA:  # start of scan before any frame header
+            return None
+        k += 2 + struct.unpack(">H", data[k + 2:k + 4])[0]
+    return None
+
+
+def _tiff_size(data: bytes):
+    # The first image file directory's ImageWidth (256) and ImageLength (257) tags.
+    order = "<" if data[:2] == b"II" else ">"
+    try:
+        version = struct.unpack(order + "H", data[2:4])[0]
+        if version == 42:
+            (offset,) = struct.unpack(order + "I", data[4:8])
+            (count,) = struct.unpack(order + "H", data[offset:offset + 2])
+            entries, size, head = offset + 2, 12, "HHI"
+        elif version == 43:  # BigTIFF
+            (offset,) = struct.unpack(order + "Q", data[8:16])
+            (count,) = struct.unpack(order + "Q", data[offset:offset + 8])
+            entries, size, head = offset + 8, 20, "HHQ"
+        else:
+            return None
+        found, head = {}, order + head
+        for n in range(min(count, 4096)):
+            at = entries + n * size
+            tag, kind, _ = struct.unpack(head, data[at:at + struct.calcsize(head)])
+            if tag in (256, 257):
+                value = data[at + struct.calcsize(head):at + size]
+                fmt = {3: "H", 4: "I", 16: "Q"}.get(kind)
+                if fmt is None:
+                    return None
+                found[tag] = struct.unpack(order + fmt, value[:struct.calcsize(fmt)])[0]
+    except struct.error:  # the directory runs past the end of the file
+        return None
+    return (found[256], found[257]) if len(found) == 2 else None
+
+
+#: Signature -> (format name, header reader).
+_FORMATS = ((b"\x89PNG\r\n\x1a\n", "PNG", _png_size), (b"\xff\xd8\xff", "JPEG", _jpeg_size),
+            (b"II*\x00", "TIFF", _tiff_size), (b"MM\x00*", "TIFF", _tiff_size),
+            (b"II+\x00", "TIFF", _tiff_size), (b"MM\x00+", "TIFF", _tiff_size))
+
+
+def frame_header(data: bytes) -> tuple:
+    """``(format, width, height)`` from the first bytes of a frame file, or ``(format, None, None)``.
+
+    ``format`` is ``"PNG"``, ``"JPEG"``, ``"TIFF"`` or None (not one of them);
+    the size is None when the header is truncated or unreadable.
+
+    Examples
+    --------
+    >>> import struct
+    >>> frame_header(b"\\x89PNG\\r\\n\\x1a\\n" + b"\\0\\0\\0\\rIHDR" + struct.pack(">II", 100000, 100000))
+    ('PNG', 100000, 100000)
+    """
+    for signature, name, reader in _FORMATS:
+        if data.startswith(signature):
+            size = reader(data)
+            return (name, *size) if size else (name, None, None)
+    return (None, None, None)
+
+
+def _jpeg_complete(data: bytes) -> bool:
+    # A complete JPEG has its end-of-image marker after its last scan; data after it (a
+    # maker's trailer, a second picture) is fine. libjpeg would pad a truncated scan with grey.
+    sos = data.rfind(b"\xff\xda")
+    return sos >= 0 and data.find(b"\xff\xd9", sos) >= 0
 
 
 def read_frame(path, camera: Camera | None = None, where: dict | None = None) -> np.ndarray:
@@ -28,8 +137,10 @@ def read_frame(path, camera: Camera | None = None, where: dict | None = None) ->
     Raises
     ------
     ImageError
-        The file is missing, not a decodable image, of an unsupported pixel
-        type, or not the camera's size.
+        The file is missing or unreadable, not a PNG, JPEG or TIFF image, of
+        an unsupported pixel type, truncated, or not the camera's size; or
+        its header claims more than :data:`~lsgis.camera.MAX_FRAME_PIXELS`
+        pixels (refused before decoding).
     """
     where = where or {"path": str(path), "line": None, "field": None}
 
@@ -39,9 +150,28 @@ def read_frame(path, camera: Camera | None = None, where: dict | None = None) ->
     path = Path(path)
     if not path.is_file():
         raise fail(f"image {path}: {'not found' if not path.exists() else 'not a file'}")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        size = path.stat().st_size
+        if size > MAX_FRAME_BYTES:
+            raise fail(f"image {path}: {size} bytes, more than the {MAX_FRAME_BYTES} a frame file may have")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise fail(f"image {path}: cannot read: {exc.strerror or exc}") from None
+    kind, width, height = frame_header(data)
+    if kind is None:
+        raise fail(f"image {path}: cannot decode (not a PNG, JPEG or TIFF image)")
+    if width is None:
+        raise fail(f"image {path}: cannot decode (truncated or damaged {kind} header)")
+    if camera is not None and (width, height) != camera.size:
+        raise fail(f"image {path}: {width}x{height} pixels, the camera is {camera.width}x{camera.height}")
+    if width * height > MAX_FRAME_PIXELS:
+        raise fail(f"image {path}: the {kind} header says {width} x {height} pixels, more than the "
+                   f"{MAX_FRAME_PIXELS} a frame may have (refused before decoding)")
+    if kind == "JPEG" and not _jpeg_complete(data):
+        raise fail(f"image {path}: truncated JPEG (no end-of-image marker after its last scan)")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise fail(f"image {path}: cannot decode (not a PNG, JPEG or TIFF image, or truncated)")
+        raise fail(f"image {path}: cannot decode (damaged or truncated {kind} image)")
     if image.dtype not in SUPPORTED_DTYPES:
         raise fail(f"image {path}: pixel type {image.dtype} not supported (8- or 16-bit)")
     if image.ndim == 3:
@@ -53,9 +183,9 @@ def read_frame(path, camera: Camera | None = None, where: dict | None = None) ->
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB if channels == 4 else cv2.COLOR_BGR2RGB)
         else:
             raise fail(f"image {path}: {channels} channels not supported (1, 3 or 4)")
-    if camera is not None and (image.shape[1], image.shape[0]) != camera.size:
-        raise fail(f"image {path}: {image.shape[1]}x{image.shape[0]} pixels, "
-                   f"the camera is {camera.width}x{camera.height}")
+    if (image.shape[1], image.shape[0]) != (width, height):
+        raise fail(f"image {path}: decoded as {image.shape[1]}x{image.shape[0]} pixels, its header says "
+                   f"{width}x{height}")
     return image
 
 

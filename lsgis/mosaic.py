@@ -8,6 +8,7 @@ only the frames of the current strip stay decoded.
 from __future__ import annotations
 
 import concurrent.futures
+import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -15,16 +16,17 @@ from pathlib import Path
 
 import numpy as np
 import rasterio
+import rasterio.errors
 import shapely
 from rasterio.windows import Window
 
 from .blend import BLEND_METHODS, TileAccumulator, blend_mean
 from .cog import cog_profile, write_cog
-from .errors import BadFrameWarning, ImageError, OptionError
+from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
-from .grid import MosaicGrid, plan_grid
+from .grid import MAX_GRID_PIXELS, MosaicGrid, plan_grid
 from .images import frame_bands, read_frame
-from .output import OutputSet, check_writable
+from .output import OutputSet, check_writable, refuse_inputs, write_error
 from .progress import Stages
 from . import engine
 from .pyramid import PyramidWriter, assemble_pyramid
@@ -55,10 +57,94 @@ def default_pixel_size(survey: Survey) -> float:
 
 
 def survey_grid(survey: Survey, pixel_size: float | None = None) -> MosaicGrid:
-    """The mosaic grid covering every footprint (default pixel size: :func:`default_pixel_size`)."""
+    """The mosaic grid covering every footprint (default pixel size: :func:`default_pixel_size`).
+
+    Raises
+    ------
+    OptionError
+        A grid too large to be meant (:data:`lsgis.grid.MAX_GRID_PIXELS`); the
+        message names the frame that reaches furthest, often a typo.
+    """
     fp = survey.footprints
     pixel_size = default_pixel_size(survey) if pixel_size is None else pixel_size
-    return plan_grid((fp[..., 0].min(), fp[..., 1].min(), fp[..., 0].max(), fp[..., 1].max()), pixel_size)
+    try:
+        return plan_grid((fp[..., 0].min(), fp[..., 1].min(), fp[..., 0].max(), fp[..., 1].max()), pixel_size)
+    except OptionError as exc:
+        if not (isinstance(pixel_size, (int, float)) and pixel_size > 0):
+            raise
+        raise OptionError(f"{exc}{farthest_frame(survey)}") from None
+
+
+def farthest_frame(survey: Survey) -> str:
+    """`` -- the frame reaching furthest: <file>, line N, ...``, or ``""`` when no frame stands out.
+
+    Appended to errors about a survey's extent: one row with a typo in x, y or
+    altitude is the usual reason for a mosaic or raster of absurd size. A
+    frame stands out when it reaches ten times further from the survey's
+    median position than the median frame does.
+    """
+    nav = survey.nav
+    centre = np.median(survey.centres[:, :2], axis=0)
+    reach = np.hypot(*(survey.footprints - centre).transpose(2, 0, 1)).max(axis=1)
+    i = int(np.argmax(reach))
+    if not reach[i] > 10 * np.median(reach):
+        return ""
+    offset = survey.centres[i, :2] - centre
+    column = ("x" if abs(offset[0]) >= abs(offset[1]) else "y") if np.hypot(*offset) > reach[i] / 2 else "altitude"
+    return (f" -- the frame reaching furthest: {nav.source}, line {int(nav.lines[i])}, field '{column}' "
+            f"({nav.images[i]}), {reach[i]:.4g} m from the survey's median position; a typo?")
+
+
+#: The coverage raster is counted in full-width strips of ``lsgis.gpkg.COVERAGE_WINDOW``
+#: cells; wider than this a strip alone takes gigabytes (26 km at the default 0.1 m cell).
+MAX_COVERAGE_WIDTH = 1 << 18
+
+
+def check_coverage_cell(survey: Survey, coverage_cell) -> float:
+    """Fail early on a coverage cell that is not a positive length, or makes a raster too large.
+
+    Raises
+    ------
+    OptionError
+    """
+    from .gpkg import coverage_grid
+
+    if not (isinstance(coverage_cell, (int, float)) and not isinstance(coverage_cell, bool)
+            and math.isfinite(coverage_cell) and coverage_cell > 0):
+        raise OptionError(f"--coverage-cell: must be a positive number of metres, got {coverage_cell!r}")
+    _, width, height = coverage_grid(survey.footprints, coverage_cell)
+    if width > MAX_COVERAGE_WIDTH or width * height > MAX_GRID_PIXELS:
+        raise OptionError(f"--coverage-cell: {coverage_cell:g} m gives a {width} x {height} cell coverage "
+                          f"raster (at most {MAX_COVERAGE_WIDTH} cells wide){farthest_frame(survey)}")
+    return float(coverage_cell)
+
+
+def check_camera_heights(survey: Survey, skip_bad_frames: bool = False) -> Survey:
+    """Frames whose camera centre is not above the seafloor: errors, or dropped and listed.
+
+    The camera is at the navigation's altitude minus the lever arm's downward
+    part; a lever arm pointing further down than the altitude (a sign error
+    in ``down``) puts it under the seafloor, where the footprint is meaningless.
+
+    Raises
+    ------
+    FrameError
+    """
+    below = np.flatnonzero(~(survey.centres[:, 2] > 0))
+    if not len(below):
+        return survey
+    nav = survey.nav
+    errors = [FrameError(nav.source, f"frame {nav.images[i]}: the camera is {-survey.centres[i, 2]:.3g} m under the "
+                         f"seafloor (altitude {nav.altitude[i]:g} m, less the lever arm's "
+                         f"{nav.altitude[i] - survey.centres[i, 2]:.3g} m down): is the lever arm's 'down' "
+                         "the right sign?", line=int(nav.lines[i]), field="altitude") for i in below]
+    if not skip_bad_frames:
+        raise errors[0]
+    for err in errors:
+        warnings.warn(str(err), BadFrameWarning, stacklevel=2)
+    if len(below) == len(survey):
+        raise FrameError(nav.source, "no usable frames left after skipping bad frames")
+    return survey.drop(below, [str(e) for e in errors])
 
 
 def tile_frames(survey: Survey, grid: MosaicGrid):
@@ -277,6 +363,9 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
     positions = range(len(survey)) if positions is None else positions
     n = len(positions)
     written = []
+    frames = {}  # file name -> the frames of that name: a GeoTIFF must not replace one
+    for p in survey.nav.paths:
+        frames.setdefault(p.name, []).append(str(p))
     for done, i in enumerate(positions, start=1):
         if c1[i] <= c0[i] or r1[i] <= r0[i]:
             continue
@@ -288,6 +377,7 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
         s = grid.pixel_size
         transform = rasterio.Affine(s, 0.0, grid.x0 + window[0] * s, 0.0, -s, grid.y0 - window[1] * s)
         final = frames_dir / (Path(nav.images[i]).stem + ".tif")
+        refuse_inputs(final, frames.get(final.name, []), "frame")
         with OutputSet() as out:
             tmp = out.add(final)
             profile = dict(driver="GTiff", width=window[2], height=window[3], count=data.shape[0],
@@ -365,9 +455,17 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     check_writable(gpkg_path, inputs=[nav_source, mosaic_path])
     if gpkg_path.resolve() == mosaic_path.resolve():
         raise OptionError(f"--gpkg: {gpkg_path} is the mosaic's own path")
+    frames = [str(p) for p in survey.nav.paths]
+    refuse_inputs(mosaic_path, frames, "frame")
+    refuse_inputs(gpkg_path, frames, "frame")
+    if frames_dir is not None:
+        check_writable(Path(frames_dir) / "frame.tif")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise OptionError(f"--workers: 1 (one thread) or more (processes), got {workers!r}")
     profile = cog_profile(compress)
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
+    check_coverage_cell(survey, coverage_cell)
     if blend not in BLEND_METHODS:
         raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
     corrections = clahe or normalise_gain or vignetting
@@ -385,7 +483,11 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     folder = engine.work_folder(mosaic_path)
     job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination)
     nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
-    done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+    try:
+        done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+    except OSError as exc:
+        engine.remove_folder(folder)
+        raise write_error(folder, exc) from None
 
     keep_folder = False
     try:
@@ -397,21 +499,33 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
             except KeyboardInterrupt:
                 keep_folder = True  # finished parts stay for --resume
                 raise
+            except LsgisError:
+                raise
+            except (OSError, rasterio.errors.RasterioError) as exc:  # the parts' files (frames raise ImageError)
+                raise write_error(folder, exc) from None
             bad = {int(k): v for s in summaries for k, v in s["bad"].items()}
             for k in sorted(bad):
                 warnings.warn(bad[k], BadFrameWarning, stacklevel=2)
             kind = engine.check_kinds(summaries, survey)
             if kind is None:
-                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic")
+                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic" if bad else
+                                 "no frame left a pixel on the mosaic: is the camera's distortion right?")
             bands, dtype = kind
             writers = [PyramidWriter(engine.part_stem(folder, s["rows"]), grid, bands, dtype, crs, s["rows"])
                        for s in summaries if s["written"]]
             stages.report("cog", 0.0, "writing COG")
-            write_cog(assemble_pyramid(writers, grid, bands, dtype, crs, folder), tmp_mosaic, profile)
+            try:
+                pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder)
+            except (OSError, rasterio.errors.RasterioError) as exc:
+                raise write_error(folder, exc) from None
+            write_cog(pyramid, tmp_mosaic, profile)
             stages.report("cog", 1.0, "COG written")
             used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
-            write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
-                       coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+            try:
+                write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
+                           coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+            except OutputError as exc:
+                raise write_error(gpkg_path, exc) from None  # says when the disk is full
     finally:
         if not keep_folder:
             engine.remove_folder(folder)
@@ -462,7 +576,8 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
     crs = resolve_crs(crs)
     nav = read_navigation(navigation, degrees=degrees)
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
-    return crs, prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    return crs, check_camera_heights(survey, skip_bad_frames)
 
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
@@ -477,7 +592,12 @@ def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None
     gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
+    refuse_inputs(gpkg_path, [str(p) for p in survey.nav.paths], "frame")
+    check_coverage_cell(survey, coverage_cell)
     with OutputSet() as out:
-        write_gpkg(out.add(gpkg_path), crs, survey.footprints, footprint_attributes(survey),
-                   survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+        try:
+            write_gpkg(out.add(gpkg_path), crs, survey.footprints, footprint_attributes(survey),
+                       survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+        except OutputError as exc:
+            raise write_error(gpkg_path, exc) from None  # says when the disk is full
     return survey

@@ -7,7 +7,10 @@ row, blank lines and ``#`` comments are allowed.
 
 from __future__ import annotations
 
+import array
 import functools
+import io
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
@@ -21,6 +24,14 @@ from .errors import NavigationError
 COLUMNS = ("image", "x", "y", "altitude", "heading", "pitch", "roll")
 OPTIONAL_COLUMNS = ("time",)
 _HEADER_WORDS = ("image", "path", "file", "name")
+#: Rows checked and converted at a time (vectorised); the reader holds at most one block of text.
+BLOCK_ROWS = 65536
+#: |x| and |y| beyond this (metres) are on no projected CRS of the Earth (its circumference
+#: is 4e7 m): a typo or a unit error, that would otherwise make a mosaic of absurd size.
+MAX_COORDINATE = 1e8
+#: Altitudes above the seafloor outside this range (metres) are typos or unit errors; they
+#: would otherwise give footprints of no size or of infinite size.
+ALTITUDE_RANGE = (1e-3, 1e5)
 
 #: Angle ranges accepted per unit; a heading of 187 "radians" is a degree
 #: file read without --degrees, which must not pass silently.
@@ -70,6 +81,20 @@ class Navigation:
                           self.roll[index], self.lines[index], pick(self.time), self.source,
                           self.degrees, self.base_dir)
 
+    def relocated(self, folder) -> "Navigation":
+        """A copy for a file in ``folder``: relative image paths rewritten to find the same images.
+
+        Absolute paths, and every path when ``folder`` is this navigation's
+        own folder, are kept as they are.
+        """
+        folder = Path(folder).resolve()
+        out = self.subset(np.arange(len(self)))
+        if folder != self.base_dir.resolve():
+            out.images = [p if os.path.isabs(p) else Path(os.path.relpath(self.base_dir / p, folder)).as_posix()
+                          for p in self.images]
+            out.base_dir = folder
+        return out
+
     def location(self, i, column=None) -> dict:
         """Keyword arguments naming row ``i`` for an :class:`~lsgis.errors.InputError`."""
         return {"path": self.source, "line": int(self.lines[i]), "field": column}
@@ -107,8 +132,11 @@ def _parse_time(token, path, lineno):
     return dt.timestamp()
 
 
-def read_rows(path, expected: str, error=NavigationError) -> list:
-    """``(line number, content)`` of a text file's rows, ``#`` comments and blank lines dropped.
+def iter_rows(path, expected: str, error=NavigationError):
+    """``(line number, content)`` of a text file's rows, streamed: ``#`` comments and blank lines dropped.
+
+    Lines end at ``\\n``, ``\\r\\n`` or ``\\r``; a UTF-8 byte-order mark is skipped. The
+    file is read a block at a time, so memory does not grow with its length.
 
     Raises
     ------
@@ -118,27 +146,146 @@ def read_rows(path, expected: str, error=NavigationError) -> list:
     """
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        f = open(path, "rb", buffering=1 << 16)
     except FileNotFoundError:
         raise error(path, "file not found") from None
+    except IsADirectoryError:
+        raise error(path, f"is a folder, expected {expected}") from None
     except OSError as exc:
         raise error(path, f"cannot read: {exc.strerror or exc}") from None
-    if b"\0" in raw[:65536]:
-        raise error(path, f"binary file, expected {expected}")
+    with f:
+        try:
+            head = f.peek(1 << 16)  # the first block, left in the buffer (a pipe cannot seek back)
+        except OSError as exc:
+            raise error(path, f"cannot read: {exc.strerror or exc}") from None
+        if b"\0" in head:
+            raise error(path, f"binary file, expected {expected}")
+        text = io.TextIOWrapper(f, encoding="utf-8-sig", newline=None)
+        lineno = 0
+        try:
+            for lineno, line in enumerate(text, start=1):
+                content = line.split("#", 1)[0].strip()
+                if content:
+                    yield lineno, content
+        except UnicodeDecodeError:
+            raise error(path, "not UTF-8 text", line=_first_undecodable_line(path)) from None
+        except OSError as exc:
+            raise error(path, f"cannot read: {exc.strerror or exc}", line=lineno + 1) from None
+
+
+def _first_undecodable_line(path) -> int | None:
+    # Only on the error path: the text reader decodes whole blocks and cannot say where.
+    with open(path, "rb") as f:
+        for lineno, raw in enumerate(f, start=1):
+            try:
+                raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
+            except UnicodeDecodeError:
+                return lineno
+    return None
+
+
+def read_rows(path, expected: str, error=NavigationError) -> list:
+    """:func:`iter_rows` as a list."""
+    return list(iter_rows(path, expected, error))
+
+
+class _Columns:
+    """Navigation values accumulated a block of rows at a time into compact arrays."""
+
+    def __init__(self):
+        self.images = []
+        self.values = [array.array("d") for _ in COLUMNS[1:]]
+        self.lines = array.array("q")
+        self.times = array.array("d")
+        self.first_timed = self.first_untimed = None  # lines of the first row with, without a time
+
+    def arrays(self) -> list:
+        # Views, not copies: the arrays keep their buffers alive.
+        return [np.frombuffer(v, dtype=float) for v in self.values]
+
+
+def _check_row(path, lineno, tokens, limits, degrees) -> list:
+    """The six numbers of one row, or the error naming its first bad value (as the file reads)."""
+    row = []
+    for name, token in zip(COLUMNS[1:], tokens[1:len(COLUMNS)]):
+        try:
+            value = float(token)
+        except ValueError:
+            raise NavigationError(path, f"not a number: {token!r}", line=lineno, field=name) from None
+        if not math.isfinite(value):
+            raise NavigationError(path, f"not a finite number: {token!r}", line=lineno, field=name)
+        if name in limits and abs(value) > limits[name]:
+            unit = "degrees" if degrees else "radians"
+            hint = "" if degrees else " (are the angles in degrees? pass --degrees)"
+            raise NavigationError(path, f"{value:g} is out of range for {unit}{hint}", line=lineno, field=name)
+        if name in ("x", "y") and abs(value) > MAX_COORDINATE:
+            raise NavigationError(path, f"{value:g} m is not a position in a projected CRS (|{name}| <= "
+                                  f"{MAX_COORDINATE:g} m): a typo or a unit error?", line=lineno, field=name)
+        row.append(value)
+    if row[2] <= 0:
+        raise NavigationError(path, f"altitude must be > 0 m, got {row[2]:g}", line=lineno, field="altitude")
+    low, high = ALTITUDE_RANGE
+    if not low <= row[2] <= high:
+        raise NavigationError(path, f"altitude {row[2]:g} m is not an altitude above the seafloor "
+                              f"({low:g} to {high:g} m): a typo or a unit error?", line=lineno, field="altitude")
+    return row
+
+
+def _flush(path, block, out, limits, degrees):
+    """Check a block of ``(line, tokens)`` rows at once and append them to ``out``.
+
+    Errors come in file order, as a row-by-row reader would raise them: the
+    block is converted and checked vectorised, and only a block holding a bad
+    value is gone through row by row up to it.
+    """
+    if not block:
+        return
+    ncol = len(COLUMNS)
     try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise error(path, "not UTF-8 text", line=raw[: exc.start].count(b"\n") + 1) from None
-    rows = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        content = line.split("#", 1)[0].strip()
-        if content:
-            rows.append((lineno, content))
-    return rows
+        # One flat list converts ~3x faster than a list of rows.
+        a = np.array(list(itertools.chain.from_iterable(t[1:ncol] for _, t in block)), dtype=float)
+        a = a.reshape(len(block), ncol - 1)
+    except ValueError:
+        a = None  # some token is not a number: found below, row by row
+    if a is not None:
+        ok = np.isfinite(a).all(axis=1)
+        for k, name in enumerate(COLUMNS[1:]):
+            if name in limits:
+                ok &= np.abs(a[:, k]) <= limits[name]
+        ok &= (np.abs(a[:, 0]) <= MAX_COORDINATE) & (np.abs(a[:, 1]) <= MAX_COORDINATE)
+        ok &= (a[:, 2] >= ALTITUDE_RANGE[0]) & (a[:, 2] <= ALTITUDE_RANGE[1])
+        first_bad = int(np.argmin(ok)) if not ok.all() else len(block)
+    else:
+        first_bad = None
+    good = block if first_bad is None else block[:first_bad]
+    if first_bad is None or any(len(t) > ncol for _, t in good):
+        for lineno, tokens in good:  # row by row: the value check, or the times
+            if first_bad is None:
+                _check_row(path, lineno, tokens, limits, degrees)
+            if len(tokens) > ncol:
+                out.times.append(_parse_time(tokens[ncol], path, lineno))
+                out.first_timed = out.first_timed or lineno
+            else:
+                out.first_untimed = out.first_untimed or lineno
+    elif good:
+        out.first_untimed = out.first_untimed or good[0][0]
+    if first_bad is not None and first_bad < len(block):
+        _check_row(path, *block[first_bad], limits, degrees)  # raises
+    out.images.extend(t[0] for _, t in block)
+    out.lines.extend(lineno for lineno, _ in block)
+    if a is None:
+        a = np.array([t[1:ncol] for _, t in block], dtype=float)
+    for k, column in enumerate(out.values):
+        column.frombytes(np.ascontiguousarray(a[:, k]).tobytes())
+    block.clear()
 
 
 def read_navigation(path, degrees: bool = False) -> Navigation:
     """Read a navigation file.
+
+    The file is streamed a block of :data:`BLOCK_ROWS` rows at a time into
+    compact arrays: reading it takes little more memory than the
+    :class:`Navigation` it returns (docs/reliability.md).
 
     Parameters
     ----------
@@ -154,20 +301,29 @@ def read_navigation(path, degrees: bool = False) -> Navigation:
     ------
     NavigationError
         Naming the file, line and column of the first bad value: missing or
-        extra columns, a non-numeric, NaN or infinite number, altitude <= 0, an
-        angle out of range for the unit; or an empty or binary file.
+        extra columns, a non-numeric, NaN or infinite number, altitude <= 0,
+        an angle out of range for the unit, a position or an altitude no
+        survey has (:data:`MAX_COORDINATE`, :data:`ALTITUDE_RANGE`); or an
+        empty or binary file.
     """
     path = Path(path)
     limits = ANGLE_LIMITS[bool(degrees)]
-    images, numbers, lines, times = [], [], [], []
+    out, block = _Columns(), []
     seen_data = False
-    for lineno, content in read_rows(path, "text (image x y altitude heading pitch roll)"):
+    low, high = len(COLUMNS), len(COLUMNS) + len(OPTIONAL_COLUMNS)
+    for lineno, content in iter_rows(path, "text (image x y altitude heading pitch roll)"):
         tokens = _split(content)
-        if not seen_data and _is_header(tokens):
+        if not seen_data:
             seen_data = True
-            continue
-        seen_data = True
+            if _is_header(tokens):
+                continue
         n = len(tokens)
+        if low <= n <= high and tokens[0]:
+            block.append((lineno, tokens))
+            if len(block) >= BLOCK_ROWS:
+                _flush(path, block, out, limits, degrees)
+            continue
+        _flush(path, block, out, limits, degrees)  # an earlier bad value comes first
         if n < len(COLUMNS):
             raise NavigationError(path, f"{n} columns, expected {len(COLUMNS)} "
                                   f"({' '.join(COLUMNS)})", line=lineno, field=COLUMNS[n])
@@ -175,40 +331,20 @@ def read_navigation(path, degrees: bool = False) -> Navigation:
             raise NavigationError(path, f"{n} columns, expected {len(COLUMNS)} "
                                   f"({' '.join(COLUMNS)}) and optionally time", line=lineno,
                                   field=f"column {len(COLUMNS) + len(OPTIONAL_COLUMNS) + 1}")
-        if not tokens[0]:
-            raise NavigationError(path, "empty image path", line=lineno, field="image")
-        row = []
-        for name, token in zip(COLUMNS[1:], tokens[1:len(COLUMNS)]):
-            try:
-                value = float(token)
-            except ValueError:
-                raise NavigationError(path, f"not a number: {token!r}", line=lineno, field=name) from None
-            if not math.isfinite(value):
-                raise NavigationError(path, f"not a finite number: {token!r}", line=lineno, field=name)
-            if name in limits and abs(value) > limits[name]:
-                unit = "degrees" if degrees else "radians"
-                hint = "" if degrees else " (are the angles in degrees? pass --degrees)"
-                raise NavigationError(path, f"{value:g} is out of range for {unit}{hint}",
-                                      line=lineno, field=name)
-            row.append(value)
-        if row[2] <= 0:
-            raise NavigationError(path, f"altitude must be > 0 m, got {row[2]:g}", line=lineno, field="altitude")
-        images.append(tokens[0])
-        numbers.append(row)
-        lines.append(lineno)
-        times.append(_parse_time(tokens[7], path, lineno) if n > len(COLUMNS) else None)
+        raise NavigationError(path, "empty image path", line=lineno, field="image")
+    _flush(path, block, out, limits, degrees)
 
-    if not images:
+    if not out.images:
         raise NavigationError(path, "no frames: the file holds no navigation rows")
-    have_time = [t is not None for t in times]
-    if any(have_time) and not all(have_time):
-        i = have_time.index(False)
-        raise NavigationError(path, "time is given on some rows but not this one", line=lines[i], field="time")
-    a = np.array(numbers, dtype=float)
-    angles = np.radians(a[:, 3:6]) if degrees else a[:, 3:6]
-    return Navigation(images, a[:, 0], a[:, 1], a[:, 2], angles[:, 0].copy(), angles[:, 1].copy(),
-                      angles[:, 2].copy(), np.array(lines), np.array(times, dtype=float) if all(have_time) else None,
-                      str(path), bool(degrees), path.parent)
+    if out.first_timed and out.first_untimed:
+        raise NavigationError(path, "time is given on some rows but not this one", line=out.first_untimed,
+                              field="time")
+    x, y, altitude, heading, pitch, roll = out.arrays()
+    if degrees:
+        heading, pitch, roll = np.radians(heading), np.radians(pitch), np.radians(roll)
+    time = np.frombuffer(out.times, dtype=float) if out.first_timed else None
+    return Navigation(out.images, x, y, altitude, heading, pitch, roll, np.frombuffer(out.lines, dtype=np.int64),
+                      time, str(path), bool(degrees), path.parent)
 
 
 def write_navigation(path, nav: Navigation, degrees: bool | None = None) -> None:
@@ -219,7 +355,7 @@ def write_navigation(path, nav: Navigation, degrees: bool | None = None) -> None
     degrees : bool, optional
         Unit of the written angles; default the unit ``nav`` was read in.
     """
-    from .output import atomic_path
+    from .output import atomic_path, write_error
 
     degrees = nav.degrees if degrees is None else degrees
     conv = np.degrees if degrees else (lambda v: v)
@@ -232,4 +368,7 @@ def write_navigation(path, nav: Navigation, degrees: bool | None = None) -> None
             row += f" {nav.time[i]:.3f}"
         rows.append(row)
     with atomic_path(path) as tmp:
-        Path(tmp).write_text("\n".join(rows) + "\n", encoding="utf-8")
+        try:
+            Path(tmp).write_text("\n".join(rows) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise write_error(path, exc) from None

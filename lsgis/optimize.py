@@ -266,7 +266,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
 
     poses = priors.pose_array()
     tried = np.zeros((0, 2), np.int64)
-    parts, accepted_pairs, reasons, rounds = [], [], {}, []
+    parts, reasons, rounds = [], {}, []
     inliers = []
     alignment, seconds, solving = None, 0.0, 0.0
     for round_no in range(max_rounds):
@@ -353,6 +353,8 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
     is decoded; the optimised navigation (and the report) appear at their
     final paths only when complete.
     """
+    from pathlib import Path
+
     from .crs import resolve_crs
     from .fixes import read_fiducials, read_fixes
     from .navigation import read_navigation, write_navigation
@@ -372,7 +374,7 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
     result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,
                                  progress=progress, **options)
     with OutputSet() as out:
-        write_navigation(out.add(output), result.nav)
+        write_navigation(out.add(output), result.nav.relocated(Path(output).resolve().parent))
         if report_path is not None:
             write_report(out.add(report_path), crs, result)
     return result

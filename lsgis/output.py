@@ -1,13 +1,17 @@
 """Outputs appear whole or not at all: write to a temporary name, then move.
 
 Temporary files sit beside the final path (same filesystem, so the move is an
-atomic rename) and keep its extension, so GDAL picks the same driver.
+atomic rename) and keep its extension, so GDAL picks the same driver. Their
+names hold the writing process's id: those of a run killed outright are
+removed by the next run writing into the same folder (docs/reliability.md).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
+import shutil
 import uuid
 from pathlib import Path
 
@@ -15,9 +19,48 @@ from .errors import OutputError
 
 
 def temporary_name(path) -> Path:
-    """A hidden sibling of ``path`` with the same suffix."""
+    """A hidden sibling of ``path`` with the same suffix, naming the process that writes it."""
     path = Path(path)
-    return path.with_name(f".{path.stem}.lsgis-{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+    return path.with_name(f".{path.stem}.lsgis-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+
+
+_TEMPORARY = re.compile(r"\.lsgis-(\d+)-[0-9a-f]{8}\.tmp")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder) -> list:
+    """Remove the temporaries that killed runs left in ``folder`` (their process is gone).
+
+    A run killed outright (SIGKILL, power loss) cannot clean up; the next run
+    writing into the same folder does. Temporaries of a live process (a
+    concurrent run) are left alone. Only on POSIX, where a process id can be
+    probed harmlessly; returns the files removed.
+    """
+    folder = Path(folder)
+    if os.name != "posix" or not folder.is_dir():
+        return []
+    removed = []
+    for stale in folder.glob(".*.lsgis-*.tmp*"):
+        m = _TEMPORARY.search(stale.name)
+        if m and not _alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+                removed.append(stale)
+    return removed
+
+
+#: Folders this process has swept of stale temporaries (once each: a folder of 20k frame GeoTIFFs
+#: is listed once, not once a frame).
+_SWEPT = set()
 
 
 def check_writable(path, inputs=()) -> Path:
@@ -49,6 +92,51 @@ def check_writable(path, inputs=()) -> Path:
     return path
 
 
+def refuse_inputs(path, inputs, what="input") -> None:
+    """Fail when ``path`` is one of many inputs (a survey's frames), cheaply.
+
+    Only inputs with the output's file name are resolved, so a 20k-frame list
+    costs string comparisons.
+
+    Raises
+    ------
+    OutputError
+    """
+    path = Path(path)
+    resolved = path.resolve()
+    names = {path.name, resolved.name}
+    for item in inputs:
+        if os.path.basename(item) in names and Path(item).resolve() == resolved:
+            raise OutputError(f"{path}: output would overwrite the {what} {item}")
+
+
+#: A device with less free space than this after a failed write is taken to be full.
+FULL_BYTES = 1 << 20
+
+
+def write_error(path, exc) -> OutputError:
+    """The :class:`OutputError` for a write to ``path`` that failed with ``exc``.
+
+    GDAL reports a full disk as a bare "write error"; the free space of the
+    device says whether that was why. An :class:`OutputError` already saying
+    why comes back unchanged unless the disk is full.
+    """
+    reason = getattr(exc, "strerror", None) or str(exc)
+    if "See previous exception" in reason and exc.__cause__ is not None:  # rasterio's wrapper of GDAL's error
+        reason = str(exc.__cause__)
+    folder = Path(path) if Path(path).is_dir() else Path(path).parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        free = None
+    full = free is not None and free < FULL_BYTES
+    if isinstance(exc, OutputError) and not full:
+        return exc
+    if full and "No space left" not in reason:
+        reason = f"no space left on the device ({free} bytes free): {reason}"
+    return OutputError(f"{path}: cannot write: {reason}")
+
+
 def _remove(path: Path):
     with contextlib.suppress(FileNotFoundError):
         path.unlink()
@@ -78,6 +166,10 @@ class OutputSet:
     def add(self, path) -> Path:
         """Register a final path; returns the temporary path to write instead."""
         final = Path(path)
+        folder = final.parent.resolve()
+        if folder not in _SWEPT:
+            remove_stale_temporaries(folder)
+            _SWEPT.add(folder)
         tmp = temporary_name(final)
         self._pairs.append((tmp, final))
         return tmp

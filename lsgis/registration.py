@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 import shapely
 
-from .camera import Camera
+from .camera import Camera, undistort_points
 from .errors import OptionError
 from .geometry import apply_homography, frame_homography, ground_sampling_distance, image_corners
 from .images import read_frame
@@ -306,26 +306,6 @@ def to_grey8(image: np.ndarray) -> np.ndarray:
     return np.clip((image.astype(np.float32) - lo) * scale, 0, 255).astype(np.uint8)
 
 
-def undistort_points(camera: Camera, points_cv: np.ndarray) -> np.ndarray:
-    """OpenCV pixel positions on the sensor -> ideal pinhole raster pixels.
-
-    The same convention as :mod:`lsgis.warp` and :mod:`lsgis.synth`: OpenCV's
-    model in OpenCV pixel coordinates, re-projected with ``P = K_opencv``, then
-    the half-pixel shift to the raster convention.
-    """
-    pts = np.asarray(points_cv, dtype=np.float64).reshape(-1, 2)
-    if camera.distortion is not None and len(pts):
-        K = camera.K_opencv
-        # OpenCV's default 5 iterations leave ~0.1 px at the corners of a strong lens.
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-        dist = np.array(camera.distortion)
-        if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4's name for the call with criteria
-            pts = cv2.undistortPointsIter(pts[:, None, :], K, dist, None, K, criteria)[:, 0, :]
-        else:
-            pts = cv2.undistortPoints(pts[:, None, :], K, dist, R=None, P=K, criteria=criteria)[:, 0, :]
-    return pts + 0.5
-
-
 def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOptions | None = None,
                     detector=None) -> Features:
     """Keypoints and descriptors of one frame.
@@ -355,7 +335,8 @@ def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOpti
     response = np.array([k.response for k in keypoints])
     keep = np.argsort(-response, kind="stable")[: options.max_features]
     pts = DETECTORS[options.detector].positions([keypoints[i] for i in keep], grey.shape)
-    return Features(undistort_points(camera, pts), descriptors[keep])
+    # Ideal pinhole positions, then OpenCV pixel coordinates -> raster (pixel centres at +0.5).
+    return Features(undistort_points(camera, pts) + 0.5, descriptors[keep])
 
 
 # --- one pair ------------------------------------------------------------------------------------

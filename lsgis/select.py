@@ -15,7 +15,6 @@ with the survey.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import shapely
@@ -139,8 +138,6 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     (Survey, ndarray)
         The whole (checked) survey and the kept positions into it.
     """
-    import os
-
     from .crs import resolve_crs
     from .navigation import read_navigation, write_navigation
     from .output import check_writable
@@ -154,10 +151,5 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     kept = select_frames(survey, max_overlap)
-    sub = survey.nav.subset(kept)
-    out_dir = output.resolve().parent
-    if out_dir != sub.base_dir.resolve():
-        sub.images = [p if os.path.isabs(p) else Path(os.path.relpath(sub.base_dir / p, out_dir)).as_posix()
-                      for p in sub.images]
-    write_navigation(output, sub)
+    write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
     return survey, kept

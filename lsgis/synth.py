@@ -26,7 +26,7 @@ import rasterio
 from affine import Affine
 from scipy.spatial.transform import Rotation
 
-from .camera import Camera, camera_from_fov, camera_to_dict
+from .camera import Camera, camera_from_fov, camera_to_dict, undistort_points
 from .errors import OptionError
 from .fixes import write_fixes
 from .navigation import Navigation, write_navigation
@@ -272,12 +272,8 @@ def _ideal_pixel_maps(camera: Camera):
     """For a distorted camera: each sensor pixel's ideal (undistorted) OpenCV coordinates."""
     if camera.distortion is None:
         return None
-    K = camera.K_opencv
     jj, ii = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
-    pts = np.stack([ii.ravel(), jj.ravel()], -1)[:, None, :]
-    # OpenCV's default 5 iterations leave ~0.1 px at the corners of a strong lens.
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-    ideal = cv2.undistortPoints(pts, K, np.array(camera.distortion), R=None, P=K, criteria=criteria)[:, 0, :]
+    ideal = undistort_points(camera, np.stack([ii.ravel(), jj.ravel()], -1))
     return ideal[:, 0].reshape(ii.shape), ideal[:, 1].reshape(ii.shape)
 
 

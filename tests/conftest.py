@@ -39,6 +39,14 @@ def write_json(path, obj):
     return path
 
 
+@pytest.fixture(scope="session")
+def tiny_template(tmp_path_factory):
+    """A 12-frame 64 x 48 px survey with its mosaic, GeoPackage and GMML; copy it (tests/reliability.py)."""
+    from .reliability import build_template
+
+    return build_template(tmp_path_factory.mktemp("tiny"))
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

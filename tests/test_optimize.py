@@ -92,7 +92,10 @@ def test_output_keeps_the_input_layout(drifting, optimised):
     _, out = optimised
     nav = read_navigation(drifting["navigation"])
     opt = read_navigation(out / "nav_opt.txt")
-    assert opt.images == nav.images
+    # Written in another folder: the image column is rewritten to find the same files.
+    assert out != drifting["dir"]
+    assert [p.resolve() for p in opt.paths] == [p.resolve() for p in nav.paths]
+    assert all(p.is_file() for p in opt.paths)
     assert np.array_equal(opt.lines, nav.lines)
     assert out.joinpath("nav_opt.txt").read_text().splitlines()[0] == \
         drifting["navigation"].read_text().splitlines()[0]

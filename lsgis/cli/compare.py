@@ -30,11 +30,31 @@ def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress
 
     The shift reported is where a feature sits in B minus where it sits in A, metres (x east, y north).
     """
-    from ..compare import compare_mosaics
+    import math
+    import warnings
 
-    r = run(lambda progress: compare_mosaics(a, b, output, changes_path=changes, k_sigma=k_sigma,
-                                             threshold=threshold, shift=shift or None, clean_px=clean_px,
-                                             compress=compress, progress=progress), quiet, progress_mode)
+    from rasterio.errors import NotGeoreferencedWarning, RasterioError
+
+    from ..compare import compare_mosaics
+    from ..errors import LsgisError, OptionError
+    from ..output import write_error
+
+    def task(progress):
+        if shift and not all(math.isfinite(v) for v in shift):
+            raise OptionError(f"--shift: give DX DY as finite numbers of metres, got {shift[0]:g} {shift[1]:g}")
+        try:
+            with warnings.catch_warnings():
+                # A raster without a geotransform is reported as an error ("has no CRS"), once.
+                warnings.simplefilter("ignore", NotGeoreferencedWarning)
+                return compare_mosaics(a, b, output, changes_path=changes, k_sigma=k_sigma, threshold=threshold,
+                                       shift=shift or None, clean_px=clean_px, compress=compress,
+                                       progress=progress)
+        except LsgisError:
+            raise
+        except (OSError, RasterioError) as exc:  # the inputs were opened and checked: writing failed (disk full)
+            raise write_error(output, exc) from None
+
+    r = run(task, quiet, progress_mode)
     how = f"estimated on {r.blocks} blocks, spread {r.spread * 1000:.1f} mm" if r.blocks else "given"
     click.echo(f"shift of B against A: dx {r.shift[0]:+.4f} m, dy {r.shift[1]:+.4f} m "
                f"({r.shift_px[0]:+.2f}, {r.shift_px[1]:+.2f} px; {how})")

@@ -52,6 +52,8 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
                               + (f" (got {' and '.join(given)})" if given else ""))
         if geotiff_dir and not navigation:
             raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
+        if limit is not None and limit < 1:
+            raise OptionError(f"--limit: at least 1 frame, got {limit}")
         base = images_dir or (Path(navigation).resolve().parent if navigation else None)
         if indices:
             found = frames_by_index(gpkg, indices, layer=layer, base_dir=base)

@@ -30,10 +30,24 @@ from .options import progress_option, quiet_option, run
 def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_gap, degrees, column_specs,
             skip_bad_frames, output, quiet, progress_mode):
     """Give every image in --images the pose of NAVCSV at its time, written in the seed's Table A1 layout."""
+    import re
+    from pathlib import Path
+
     from ..errors import OptionError
-    from ..navjoin import join_navigation
+    from ..navjoin import join_navigation, time_regex_for
+    from ..output import check_writable
 
     def task(progress):
+        # Checked here, before any file is read: inside the join they would surface per image.
+        if time_regex is not None:
+            try:
+                re.compile(time_regex)
+            except re.error as exc:
+                raise OptionError(f"--time-regex: {time_regex!r} is not a regular expression: {exc}") from None
+        else:
+            time_regex_for(time_format)
+        if Path(images).is_file():
+            check_writable(output, inputs=[navcsv, images])
         columns = {}
         for spec in column_specs:
             quantity, sep, name = spec.partition("=")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
 import sys
 import time
 import traceback
@@ -12,6 +14,11 @@ import warnings
 import click
 
 from ..errors import BadFrameWarning, LsgisError
+
+#: OSError numbers that are the machine's answer, not a bug: a full disk or quota, a read-only
+#: or forbidden place, too many open files, a name too long.
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EMFILE,
+                       errno.ENFILE, errno.ENAMETOOLONG}
 
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 progress_option = click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
@@ -68,9 +75,9 @@ class ProgressDisplay:
 def run(task, quiet=False, progress_mode="bar"):
     """Run ``task(progress)``: report errors on one line, list skipped frames, set the exit code.
 
-    Exit codes: 0 done, 1 bad input or a failed step (one-line message),
-    2 an internal error (a bug: the traceback only with ``LSGIS_DEBUG=1``),
-    130 interrupted.
+    Exit codes: 0 done, 1 bad input or a failed step (one-line message; also
+    a full disk or a forbidden write the library did not name), 2 an internal
+    error (a bug: the traceback only with ``LSGIS_DEBUG=1``), 130 interrupted.
     """
     display = ProgressDisplay("none" if quiet else progress_mode)
     with warnings.catch_warnings(record=True) as caught:
@@ -80,7 +87,7 @@ def run(task, quiet=False, progress_mode="bar"):
         except LsgisError as exc:
             display.close()
             _emit_warnings(caught)
-            click.echo(f"lsgis: error: {exc}", err=True)
+            click.echo(f"lsgis: error: {one_line(exc)}", err=True)
             sys.exit(1)
         except KeyboardInterrupt:
             display.close()
@@ -88,9 +95,15 @@ def run(task, quiet=False, progress_mode="bar"):
             sys.exit(130)
         except Exception as exc:  # a bug: say so in one line, keep the traceback for debugging
             display.close()
+            if isinstance(exc, OSError) and exc.errno in _ENVIRONMENT_ERRNOS:
+                # Not a bug: the disk, the permissions or the system said no.
+                _emit_warnings(caught)
+                where = f"{exc.filename}: " if exc.filename else ""
+                click.echo(f"lsgis: error: {one_line(where + str(exc.strerror))}", err=True)
+                sys.exit(1)
             if os.environ.get("LSGIS_DEBUG"):
                 traceback.print_exc()
-            click.echo(f"lsgis: internal error: {type(exc).__name__}: {exc} "
+            click.echo(f"lsgis: internal error: {type(exc).__name__}: {one_line(exc)} "
                        "(set LSGIS_DEBUG=1 for the traceback)", err=True)
             sys.exit(2)
     display.close()
@@ -98,12 +111,33 @@ def run(task, quiet=False, progress_mode="bar"):
     return result
 
 
+#: Longer messages (GDAL quotes whole SQL scripts) keep their start and their end.
+MAX_MESSAGE = 600
+
+
+def one_line(message) -> str:
+    """``message`` on one line, its middle elided past :data:`MAX_MESSAGE` characters.
+
+    Examples
+    --------
+    >>> one_line("a\\nb")
+    'a b'
+    >>> len(one_line("x" * 5000)) <= MAX_MESSAGE
+    True
+    """
+    text = re.sub(r"\s*[\r\n]+\s*", " ", str(message)).strip()
+    if len(text) > MAX_MESSAGE:
+        half = (MAX_MESSAGE - 5) // 2
+        text = f"{text[:half]} ... {text[-half:]}"
+    return text
+
+
 def _emit_warnings(caught):
     skipped = [w for w in caught if issubclass(w.category, BadFrameWarning)]
     others = [w for w in caught if not issubclass(w.category, BadFrameWarning)]
     for w in others:
-        click.echo(f"lsgis: warning: {w.message}", err=True)
+        click.echo(f"lsgis: warning: {one_line(w.message)}", err=True)
     if skipped:
         click.echo(f"lsgis: skipped {len(skipped)} bad frame(s):", err=True)
         for w in skipped:
-            click.echo(f"  {w.message}", err=True)
+            click.echo(f"  {one_line(w.message)}", err=True)
