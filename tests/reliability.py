@@ -132,6 +132,13 @@ class Workspace:
     def gmml_cmd(self, *extra, **kw) -> list:
         return self.survey("gmml", *extra, output=kw.pop("output", "s.gmml"), **kw)
 
+    def optimize(self, *extra, **kw) -> list:
+        return self.survey("optimize", *extra, output=kw.pop("output", "opt.txt"), **kw)
+
+    def heading(self, *extra, **kw) -> list:
+        kw.setdefault("crs", None)
+        return self.survey("heading", *extra, output=kw.pop("output", "head.txt"), **kw)
+
     def cog_gmml(self, *extra, gmml=None, output="m.tif") -> list:
         return ["cog", "--gmml", str(gmml or self.gmml), "-o", str(self.out / output), "-q", *extra]
 

@@ -529,6 +529,64 @@ CASES = [
     Case("compare/output-is-a", lambda w: w.compare(output=w.mosaic), ("overwrite the input",)),
     Case("compare/shift-nan", lambda w: w.compare("--shift", "nan", "0"), ("--shift", "finite")),
 
+    # --- optimize: fixes and fiducials files, options (its registration and solving: tests/test_optimize.py)
+    Case("optimize/fixes-unknown-image",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2 0.1\nimages/nope.png 1 2 0.1\n"))),
+         ("fx.txt", "line 2", "field 'image'", "not in the navigation")),
+    Case("optimize/fixes-not-a-number",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 y2 0.1\n"))),
+         ("fx.txt", "line 1", "field 'y'", "not a number")),
+    Case("optimize/fixes-sigma-zero",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "# c\nimages/frame_00001.png 1 2 0\n"))),
+         ("fx.txt", "line 2", "field 'sigma_m'", "> 0")),
+    Case("optimize/fixes-missing-column",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2\n"))),
+         ("fx.txt", "line 1", "field 'sigma_m'", "3 columns")),
+    Case("optimize/fixes-twice",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2 1\n"
+                                                                 "images/frame_00001.png 1 2 1\n"))),
+         ("fx.txt", "line 2", "fixed twice")),
+    Case("optimize/fixes-empty", lambda w: w.optimize("--fixes", str(w.write("fx.txt", "# none\n"))),
+         ("fx.txt", "no fixes")),
+    Case("optimize/fixes-binary", lambda w: w.optimize("--fixes", str(w.write("fx.bin", b"\x00\x01\xffz"))),
+         ("fx.bin", "binary")),
+    Case("optimize/fixes-missing-file", lambda w: w.optimize("--fixes", str(w.inp / "none.txt")),
+         ("none.txt", "file not found")),
+    Case("optimize/fiducials-undefined",
+         lambda w: w.optimize("--fiducials", str(w.write("fd.txt", "seen A images/frame_00001.png 3 4\n"))),
+         ("fd.txt", "line 1", "field 'name'", "not defined")),
+    Case("optimize/fiducials-unseen",
+         lambda w: w.optimize("--fiducials", str(w.write("fd.txt", "landmark A 1 2 0.1\n"))),
+         ("fd.txt", "line 1", "seen in no frame")),
+    Case("optimize/fiducials-bad-row",
+         lambda w: w.optimize("--fiducials", str(w.write("fd.txt", "landmark A 1 2 0.1\nspotted A 1\n"))),
+         ("fd.txt", "line 2", "field 'column 1'")),
+    Case("optimize/fiducials-u-not-a-number",
+         lambda w: w.optimize("--fiducials", str(w.write("fd.txt", "landmark A 1 2 0.1\n"
+                                                                    "seen A images/frame_00001.png u 4\n"))),
+         ("fd.txt", "line 2", "field 'u'")),
+    Case("optimize/nav-not-a-number", lambda w: w.optimize(nav=w.set_nav(3, 2, "4127l00")),
+         (N, "line 5", "field 'y'")),
+    Case("optimize/camera-missing-fx", lambda w: w.optimize(camera=camera(w, fx=None)), ("cam.json", "fx")),
+    Case("optimize/crs-missing", lambda w: w.optimize(crs=None), ("--crs is required",)),
+    Case("optimize/crs-geographic", lambda w: w.optimize(crs="EPSG:4326"), ("--crs", "projected")),
+    Case("optimize/nav-sigma-zero", lambda w: w.optimize("--nav-sigma", "0"), ("--nav-sigma", "positive")),
+    Case("optimize/rounds-zero", lambda w: w.optimize("--rounds", "0"), ("--rounds",)),
+    Case("optimize/output-is-the-navigation", lambda w: w.optimize(output=w.nav), ("overwrite the input",)),
+    Case("optimize/report-is-the-output",
+         lambda w: w.optimize("--report", str(w.out / "opt.txt")), ("overwrite the input",)),
+    Case("optimize/output-is-the-fixes",
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2 1\n")),
+                              output=w.inp / "fx.txt"), ("overwrite the input",)),
+    Case("optimize/image-missing", lambda w: (w.image(4).unlink(), w.optimize())[1],
+         ("line 6", "field 'image'", "not found")),
+
+    # --- heading
+    Case("heading/nav-infinite", lambda w: w.heading(nav=w.set_nav(2, 4, "inf")), (N, "line 4", "field 'heading'")),
+    Case("heading/camera-negative-fy", lambda w: w.heading(camera=camera(w, fy=-3)), ("cam.json", "fy")),
+    Case("heading/window-one", lambda w: w.heading("--window", "1"), ("window",)),
+    Case("heading/output-is-the-navigation", lambda w: w.heading(output=w.nav), ("overwrite the input",)),
+
     # --- synth
     Case("synth/no-frames", lambda w: ["synth", str(w.out / "s"), "--frames", "0", "-q"], ("--frames",)),
     Case("synth/out-dir-is-a-file", lambda w: ["synth", str(w.nav), "-q"], ("OUT_DIR", "is a file"), exit=2),
@@ -574,7 +632,8 @@ def test_the_corpus_covers_every_command_and_input_kind():
     counts = {}
     for c in CASES:
         counts[c.command] = counts.get(c.command, 0) + 1
-    assert set(counts) >= {"cog", "footprints", "frames", "select", "export", "gmml", "navjoin", "compare", "synth"}
+    assert set(counts) >= {"cog", "footprints", "frames", "select", "export", "gmml", "navjoin", "compare", "synth",
+                           "optimize", "heading"}
     kinds = {c.id.split("/")[1].split("-")[0] for c in CASES}
-    assert {"nav", "camera", "image", "gmml", "crs"} <= kinds
+    assert {"nav", "camera", "image", "gmml", "crs", "fixes", "fiducials"} <= kinds
     assert len(CASES) >= 30

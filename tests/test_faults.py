@@ -133,6 +133,33 @@ def test_sigkill_during_export_then_rerun(long_survey, tmp_path):
     assert (out.with_suffix(".tfw")).read_text() == (ref / "area.tfw").read_text()
 
 
+#: A small drifting survey for ``lsgis optimize`` (tests/test_optimize.py's SMALL).
+DRIFT = SynthOptions(frames=40, width=192, height=128, altitude=4.0, spacing=1.0, line_spacing=2.0, nav_drift=1.0,
+                     heading_noise_deg=2.0, seed=5, truth=False)
+
+
+@pytest.mark.parametrize("stage", ["round 1: registered 20/", "alignment: iteration 2"])
+def test_sigkill_during_optimize_then_rerun(tmp_path, stage):
+    s = make_survey(tmp_path / "drift", DRIFT)
+    out = tmp_path / "out"
+
+    def args(folder):
+        return ["optimize", s["navigation"], "--camera", s["camera"], "--crs", CRS, "--nav-sigma", "1",
+                "--rounds", "1", "-o", folder / "opt.txt", "--report", folder / "report.gpkg"]
+
+    seen = kill_at(args(out), stage)
+    assert seen[-1].startswith(stage)
+    assert not {"opt.txt", "report.gpkg"} & set(leftovers(out)), leftovers(out)
+    child = run_lsgis(args(out) + ["-q"])
+    assert child.returncode == 0, child.stderr
+    assert leftovers(out) == ["opt.txt", "report.gpkg"]
+    reference = run_lsgis(args(tmp_path / "ref") + ["-q"])
+    assert reference.returncode == 0, reference.stderr
+    got = np.loadtxt(out / "opt.txt", skiprows=1, usecols=(1, 2, 3, 4, 5, 6))
+    want = np.loadtxt(tmp_path / "ref" / "opt.txt", skiprows=1, usecols=(1, 2, 3, 4, 5, 6))
+    assert np.abs(got - want).max() < 1e-3  # the same solution (registration is seeded, up to thread order)
+
+
 def test_stale_temporaries_of_live_processes_are_kept(tmp_path):
     final = tmp_path / "m.tif"
     mine = temporary_name(final)
