@@ -103,7 +103,8 @@ def test_optimize_brings_the_navigation_to_the_truth(mode, drifting, tmp_path):
     assert f"navigation: {out}" in feedback.log
 
     truth, given, optimised = (read_navigation(p) for p in (drifting["navigation_true"], drifting["navigation"], out))
-    assert optimised.images == given.images
+    # written in another folder: the image column is rewritten to find the same files
+    assert [p.resolve() for p in optimised.paths] == [p.resolve() for p in given.paths]
     (rms_in, rel_in), (rms_out, rel_out) = position_errors(given, truth), position_errors(optimised, truth)
     assert rms_in > 1.0 and rel_in > 0.4  # the drift is there (measured 1.40 m, 0.61 m)
     assert rms_out < 0.3 and rms_out < 0.25 * rms_in  # the fixes tie it down (0.13 m)
@@ -154,7 +155,8 @@ def test_heading_rewrites_only_the_heading(mode, drifting, tmp_path):
     assert any(line.startswith("heading recovered for ") and line.endswith(str(out)) for line in feedback.log)
     given, written = read_navigation(drifting["navigation"]), read_navigation(out)
     truth = read_navigation(drifting["navigation_true"])
-    assert written.images == given.images and list(written.lines) == list(given.lines)
+    assert [p.resolve() for p in written.paths] == [p.resolve() for p in given.paths]
+    assert list(written.lines) == list(given.lines)
     for name in ("x", "y", "altitude", "pitch", "roll"):
         assert np.allclose(getattr(written, name), getattr(given, name), atol=1e-4), name
     assert not np.allclose(written.heading, given.heading)
