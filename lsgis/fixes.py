@@ -19,21 +19,14 @@ allowed.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .errors import FixesError
-from .navigation import _split, read_rows
+from .navigation import _split, parse_number, read_rows
 
 
 def _number(token, path, line, field, positive=False):
-    try:
-        value = float(token)
-    except ValueError:
-        raise FixesError(path, f"not a number: {token!r}", line=line, field=field) from None
-    if not math.isfinite(value):
-        raise FixesError(path, f"not a finite number: {token!r}", line=line, field=field)
+    value = parse_number(token, path, line, field, FixesError)
     if positive and value <= 0:
         raise FixesError(path, f"must be > 0, got {value:g}", line=line, field=field)
     return value

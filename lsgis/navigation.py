@@ -204,16 +204,22 @@ class _Columns:
         return [np.frombuffer(v, dtype=float) for v in self.values]
 
 
+def parse_number(token, path, line, field, error=NavigationError) -> float:
+    """A finite number from a text field, or ``error`` naming the file, line and field."""
+    try:
+        value = float(token)
+    except ValueError:
+        raise error(path, f"not a number: {token!r}", line=line, field=field) from None
+    if not math.isfinite(value):
+        raise error(path, f"not a finite number: {token!r}", line=line, field=field)
+    return value
+
+
 def _check_row(path, lineno, tokens, limits, degrees) -> list:
     """The six numbers of one row, or the error naming its first bad value (as the file reads)."""
     row = []
     for name, token in zip(COLUMNS[1:], tokens[1:len(COLUMNS)]):
-        try:
-            value = float(token)
-        except ValueError:
-            raise NavigationError(path, f"not a number: {token!r}", line=lineno, field=name) from None
-        if not math.isfinite(value):
-            raise NavigationError(path, f"not a finite number: {token!r}", line=lineno, field=name)
+        value = parse_number(token, path, lineno, name)
         if name in limits and abs(value) > limits[name]:
             unit = "degrees" if degrees else "radians"
             hint = "" if degrees else " (are the angles in degrees? pass --degrees)"
