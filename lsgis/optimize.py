@@ -242,6 +242,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         A sigma <= 0, an unknown detector.
     """
     from .geometry import frame_footprints, frame_homography
+    from .mosaic import check_camera_heights
     from .registration import RegistrationOptions, register_pairs
 
     for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
@@ -251,7 +252,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     if max_rounds < 1:
         raise OptionError(f"--rounds: must be at least 1, got {max_rounds}")
     stages = Stages(progress, {"registering": 8, "aligning": 2})
-    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
     options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma).check()
     priors = Priors.from_navigation(survey.nav, nav_sigma=nav_sigma,
                                     heading_sigma=None if heading_sigma is None else math.radians(heading_sigma),
@@ -358,7 +359,7 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
     from .crs import resolve_crs
     from .fixes import read_fiducials, read_fixes
     from .navigation import read_navigation, write_navigation
-    from .output import OutputSet, check_writable
+    from .output import OutputSet, check_writable, refuse_inputs
     from .report import write_report
     from .survey import survey_camera
 
@@ -368,6 +369,10 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
         check_writable(report_path, inputs=inputs + [output])
     crs = resolve_crs(crs)
     nav = read_navigation(navigation, degrees=degrees)
+    frames = [str(p) for p in nav.paths]
+    for path in (output, report_path):
+        if path is not None:
+            refuse_inputs(path, frames, "frame")
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
     fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
     fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None

@@ -140,7 +140,8 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     """
     from .crs import resolve_crs
     from .navigation import read_navigation, write_navigation
-    from .output import check_writable
+    from .mosaic import check_camera_heights
+    from .output import check_writable, refuse_inputs
     from .survey import prepare_survey, survey_camera
 
     _check_fraction(max_overlap)
@@ -148,8 +149,9 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     if crs is not None:
         resolve_crs(crs)
     nav = read_navigation(navigation, degrees=degrees)
+    refuse_inputs(output, [str(p) for p in nav.paths], "frame")
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
-    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
     return survey, kept

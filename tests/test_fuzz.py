@@ -6,7 +6,7 @@ runs :data:`EXAMPLES` inputs (``LSGIS_FUZZ_EXAMPLES``, 300 by default, which
 keeps this file under 20 s); docs/reliability.md gives the longer run and
 its numbers::
 
-    LSGIS_FUZZ_EXAMPLES=200000 .venv/bin/python -m pytest -q tests/test_fuzz.py --hypothesis-show-statistics
+    LSGIS_FUZZ_EXAMPLES=100000 .venv/bin/python -m pytest -q tests/test_fuzz.py --hypothesis-show-statistics
 
 Inputs are structured, not only random bytes: token soups for the text
 readers, JSON trees over the camera's keys, and mutations (byte flips, cuts,
