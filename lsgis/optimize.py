@@ -123,6 +123,29 @@ class OptimizeResult:
         attrs.update({"shift_m": self.shift, "heading_change_deg": heading_change, "links": degree})
         return attrs
 
+    @property
+    def report_layers(self) -> list:
+        """The layers :func:`lsgis.report.write_report` writes for this result."""
+        return ["links", "footprints"] + [n for n, t in (("fixes", self.fixes), ("fiducials", self.fiducials))
+                                          if t is not None]
+
+    def numbers(self) -> dict:
+        """The summary's key figures as plain numbers (None where there is none), for programs."""
+        before, after, shift = self.links["residual_before"], self.links["residual_after"], self.shift
+
+        def median(v):
+            v = np.asarray(v, dtype=float)
+            return float(np.nanmedian(v)) if np.isfinite(v).any() else None
+
+        def rms(v):
+            value = _rms(v)
+            return value if math.isfinite(value) else None
+
+        return {"tried": int(self.tried), "accepted": int(self.accepted), "rms_before": rms(before),
+                "rms_after": rms(after), "median_before": median(before), "median_after": median(after),
+                "cost_before": float(self.alignment.cost_before), "cost_after": float(self.alignment.cost_after),
+                "shift_median": float(np.median(shift)), "shift_max": float(shift.max())}
+
     def summary(self) -> list:
         """Lines for a person: pairs, residuals before and after, how far frames moved."""
         a, links = self.alignment, self.links

@@ -432,8 +432,6 @@ class Backend:
         outputs = [Path(output)] + ([Path(report)] if report else [])
         if self.mode == "library":
             def call(report_progress):
-                import numpy as np
-
                 from lsgis.optimize import optimize_from_files
 
                 r = optimize_from_files(navigation, output, crs, camera_path=camera, fov=fov, degrees=degrees,
@@ -445,21 +443,7 @@ class Backend:
                                         detector=detector, max_rounds=int(rounds),
                                         workers=int(workers) if workers else None, force=force)
 
-                def rms(values):
-                    values = np.asarray(values, float)
-                    values = values[np.isfinite(values)]
-                    return float(np.sqrt(np.mean(values ** 2))) if values.size else None
-
-                before, after, shift = r.links["residual_before"], r.links["residual_after"], r.shift
-                layers = ["links", "footprints"] + [name for name, table in (("fixes", r.fixes),
-                                                                           ("fiducials", r.fiducials))
-                                                    if table is not None]
-                return {"report_layers": layers if report else [], "tried": int(r.tried),
-                        "accepted": int(r.accepted), "rms_before": rms(before), "rms_after": rms(after),
-                        "median_before": float(np.nanmedian(before)) if len(before) else None,
-                        "median_after": float(np.nanmedian(after)) if len(after) else None,
-                        "cost_before": float(r.alignment.cost_before), "cost_after": float(r.alignment.cost_after),
-                        "shift_median": float(np.median(shift)), "shift_max": float(shift.max()),
+                return {**r.numbers(), "report_layers": r.report_layers if report else [],
                         "summary": list(r.summary())}
             found = self._library(call, outputs, progress, cancelled)
         else:

@@ -57,6 +57,4 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
         click.echo(line)
     click.echo(f"navigation: {output}")
     if report_path:
-        click.echo(f"report:     {report_path} (layers links, footprints"
-                   + (", fixes" if result.fixes is not None else "")
-                   + (", fiducials" if result.fiducials is not None else "") + ")")
+        click.echo(f"report:     {report_path} (layers {', '.join(result.report_layers)})")
