@@ -962,7 +962,7 @@ def section_optimize(frames: int) -> tuple[str, list]:
     m = check(run_measured(cmd, on_line), "lsgis optimize")
     log(f"  {m.wall:.1f} s, peak RSS {mib(m.rss_bytes)} MiB")
     optimised = read_navigation(out_dir / "nav_opt.txt")
-    summary = [line for line in m.stdout.splitlines() if line.strip()]
+    summary = [line.replace(f"{ROOT}/", "") for line in m.stdout.splitlines() if line.strip()]
 
     pairs = overlapping_pairs(camera, truth, min_overlap=0.2)
     mis_before = pair_misalignment(camera, recorded, truth, pairs)
