@@ -434,17 +434,11 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
     (HeadingResult, ndarray)
         The result over the usable frames, and their rows in the input (0-based).
     """
-    from .crs import resolve_crs
-    from .navigation import read_navigation, write_navigation
-    from .output import check_writable, refuse_inputs
-    from .survey import prepare_survey, survey_camera
+    from .navigation import write_navigation
+    from .survey import prepare_survey, read_survey_inputs
 
-    output = check_writable(output, inputs=[navigation, camera_path])
-    if crs is not None:
-        resolve_crs(crs)
-    nav = read_navigation(navigation, degrees=degrees)
-    refuse_inputs(output, [str(p) for p in nav.paths], "frame")
-    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    output = Path(output)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
     rows = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames).index
     result = recover_heading(nav.subset(rows), camera, window, options, workers, progress)
     heading = nav.heading.copy()

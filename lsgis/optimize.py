@@ -379,24 +379,17 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
     """
     from pathlib import Path
 
-    from .crs import resolve_crs
     from .fixes import read_fiducials, read_fixes
-    from .navigation import read_navigation, write_navigation
-    from .output import OutputSet, check_writable, refuse_inputs
+    from .navigation import write_navigation
+    from .output import OutputSet
     from .report import write_report
-    from .survey import survey_camera
+    from .survey import read_survey_inputs
 
-    inputs = [navigation, camera_path, fixes_path, fiducials_path]
-    check_writable(output, inputs=inputs)
-    if report_path is not None:
-        check_writable(report_path, inputs=inputs + [output])
-    crs = resolve_crs(crs)
-    nav = read_navigation(navigation, degrees=degrees)
-    frames = [str(p) for p in nav.paths]
-    for path in (output, report_path):
-        if path is not None:
-            refuse_inputs(path, frames, "frame")
-    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    from .crs import resolve_crs
+
+    resolve_crs(crs)  # required here (the report's CRS), optional for read_survey_inputs
+    crs, nav, camera = read_survey_inputs(navigation, [output, report_path], camera_path, fov, resolution_at_1m,
+                                          degrees, crs, inputs=[fixes_path, fiducials_path])
     fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
     fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None
     result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,

@@ -15,6 +15,7 @@ with the survey.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import shapely
@@ -138,19 +139,13 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     (Survey, ndarray)
         The whole (checked) survey and the kept positions into it.
     """
-    from .crs import resolve_crs
-    from .navigation import read_navigation, write_navigation
     from .mosaic import check_camera_heights
-    from .output import check_writable, refuse_inputs
-    from .survey import prepare_survey, survey_camera
+    from .navigation import write_navigation
+    from .survey import prepare_survey, read_survey_inputs
 
     _check_fraction(max_overlap)
-    output = check_writable(output, inputs=[navigation, camera_path])
-    if crs is not None:
-        resolve_crs(crs)
-    nav = read_navigation(navigation, degrees=degrees)
-    refuse_inputs(output, [str(p) for p in nav.paths], "frame")
-    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    output = Path(output)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
     survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))

@@ -86,6 +86,35 @@ def survey_camera(nav: Navigation, camera_path=None, fov=None, resolution_at_1m=
     return camera_from_resolution(width, height, float(resolution_at_1m), lever_arm=lever_arm)
 
 
+def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
+                       crs=None, inputs=()):
+    """What a command reads before any work: ``(crs, nav, camera)``.
+
+    Checks every output can be written and is none of the inputs (the
+    navigation, the camera, ``inputs``, any frame), resolves ``crs`` when given
+    (None when not), reads the navigation and the camera. Decodes no frame
+    (except the first, for a ``fov``/``resolution_at_1m`` camera).
+
+    Raises
+    ------
+    OutputError, OptionError, NavigationError, CameraError, ImageError
+    """
+    from .crs import resolve_crs
+    from .navigation import read_navigation
+    from .output import check_writable, refuse_inputs
+
+    outputs = [o for o in outputs if o is not None]
+    given = [navigation, camera_path, *inputs]
+    for k, path in enumerate(outputs):
+        check_writable(path, inputs=given + outputs[:k])
+    crs = resolve_crs(crs) if crs is not None else None
+    nav = read_navigation(navigation, degrees=degrees)
+    frames = [str(p) for p in nav.paths]
+    for path in outputs:
+        refuse_inputs(path, frames, "frame")
+    return crs, nav, survey_camera(nav, camera_path, fov, resolution_at_1m)
+
+
 def _skip_or_raise(errors, skip_bad_frames):
     if errors and not skip_bad_frames:
         raise errors[0][1]
