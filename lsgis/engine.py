@@ -116,7 +116,7 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
             # Bad frames are reported once, by the caller, from the summaries.
             warnings.simplefilter("ignore", BadFrameWarning)
             try:
-                for window, data, mask, levels in compositor.tiles(None, reduce_for_pyramid(job.grid),
+                for window, data, mask, labels, levels in compositor.tiles(None, reduce_for_pyramid(job.grid),
                                                                    set(row_part)):
                     part = row_part[window.row_off // job.grid.tile_size]
                     while current != part:

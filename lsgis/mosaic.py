@@ -283,21 +283,22 @@ class Compositor:
                 continue
             data, score = self.warper.warp(self.cache.images[i], self.survey.H[i],
                                            (int(a0), int(b0), int(a1 - a0), int(b1 - b0)))
-            self.method(acc, data, score, (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0)))
+            self.method(acc, data, score, (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0)), int(i))
         valid = acc.valid
         if not valid.any():
             return None
         data = acc.result()
         data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
-        return Window(c0, r0, w, h), data, valid.astype(np.uint8) * 255
+        return Window(c0, r0, w, h), data, valid.astype(np.uint8) * 255, acc.label
 
     def tiles(self, progress=None, transform=None, rows=None):
-        """Yield ``(window, data, mask)`` for every tile some frame sees, strip by strip.
+        """Yield ``(window, data, mask, labels)`` for every tile some frame sees, strip by strip.
 
         ``data`` is (bands, rows, cols) in the frames' dtype; ``mask`` uint8
-        0/255. Frames that fail to decode raise, or with ``skip_bad_frames``
+        0/255; ``labels`` int32 (rows, cols), the survey position of the frame
+        each pixel was taken from (-1 where none). Frames that fail to decode raise, or with ``skip_bad_frames``
         are left out and listed in :attr:`bad_frames`. ``transform(window,
-        data, mask)``, if given, runs in the worker threads and its result is
+        data, mask, labels)``, if given, runs in the worker threads and its result is
         yielded instead. ``rows``, a range of tile rows, limits the work to them.
         """
         ntr, _ = self.grid.tiles_shape

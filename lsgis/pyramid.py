@@ -90,7 +90,7 @@ def reduce_for_pyramid(grid: MosaicGrid):
     Runs in the compositor's worker threads, so the reductions are parallel.
     """
     levels = tile_level_count(grid)
-    return lambda window, data, mask: (window, data, mask, reduce_tile(data, mask > 0, levels))
+    return lambda window, data, mask, labels: (window, data, mask, labels, reduce_tile(data, mask > 0, levels))
 
 
 def _mask_band(v):

@@ -69,7 +69,7 @@ def composite(monkeypatch, survey, grid, illumination=None, label=False):
 
     monkeypatch.setattr(mosaic._FrameCache, "_load", _load)
     out = np.full((grid.height, grid.width), np.nan)
-    for window, data, mask in Compositor(survey, grid, "nadir", workers=2).tiles():
+    for window, data, mask, _labels in Compositor(survey, grid, "nadir", workers=2).tiles():
         sl = (slice(window.row_off, window.row_off + window.height),
               slice(window.col_off, window.col_off + window.width))
         out[sl] = np.where(mask > 0, data[0], np.nan)

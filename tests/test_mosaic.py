@@ -244,7 +244,7 @@ def test_memory_does_not_hold_the_mosaic(hard_survey, tmp_path):
     grid = survey_grid(survey, 0.003)
     comp = Compositor(survey, grid)
     seen_rows = []
-    for window, data, mask in comp.tiles():
+    for window, data, mask, _labels in comp.tiles():
         assert data.shape[1:] == (window.height, window.width) and window.width <= 512
         seen_rows.append(window.row_off)
         # only frames of the current and the next strip stay decoded
