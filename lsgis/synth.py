@@ -9,6 +9,15 @@ misregistration against the ground truth instead of cancelling out.
 The seafloor is a periodic, band-limited noise texture (FFT-filtered), so
 it can be sampled exactly anywhere with wrap-around and needs no storage
 proportional to the survey area.
+
+Realistic surveys (any of the lighting, water, camera, seabed or relief
+options of :class:`SynthOptions` set; :func:`realistic_options` gives a
+typical lamp-lit survey) take a second path: every pixel's ray is cast onto
+the seafloor (:mod:`lsgis.scene`: a height field when there is relief, the
+plane z = 0 otherwise), lit by the vehicle's lamps through attenuating,
+scattering water, then vignetted, auto-exposed, made noisy and encoded.
+With every such option at its default the output is bit-for-bit that of
+the idealised renderer.
 """
 
 from __future__ import annotations
@@ -30,6 +39,8 @@ from .camera import Camera, camera_from_fov, camera_to_dict, undistort_points
 from .errors import OptionError
 from .fixes import write_fixes
 from .navigation import Navigation, write_navigation
+from .output import atomic_path
+from .scene import Layer, Lighting, Seabed, Terrain, beam_exponent, vignetting_factor
 
 #: Image formats ``synth`` writes, with OpenCV encoder flags.
 IMAGE_FORMATS = {
@@ -84,6 +95,40 @@ class SynthOptions:
     #: Absolute fixes (``fixes.txt``: image x y sigma_m) every this many frames, 0 = none.
     fix_every: int = 0
     fix_sigma: float = 0.1
+    # --- Realistic rendering (module docstring; docs/synth.md). Defaults: the idealised survey. ---
+    #: Lamp positions in body axes (forward, starboard, down), m; empty: uniform light, no shading.
+    lamps: tuple = ()
+    #: Half-angle at which each lamp's cos^n beam falls to half power, degrees.
+    lamp_beam_deg: float = 50.0
+    #: Each beam's axis tipped from straight down toward the camera by this much, degrees.
+    lamp_tilt_deg: float = 0.0
+    #: Each lamp's on-axis intensity: irradiance power / r² at normal incidence (12.5: two lamps give
+    #: about 1 on a flat seafloor 5 m below them).
+    lamp_power: float = 12.5
+    #: Water attenuation per channel (R, G, B; greyscale uses G), 1/m, over lamp -> seafloor -> camera.
+    attenuation: tuple = (0.0, 0.0, 0.0)
+    #: Volume scattering coefficient of the lamps' light into the camera (1/m/sr); 0: clear water.
+    backscatter: float = 0.0
+    #: Lens fall-off: cos^(4 * vignetting) of the angle off the optical axis.
+    vignetting: float = 0.0
+    #: Scale each frame so its mean is ``exposure_target`` of full scale (gains in synth.json).
+    auto_exposure: bool = False
+    exposure_target: float = 0.4
+    #: Fixed gain on the scene radiance when ``auto_exposure`` is off.
+    exposure: float = 1.0
+    #: Sensor noise: standard deviation in DN at half scale (read noise sigma/2, plus shot noise).
+    noise: float = 0.0
+    #: Write frames as JPEG at this quality (whatever ``image_format`` says); None: ``image_format``.
+    jpeg_quality: int | None = None
+    #: Albedo model: "texture" (the noise texture, as idealised surveys) or "basalt".
+    seabed: str = "texture"
+    #: Fraction of the area under smooth, low-texture sand patches.
+    sand: float = 0.0
+    #: Relief, m: hills plus a scarp of this height; frames then ray-cast onto the height field.
+    relief: float = 0.0
+    relief_seed: int | None = None
+    #: Pixel size of albedo.tif (dem.tif: 4x), m; None: the frames' nadir ground sampling distance.
+    albedo_cell: float | None = None
 
     def camera(self) -> Camera:
         """The survey's camera."""
@@ -91,6 +136,46 @@ class SynthOptions:
         if self.fx is not None:
             return Camera(self.width, self.height, self.fx, self.fy or self.fx, self.cx, self.cy, **kw)
         return camera_from_fov(self.width, self.height, self.hfov_deg, self.vfov_deg, **kw)
+
+
+#: SynthOptions fields of realistic rendering: any one away from its default selects it.
+REALISTIC_FIELDS = ("lamps", "lamp_beam_deg", "lamp_tilt_deg", "lamp_power", "attenuation", "backscatter",
+                    "vignetting", "auto_exposure", "exposure_target", "exposure", "noise", "jpeg_quality",
+                    "seabed", "sand", "relief", "relief_seed", "albedo_cell")
+
+
+def is_realistic(opts: SynthOptions) -> bool:
+    """Whether ``opts`` asks for realistic rendering (any realistic field off its default)."""
+    base = SynthOptions()
+    return any(_as_list(getattr(opts, f)) != _as_list(getattr(base, f)) for f in REALISTIC_FIELDS)
+
+
+def _as_list(value):
+    if isinstance(value, (tuple, list)):
+        return [_as_list(v) for v in value]
+    return value
+
+
+def realistic_options(**overrides) -> SynthOptions:
+    """A typical lamp-lit colour survey; keyword arguments override any field.
+
+    Two lamps 0.4 m either side of the camera and 0.3 m forward of it, beams
+    tipped 10° toward it; red-eating water with backscatter; vignetting,
+    auto-exposure, sensor noise and JPEG at quality 85; basalt with 30 % sand
+    patches; north-south lines crossed by east-west ones at ~5 m altitude,
+    384 x 256 frames.
+    """
+    base = dict(frames=120, width=384, height=256, altitude=5.0, altitude_wobble=0.3, attitude_deg=2.0,
+                crab_deg=3.0, spacing=1.2, line_spacing=3.0, pattern="grid", colour=True,
+                lamps=((0.3, -0.4, 0.0), (0.3, 0.4, 0.0)), lamp_tilt_deg=10.0,
+                attenuation=(0.25, 0.06, 0.045), backscatter=0.004, vignetting=0.5, auto_exposure=True,
+                noise=2.0, jpeg_quality=85, seabed="basalt", sand=0.3)
+    base.update(overrides)
+    names = set(SynthOptions.__dataclass_fields__)
+    unknown = sorted(set(base) - names)
+    if unknown:
+        raise OptionError(f"realistic_options: unknown option {unknown[0]!r}")
+    return SynthOptions(**base)
 
 
 def make_texture(size: int, seed: int = 0, bands: int = 1, min_wavelength: float = 6.0) -> np.ndarray:
@@ -277,6 +362,244 @@ def _ideal_pixel_maps(camera: Camera):
     return ideal[:, 0].reshape(ii.shape), ideal[:, 1].reshape(ii.shape)
 
 
+# Map (x east, y north, z up) from NED (north, east, down): its own inverse.
+_NED_TO_MAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+@dataclass
+class Scene:
+    """What a realistic survey's frames are rendered from (all in map coordinates).
+
+    ``terrain`` is None for a flat seafloor (the plane z = 0).
+    """
+
+    seabed: Seabed
+    terrain: Terrain | None
+    opts: SynthOptions
+
+    @property
+    def bands(self) -> int:
+        return self.seabed.bands
+
+    def height(self, x, y) -> np.ndarray:
+        """Seafloor height at map points, m (0 everywhere without relief)."""
+        return np.zeros(np.shape(x)) if self.terrain is None else self.terrain.height(x, y)
+
+    def intersect(self, origin, directions) -> np.ndarray:
+        """Range along each unit ray (N, 3) from ``origin`` to the seafloor, m."""
+        if self.terrain is None:
+            return origin[2] / -directions[:, 2]
+        return self.terrain.intersect(origin, directions)
+
+
+def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrain_params=None) -> Scene:
+    """The seabed and terrain of a realistic survey.
+
+    The scarp runs through the centre of ``survey_xy`` (x, y arrays), and the
+    terrain is shifted so that the survey area's mean height is 0; a survey's
+    ``synth.json`` records both (``terrain_params``) so :func:`load_scene`
+    rebuilds the same scene.
+    """
+    bands = seafloor.texture.shape[2] if seafloor.texture.ndim == 3 else 1
+    if opts.seabed not in ("texture", "basalt"):
+        raise OptionError(f"seabed: {opts.seabed!r} is not one of texture, basalt")
+    if not 0.0 <= opts.sand <= 1.0:
+        raise OptionError(f"sand: {opts.sand} is not a fraction in [0, 1]")
+    rock = Layer(seafloor.texture, seafloor.cell, seafloor.origin)
+    seabed = Seabed(rock, bands, opts.seabed, opts.sand)
+    if opts.seabed == "basalt":
+        # A second, finer and differently sized layer: sharper rock detail, and the
+        # combination repeats far less often than the texture alone.
+        seabed.detail = Layer(make_texture(1024, opts.seed + 404, 1, min_wavelength=3.0), 0.77 * seafloor.cell,
+                              seafloor.origin)
+    if opts.sand > 0:
+        patches = make_texture(512, opts.seed + 202, 1, min_wavelength=12.0)
+        seabed.patches = Layer(patches, 0.25, seafloor.origin)
+        seabed.threshold = float(np.quantile(patches, 1.0 - opts.sand))
+        seabed.grain = Layer(make_texture(512, opts.seed + 303, 1, min_wavelength=3.0), seafloor.cell,
+                             seafloor.origin)
+    terrain = None
+    if opts.relief < 0:
+        raise OptionError(f"relief: {opts.relief} must not be negative")
+    if opts.relief > 0:
+        rseed = opts.seed if opts.relief_seed is None else opts.relief_seed
+        hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin, exact=True)
+        if terrain_params is None:
+            x, y = survey_xy
+            centre = (0.5 * (float(np.min(x)) + float(np.max(x))), 0.5 * (float(np.min(y)) + float(np.max(y))))
+            angle = float(np.random.default_rng([rseed, 3]).uniform(0.0, math.pi))
+            terrain = Terrain(hills, opts.relief, centre, angle, max(0.05, 0.25 * opts.relief))
+            margin = 0.6 * opts.altitude + 2.0
+            gx, gy = np.meshgrid(np.arange(np.min(x) - margin, np.max(x) + margin, 0.25),
+                                 np.arange(np.min(y) - margin, np.max(y) + margin, 0.25))
+            terrain = Terrain(hills, opts.relief, centre, angle, terrain.width,
+                              float(terrain.height(gx, gy).mean()))
+        else:
+            terrain = Terrain(hills, opts.relief, tuple(terrain_params["centre"]), terrain_params["angle"],
+                              terrain_params["width"], terrain_params["offset"])
+    return Scene(seabed, terrain, opts)
+
+
+def load_scene(survey_dir) -> Scene:
+    """The scene of a realistic survey written by :func:`make_survey`, rebuilt from ``synth.json``."""
+    meta = json.loads((Path(survey_dir) / "synth.json").read_text())
+    fields = SynthOptions.__dataclass_fields__
+    opts = SynthOptions(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in meta.items() if k in fields})
+    return build_scene(opts, load_seafloor(survey_dir), terrain_params=meta.get("terrain"))
+
+
+def _pixel_rays(camera: Camera, ideal, stride: int = 1):
+    """Normalised ray coordinates (xn, yn) of pixel centres; ``stride`` > 1: a coarse grid for resizing."""
+    if stride == 1:
+        if ideal is None:
+            v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+        else:
+            u, v = ideal
+        u, v = u + 0.5, v + 0.5
+    else:
+        cw, ch = max(2, camera.width // stride), max(2, camera.height // stride)
+        u, v = np.meshgrid((np.arange(cw) + 0.5) * camera.width / cw, (np.arange(ch) + 0.5) * camera.height / ch)
+        if camera.distortion is not None:
+            uv = undistort_points(camera, np.column_stack([u.ravel() - 0.5, v.ravel() - 0.5])) + 0.5
+            u, v = uv[:, 0].reshape(u.shape), uv[:, 1].reshape(u.shape)
+    return (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+
+
+def frame_rays(opts: SynthOptions, camera: Camera, pose: dict, k: int, xn, yn):
+    """Camera centre (3,), unit ray directions (N, 3) and the body->map rotation of frame ``k``, map axes.
+
+    ``pose["height"]`` (when present) is the reference point's height above
+    the mean plane; otherwise ``pose["altitude"]`` is (flat seafloor).
+    """
+    R_nb = Rotation.from_euler("ZYX", [pose["heading"][k], pose["pitch"][k], pose["roll"][k]]).as_matrix()
+    R = _NED_TO_MAP @ R_nb
+    height = pose.get("height", pose["altitude"])[k]
+    ref = np.array([pose["x"][k], pose["y"][k], height])
+    centre = ref + R @ np.asarray(camera.lever_arm, float)
+    # Camera axes (right, down, looking) are body (starboard, aft, down).
+    xn, yn = np.ravel(xn), np.ravel(yn)
+    body = np.column_stack([-yn, xn, np.ones_like(xn)])
+    rays = body @ R.T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    if np.any(rays[:, 2] >= -1e-6):
+        raise OptionError(f"synth: frame {k} would see the horizon; lower attitude_deg")
+    return centre, rays, R, ref
+
+
+def frame_lighting(opts: SynthOptions, camera: Camera, bands: int, R, ref) -> Lighting:
+    """The lamps (map positions, beam axes) and water of one frame."""
+    lamps_b = np.asarray(opts.lamps, float).reshape(-1, 3)
+    cam_b = np.asarray(camera.lever_arm, float)
+    axes_b = np.tile([0.0, 0.0, 1.0], (len(lamps_b), 1))
+    tilt = math.radians(opts.lamp_tilt_deg)
+    for i, lamp in enumerate(lamps_b):
+        toward = (cam_b - lamp)[:2]
+        if tilt and np.hypot(*toward) > 0:
+            toward = toward / np.hypot(*toward)
+            axes_b[i] = [math.sin(tilt) * toward[0], math.sin(tilt) * toward[1], math.cos(tilt)]
+    c = np.asarray(opts.attenuation, float)
+    if len(c) != 3:
+        raise OptionError(f"attenuation: three coefficients (R, G, B), not {len(c)}")
+    att = c if bands == 3 else c[1:2]
+    return Lighting(ref + lamps_b @ R.T, axes_b @ R.T, opts.lamp_power,
+                    beam_exponent(opts.lamp_beam_deg) if len(lamps_b) else 1.0, att, opts.backscatter)
+
+
+def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None) -> np.ndarray:
+    """Frame ``k``'s radiance at the lens, before exposure: float64 (rows, cols, bands).
+
+    Every pixel's ray is cast onto the seafloor; the albedo there is lit by
+    the lamps (or uniformly, irradiance 1, without lamps), attenuated on both
+    legs, the backscatter veil (computed on a coarse grid and resized: it is
+    smooth) added, and the result vignetted.
+    """
+    opts = scene.opts
+    xn, yn = _pixel_rays(camera, ideal)
+    centre, rays, R, ref = frame_rays(opts, camera, pose, k, xn, yn)
+    rng_ = scene.intersect(centre, rays)
+    points = centre + rng_[:, None] * rays
+    albedo = scene.seabed.albedo(points[:, 0], points[:, 1])
+    lighting = frame_lighting(opts, camera, scene.bands, R, ref)
+    if len(lighting.lamps):
+        normals = (np.tile([0.0, 0.0, 1.0], (len(points), 1)) if scene.terrain is None
+                   else scene.terrain.normal(points[:, 0], points[:, 1]))
+        light = lighting.irradiance(points, normals, scene.terrain)
+    else:
+        light = np.ones((len(points), scene.bands))
+    radiance = albedo * light * np.exp(-np.outer(rng_, lighting.attenuation))
+    shape = (camera.height, camera.width, scene.bands)
+    radiance = radiance.reshape(shape)
+    if opts.backscatter > 0 and len(lighting.lamps):
+        cx, cy = _pixel_rays(camera, ideal, stride=8)
+        c_centre, c_rays, _, _ = frame_rays(opts, camera, pose, k, cx, cy)
+        veil = lighting.veil(c_centre, c_rays, scene.intersect(c_centre, c_rays))
+        veil = veil.reshape(cx.shape + (scene.bands,)).astype(np.float32)
+        veil = cv2.resize(veil, camera.size, interpolation=cv2.INTER_LINEAR)
+        radiance = radiance + veil.reshape(shape)
+    return radiance * vignetting_factor(xn, yn, opts.vignetting).reshape(camera.height, camera.width, 1)
+
+
+def expose(opts: SynthOptions, radiance: np.ndarray, k: int, scale: float, dtype) -> tuple:
+    """Radiance -> frame pixels (gain, auto-exposure, noise, quantisation); returns (image, gain)."""
+    mean = float(radiance.mean())
+    gain = opts.exposure_target / mean if opts.auto_exposure and mean > 0 else opts.exposure
+    dn = radiance * (gain * scale)
+    if opts.noise > 0:
+        # Read noise sigma/2 plus shot noise whose variance grows with the signal:
+        # the two together give sigma at half scale.
+        rng = np.random.default_rng([opts.seed, 2, k])
+        var = (0.5 * opts.noise) ** 2 + 0.75 * opts.noise ** 2 * np.clip(dn, 0, None) / (0.5 * scale)
+        dn = dn + rng.standard_normal(dn.shape) * np.sqrt(var)
+    img = np.clip(np.rint(dn), 0, scale).astype(dtype)
+    return (img[..., 0] if img.shape[-1] == 1 else img), gain
+
+
+def _survey_bounds(opts: SynthOptions, pose: dict) -> tuple:
+    margin = 0.6 * opts.altitude + 2.0
+    return (pose["x"].min() - margin, pose["y"].min() - margin, pose["x"].max() + margin,
+            pose["y"].max() + margin)
+
+
+def write_albedo(path, scene: Scene, bounds, cell: float, crs, block_rows: int = 256) -> Path:
+    """The true albedo on a north-up grid over ``bounds`` as a float32 GeoTIFF (bands = colour bands).
+
+    Pixel centres sample :meth:`Seabed.albedo` exactly; nodata is NaN (the
+    raster covers the survey's bounds; outside it nothing is known).
+    """
+    xmin, ymin, xmax, ymax = bounds
+    w, h = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
+    if w * h > 200e6:
+        raise OptionError(f"albedo_cell: {cell} m makes a {w} x {h} albedo.tif; use a larger cell")
+    transform = Affine(cell, 0, xmin, 0, -cell, ymax)
+    xs = xmin + (np.arange(w) + 0.5) * cell
+    with atomic_path(path) as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", width=w, height=h, count=scene.bands, dtype="float32",
+                           crs=crs, transform=transform, nodata=float("nan"), compress="DEFLATE", predictor=3,
+                           tiled=True) as dst:
+            for r0 in range(0, h, block_rows):
+                rows = min(block_rows, h - r0)
+                ys = ymax - (r0 + np.arange(rows) + 0.5) * cell
+                gx, gy = np.meshgrid(xs, ys)
+                a = scene.seabed.albedo(gx, gy).astype(np.float32)
+                dst.write(np.moveaxis(a, -1, 0), window=rasterio.windows.Window(0, r0, w, rows))
+    return Path(path)
+
+
+def write_dem(path, scene: Scene, bounds, cell: float, crs) -> Path:
+    """Seafloor elevation (m, positive up, 0 = mean plane) on a north-up grid, float32 GeoTIFF."""
+    xmin, ymin, xmax, ymax = bounds
+    w, h = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
+    transform = Affine(cell, 0, xmin, 0, -cell, ymax)
+    gx, gy = np.meshgrid(xmin + (np.arange(w) + 0.5) * cell, ymax - (np.arange(h) + 0.5) * cell)
+    z = scene.height(gx, gy).astype(np.float32)
+    with atomic_path(path) as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", width=w, height=h, count=1, dtype="float32", crs=crs,
+                           transform=transform, nodata=float("nan"), compress="DEFLATE", predictor=3,
+                           tiled=True) as dst:
+            dst.write(z[None])
+    return Path(path)
+
+
 def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dict:
     """Render a synthetic survey into ``out_dir``.
 
@@ -285,9 +608,20 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     ``opts.truth``) and ``synth.json`` (the options, from which
     :func:`load_seafloor` regenerates the seafloor exactly).
 
+    A realistic survey (:func:`is_realistic`) writes ``albedo.tif`` (the true
+    albedo, float32) instead of ``truth.tif``, and ``dem.tif`` (seafloor
+    elevation) when it has relief; ``synth.json`` then also records each
+    frame's exposure gain (``exposure_gains``) and the terrain.
+
+    Under relief the vehicle's reference point flies at a smooth height above
+    the mean plane (``altitude`` plus its wobble) and the navigation's
+    ``altitude`` records what an altimeter at that point would: the vertical
+    range down to the seafloor.
+
     Returns
     -------
-    dict with the paths written and the :class:`Seafloor`.
+    dict with the paths written and the :class:`Seafloor` (plus ``scene``,
+    ``gains`` for realistic surveys).
     """
     opts = opts or SynthOptions()
     if opts.frames < 1:
@@ -296,6 +630,9 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
         raise OptionError(f"--format: one of {', '.join(IMAGE_FORMATS)}")
     if opts.bits not in (8, 16):
         raise OptionError("--bits: 8 or 16")
+    realistic = is_realistic(opts)
+    if opts.jpeg_quality is not None and not (1 <= opts.jpeg_quality <= 100 and opts.bits == 8):
+        raise OptionError(f"jpeg_quality: {opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
     out = Path(out_dir)
     (out / "images").mkdir(parents=True, exist_ok=True)
     camera = opts.camera()
@@ -307,11 +644,26 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
                         (opts.origin[0] - 50.0, opts.origin[1] + 50.0))
     scale, dtype = (255.0, np.uint8) if opts.bits == 8 else (65535.0, np.uint16)
     ideal = _ideal_pixel_maps(camera)
-    names = [f"images/frame_{k:05d}.{opts.image_format}" for k in range(opts.frames)]
-    flags = IMAGE_FORMATS[opts.image_format]
+    scene = None
+    if realistic:
+        scene = build_scene(opts, seafloor, (pose["x"], pose["y"]))
+        if scene.terrain is not None:
+            pose["height"] = pose["altitude"].copy()
+            pose["altitude"] = pose["height"] - scene.terrain.height(pose["x"], pose["y"])
+            if pose["altitude"].min() < 0.5:
+                raise OptionError(f"relief: {opts.relief} m brings the vehicle within "
+                                  f"{pose['altitude'].min():.2f} m of the seafloor; raise altitude")
+    ext = "jpg" if opts.jpeg_quality is not None else opts.image_format
+    names = [f"images/frame_{k:05d}.{ext}" for k in range(opts.frames)]
+    flags = [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality] if opts.jpeg_quality is not None \
+        else IMAGE_FORMATS[opts.image_format]
+    gains = np.ones(opts.frames)
 
     def render_one(k):
-        img = _render(camera, seafloor, pose, k, ideal, scale, dtype)
+        if realistic:
+            img, gains[k] = expose(opts, render_radiance(scene, camera, pose, k, ideal), k, scale, dtype)
+        else:
+            img = _render(camera, seafloor, pose, k, ideal, scale, dtype)
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
         if not cv2.imwrite(str(out / names[k]), img, flags):
@@ -343,7 +695,13 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
         noise = noise_rng.normal(0.0, opts.fix_sigma, (len(every), 2))
         write_fixes(paths["fixes"], [names[k] for k in every], pose["x"][every] + noise[:, 0],
                     pose["y"][every] + noise[:, 1], opts.fix_sigma)
-    if opts.truth:
+    albedo_cell = opts.albedo_cell or gsd
+    if opts.truth and realistic:
+        bounds = _survey_bounds(opts, pose)
+        paths["albedo"] = write_albedo(out / "albedo.tif", scene, bounds, albedo_cell, crs)
+        if scene.terrain is not None:
+            paths["dem"] = write_dem(out / "dem.tif", scene, bounds, 4 * albedo_cell, crs)
+    elif opts.truth:
         margin = 0.6 * opts.altitude + 2.0
         xmin, xmax = pose["x"].min() - margin, pose["x"].max() + margin
         ymin, ymax = pose["y"].min() - margin, pose["y"].max() + margin
@@ -358,8 +716,20 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
                 dst.write(bands)
             paths["truth"] = out / "truth.tif"
     meta = asdict(opts)
+    # Realistic fields are recorded only when set, so idealised surveys' synth.json is unchanged.
+    base = asdict(SynthOptions())
+    for f in REALISTIC_FIELDS:
+        if _as_list(meta[f]) == _as_list(base[f]):
+            del meta[f]
     meta["texture_cell"] = cell
     meta["texture_origin"] = list(seafloor.origin)
+    if realistic:
+        meta["albedo_cell"] = albedo_cell
+        meta["exposure_gains"] = [round(float(g), 6) for g in gains]
+        if scene.terrain is not None:
+            t = scene.terrain
+            meta["terrain"] = {"centre": list(t.centre), "angle": t.angle, "width": t.width, "offset": t.offset}
+        paths["scene"], paths["gains"] = scene, gains
     (out / "synth.json").write_text(json.dumps(meta, indent=1) + "\n")
     return paths
 

@@ -40,24 +40,88 @@ from .options import progress_option, quiet_option, run
 @click.option("--fix-every", default=0, show_default=True, type=int,
               help="Write fixes.txt with every Nth frame's true position (0: none).")
 @click.option("--fix-sigma", default=0.1, show_default=True, type=float, help="Fix noise, m.")
+@click.option("--realistic", is_flag=True,
+              help="A typical lamp-lit colour survey (lamps, water, vignetting, auto-exposure, noise, JPEG q85, "
+                   "basalt and sand, crossing lines, 5 m altitude, 384 x 256, 120 frames); options given "
+                   "explicitly override it.")
+@click.option("--lamps", multiple=True, nargs=3, type=float, metavar="F S D",
+              help="A lamp at body position (forward, starboard, down), m; repeat for more lamps. None: uniform "
+                   "light.")
+@click.option("--lamp-beam-deg", type=float, help="Beam half-angle at half power, deg.  [default: 50]")
+@click.option("--lamp-tilt-deg", type=float, help="Beam axes tipped from down toward the camera, deg.  [default: 0]")
+@click.option("--lamp-power", type=float, help="On-axis lamp intensity (irradiance power/r²).  [default: 12.5]")
+@click.option("--attenuation", nargs=3, type=float, metavar="R G B",
+              help="Water attenuation per channel over lamp -> seafloor -> camera, 1/m.  [default: 0 0 0]")
+@click.option("--backscatter", type=float, help="Scattering of lamp light into the camera, 1/m/sr.  [default: 0]")
+@click.option("--vignetting", type=float, help="Lens fall-off strength: cos^(4*v) off axis.  [default: 0]")
+@click.option("--auto-exposure/--no-auto-exposure", default=None,
+              help="Scale each frame to a mean of --exposure-target (gains in synth.json).  [default: off]")
+@click.option("--exposure-target", type=float, help="Auto-exposure target mean, fraction of full scale.  "
+                                                    "[default: 0.4]")
+@click.option("--noise", type=float, help="Sensor noise sigma at half scale, DN (read + shot noise).  [default: 0]")
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), help="Write frames as JPEG at this quality.")
+@click.option("--seabed", type=click.Choice(["texture", "basalt"]),
+              help="Albedo: the plain noise texture or basalt tones.  [default: texture]")
+@click.option("--sand", type=float, help="Fraction of the area under smooth low-texture sand.  [default: 0]")
+@click.option("--relief", type=float,
+              help="Relief, m: hills and a scarp of this height; frames ray-cast onto it, dem.tif written, "
+                   "navigation altitude = vertical range to the seafloor.  [default: 0]")
+@click.option("--relief-seed", type=int, help="Seed of the relief (default: --seed).")
+@click.option("--albedo-cell", type=float, help="Pixel size of albedo.tif, m (default: the nadir GSD).")
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
           line_spacing, frames_per_line, origin, crs, colour, bits, image_format, degrees, no_truth, seed,
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
+          realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
+          auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
           quiet, progress_mode):
-    """Render a lawnmower survey of a synthetic seafloor into OUT_DIR."""
-    from ..synth import SynthOptions, make_survey
+    """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
-    opts = SynthOptions(frames=frames, width=size[0], height=size[1], hfov_deg=fov[0], vfov_deg=fov[1],
-                        distortion=distortion or None, lever_arm=lever_arm, altitude=altitude,
-                        attitude_deg=attitude_deg, crab_deg=crab_deg, spacing=spacing, line_spacing=line_spacing,
-                        frames_per_line=frames_per_line, origin=origin, crs=crs, colour=colour, bits=int(bits),
-                        image_format=image_format, degrees=degrees, truth=not no_truth, seed=seed,
-                        pattern=pattern, nav_drift=nav_drift, heading_noise_deg=heading_noise,
-                        attitude_noise_deg=attitude_noise, altitude_noise=altitude_noise, fix_every=fix_every,
-                        fix_sigma=fix_sigma)
+    Realistic frames (lamps, water, camera effects, seabed, relief): see
+    docs/synth.md. A realistic survey writes albedo.tif (and dem.tif with
+    relief) instead of truth.tif.
+    """
+    from ..synth import SynthOptions, make_survey, realistic_options
+
+    ctx = click.get_current_context()
+    given = {name for name in ctx.params
+             if ctx.get_parameter_source(name) not in (click.core.ParameterSource.DEFAULT, None)}
+    # Each entry: SynthOptions field(s) -> value, keyed by the CLI parameter it comes from.
+    fields = {
+        "frames": {"frames": frames}, "size": {"width": size[0], "height": size[1]},
+        "fov": {"hfov_deg": fov[0], "vfov_deg": fov[1]}, "distortion": {"distortion": distortion or None},
+        "lever_arm": {"lever_arm": lever_arm}, "altitude": {"altitude": altitude},
+        "attitude_deg": {"attitude_deg": attitude_deg}, "crab_deg": {"crab_deg": crab_deg},
+        "spacing": {"spacing": spacing}, "line_spacing": {"line_spacing": line_spacing},
+        "frames_per_line": {"frames_per_line": frames_per_line}, "origin": {"origin": origin}, "crs": {"crs": crs},
+        "colour": {"colour": colour}, "bits": {"bits": int(bits)}, "image_format": {"image_format": image_format},
+        "degrees": {"degrees": degrees}, "no_truth": {"truth": not no_truth}, "seed": {"seed": seed},
+        "pattern": {"pattern": pattern}, "nav_drift": {"nav_drift": nav_drift},
+        "heading_noise": {"heading_noise_deg": heading_noise}, "attitude_noise": {"attitude_noise_deg": attitude_noise},
+        "altitude_noise": {"altitude_noise": altitude_noise}, "fix_every": {"fix_every": fix_every},
+        "fix_sigma": {"fix_sigma": fix_sigma},
+        "lamps": {"lamps": tuple(tuple(lamp) for lamp in lamps)}, "lamp_beam_deg": {"lamp_beam_deg": lamp_beam_deg},
+        "lamp_tilt_deg": {"lamp_tilt_deg": lamp_tilt_deg}, "lamp_power": {"lamp_power": lamp_power},
+        "attenuation": {"attenuation": attenuation}, "backscatter": {"backscatter": backscatter},
+        "vignetting": {"vignetting": vignetting}, "auto_exposure": {"auto_exposure": auto_exposure},
+        "exposure_target": {"exposure_target": exposure_target}, "noise": {"noise": noise},
+        "jpeg_quality": {"jpeg_quality": jpeg_quality}, "seabed": {"seabed": seabed}, "sand": {"sand": sand},
+        "relief": {"relief": relief}, "relief_seed": {"relief_seed": relief_seed},
+        "albedo_cell": {"albedo_cell": albedo_cell},
+    }
+    # Without --realistic every idealised option applies as before; the realistic
+    # ones (and, with --realistic, every option) only when given.
+    idealised = ("frames", "size", "fov", "distortion", "lever_arm", "altitude", "attitude_deg", "crab_deg",
+                 "spacing", "line_spacing", "frames_per_line", "origin", "crs", "colour", "bits", "image_format",
+                 "degrees", "no_truth", "seed", "pattern", "nav_drift", "heading_noise", "attitude_noise",
+                 "altitude_noise", "fix_every", "fix_sigma")
+    chosen = {}
+    for name, values in fields.items():
+        if name in given or (not realistic and name in idealised):
+            chosen.update(values)
+    opts = realistic_options(**chosen) if realistic else SynthOptions(**chosen)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
     paths = run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode)
-    click.echo(f"survey: {paths['navigation']} with {frames} frames; camera {paths['camera']}")
+    click.echo(f"survey: {paths['navigation']} with {opts.frames} frames; camera {paths['camera']}")
