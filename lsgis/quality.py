@@ -83,7 +83,10 @@ def _usable(mosaic, valid, albedo):
 
 def albedo_fit(mosaic, valid, albedo) -> np.ndarray:
     """Per-band least-squares scale ``s_b`` with ``mosaic ≈ s_b * albedo`` over valid pixels, shape (bands,)."""
-    mosaic, albedo, ok = _usable(mosaic, valid, albedo)
+    return _fit(*_usable(mosaic, valid, albedo))
+
+
+def _fit(mosaic, albedo, ok):
     m, a = mosaic[:, ok], albedo[:, ok]
     den = np.sum(a * a, axis=1)
     return np.where(den > 0, np.sum(m * a, axis=1) / np.where(den > 0, den, 1.0), 0.0)
@@ -91,8 +94,8 @@ def albedo_fit(mosaic, valid, albedo) -> np.ndarray:
 
 def albedo_rms(mosaic, valid, albedo) -> float:
     """RMS of ``mosaic - s * albedo`` over valid pixels, in percent of ``mean(s * albedo)``, averaged over bands."""
-    s = albedo_fit(mosaic, valid, albedo)
     mosaic, albedo, ok = _usable(mosaic, valid, albedo)
+    s = _fit(mosaic, albedo, ok)
     if not ok.any():
         raise OptionError("albedo_rms: no valid pixel where the albedo is known")
     fitted = s[:, None] * albedo[:, ok]
@@ -101,10 +104,15 @@ def albedo_rms(mosaic, valid, albedo) -> float:
 
 
 def _groups(keys):
-    """Group index of each row of ``keys`` (N, K) integers."""
+    """Group index of each row of ``keys`` (N, K) non-negative integers."""
     if not len(keys):
         return np.zeros(0, dtype=np.int64)
-    return np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+    # One int64 per row (mixed radix), so grouping is a 1-D sort.
+    keys = np.asarray(keys, dtype=np.int64)
+    code = np.zeros(len(keys), dtype=np.int64)
+    for column in keys.T:
+        code = code * (int(column.max()) + 1) + column
+    return np.unique(code, return_inverse=True)[1].ravel()
 
 
 def _group_step(inverse, steps, counts_min):
@@ -133,15 +141,16 @@ def seam_excess(mosaic, valid, albedo, labels, min_pairs: int = 20) -> float:
     about 0 for a seamless mosaic, slightly negative when blending leaves
     seams smoother than the frames' own gradient.
     """
-    s = albedo_fit(mosaic, valid, albedo)
     mosaic, albedo, ok = _usable(mosaic, valid, albedo)
+    s = _fit(mosaic, albedo, ok)
     labels = np.asarray(labels)
     if labels.shape != ok.shape:
         raise OptionError(f"labels {labels.shape} and mosaic {ok.shape[::-1]}: grids differ")
     ok = ok & (labels >= 0)
     R = mosaic - s[:, None, None] * albedo
     rows, cols = ok.shape
-    rr, cc = np.mgrid[0:rows, 0:cols]
+    rr = np.broadcast_to(np.arange(rows, dtype=np.int32)[:, None], ok.shape)
+    cc = np.broadcast_to(np.arange(cols, dtype=np.int32)[None, :], ok.shape)
     seam_keys, seam_steps, int_keys, int_steps = [], [], [], []
     for axis, (p, q) in enumerate([((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
                                    ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))]):

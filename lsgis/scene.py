@@ -129,7 +129,7 @@ class Seabed:
             t = t[..., None]
         if self.kind == "basalt":
             d = 0.0 if self.detail is None else self.detail.at(x, y)[..., None] - 0.5
-            rock = np.clip(self._tint(BASALT_RGB) * (0.3 + 1.2 * t + 0.8 * d), 0.0, 1.0)
+            rock = np.clip(self._tint(BASALT_RGB) * (0.3 + 1.2 * t + 0.8 * d), 0.01, 1.0)
         else:
             rock = t.astype(np.float64)
         if self.sand <= 0:

@@ -410,7 +410,8 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
     if opts.seabed == "basalt":
         # A second, finer and differently sized layer: sharper rock detail, and the
         # combination repeats far less often than the texture alone.
-        seabed.detail = Layer(make_texture(1024, opts.seed + 404, 1, min_wavelength=3.0), 0.77 * seafloor.cell,
+        size = max(256, min(1024, opts.texture_size // 2))
+        seabed.detail = Layer(make_texture(size, opts.seed + 404, 1, min_wavelength=3.0), 0.77 * seafloor.cell,
                               seafloor.origin)
     if opts.sand > 0:
         patches = make_texture(512, opts.seed + 202, 1, min_wavelength=12.0)
