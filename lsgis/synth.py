@@ -165,7 +165,7 @@ def realistic_options(**overrides) -> SynthOptions:
     patches; north-south lines crossed by east-west ones at ~5 m altitude,
     384 x 256 frames.
     """
-    base = dict(frames=120, width=384, height=256, altitude=5.0, altitude_wobble=0.3, attitude_deg=2.0,
+    base = dict(frames=120, width=384, height=256, altitude=5.0, attitude_deg=2.0,
                 crab_deg=3.0, spacing=1.2, line_spacing=3.0, pattern="grid", colour=True,
                 lamps=((0.3, -0.4, 0.0), (0.3, 0.4, 0.0)), lamp_tilt_deg=10.0,
                 attenuation=(0.25, 0.06, 0.045), backscatter=0.004, vignetting=0.5, auto_exposure=True,
