@@ -68,20 +68,27 @@ class Layer:
         """The texture at map points (bilinear, wrapping)."""
         x = np.asarray(x, dtype=np.float64)
         rows, cols = self.texture.shape[:2]
-        # Reduced modulo the period in float64 first, so float32 keeps sub-texel precision.
-        u = ((x - self.origin[0]) / self.cell - 0.5) % cols
-        v = ((self.origin[1] - np.asarray(y, dtype=np.float64)) / self.cell - 0.5) % rows
+        u = (x - self.origin[0]) * (1.0 / self.cell) - 0.5
+        v = (self.origin[1] - np.asarray(y, dtype=np.float64)) * (1.0 / self.cell) - 0.5
         if self.exact:
-            return bilinear_wrap(self.texture, u, v)
+            return bilinear_wrap(self.texture, u % cols, v % rows)
+        # OpenCV's remap holds coordinates in 16 bits: reduce them modulo the period
+        # only when needed (BORDER_WRAP does the rest).
+        if u.size and max(abs(float(u.min())), abs(float(u.max()))) > 30000:
+            u = u % cols
+        if v.size and max(abs(float(v.min())), abs(float(v.max()))) > 30000:
+            v = v % rows
         shape = x.shape
         n = u.size
         width = 1024 if n > 1024 else max(n, 1)
         pad = (-n) % width
-        mu = np.pad(u.ravel(), (0, pad)).astype(np.float32).reshape(-1, width)
-        mv = np.pad(v.ravel(), (0, pad)).astype(np.float32).reshape(-1, width)
-        out = cv2.remap(self.texture, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        mu, mv = u.astype(np.float32).ravel(), v.astype(np.float32).ravel()
+        if pad:
+            mu, mv = np.pad(mu, (0, pad)), np.pad(mv, (0, pad))
+        out = cv2.remap(self.texture, mu.reshape(-1, width), mv.reshape(-1, width), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_WRAP)
         bands = self.texture.shape[2:]
-        return out.reshape((-1,) + bands)[:n].reshape(shape + bands).astype(np.float64)
+        return out.reshape((-1,) + bands)[:n].reshape(shape + bands)
 
 
 def smoothstep(t):
@@ -164,21 +171,34 @@ class Terrain:
         # Bounds of the height field, for ray marching (slightly padded).
         self.h_min = 0.5 * self.relief * (lo - 1.0) - self.offset - 1e-6
         self.h_max = 0.5 * self.relief * (hi + 1.0) - self.offset + 1e-6
+        # The hills' slope as two more layers (central differences, wrapping), so
+        # normals are smooth without differencing interpolated heights.
+        c = self.hills.cell
+        du = (np.roll(tex, -1, axis=1) - np.roll(tex, 1, axis=1)) / (2 * c)
+        dv = (np.roll(tex, -1, axis=0) - np.roll(tex, 1, axis=0)) / (2 * c)
+        self._slope = Layer(np.dstack([du, -dv]).astype(np.float32), c, self.hills.origin, self.hills.exact)
+        self._across = (-math.sin(self.angle), math.cos(self.angle))
+
+    def _distance(self, x, y):
+        """Signed distance from the scarp's line, m."""
+        return (x - self.centre[0]) * self._across[0] + (y - self.centre[1]) * self._across[1]
 
     def height(self, x, y) -> np.ndarray:
         x, y = np.asarray(x, float), np.asarray(y, float)
         hills = 0.5 * self.relief * (self.hills.at(x, y) - self._mean)
-        d = (x - self.centre[0]) * -math.sin(self.angle) + (y - self.centre[1]) * math.cos(self.angle)
-        return hills + 0.5 * self.relief * np.tanh(d / self.width) - self.offset
+        return hills + 0.5 * self.relief * np.tanh(self._distance(x, y) / self.width) - self.offset
 
-    def normal(self, x, y, eps: float = 0.005) -> np.ndarray:
-        """Unit upward surface normals, shape ``x.shape + (3,)`` (central differences)."""
-        gx = (self.height(x + eps, y) - self.height(x - eps, y)) / (2 * eps)
-        gy = (self.height(x, y + eps) - self.height(x, y - eps)) / (2 * eps)
+    def normal(self, x, y) -> np.ndarray:
+        """Unit upward surface normals, shape ``x.shape + (3,)``."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        g = 0.5 * self.relief * self._slope.at(x, y)
+        step = 0.5 * self.relief / self.width / np.cosh(self._distance(x, y) / self.width) ** 2
+        gx = g[..., 0] + step * self._across[0]
+        gy = g[..., 1] + step * self._across[1]
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
-        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        return n / np.sqrt(1.0 + gx * gx + gy * gy)[..., None]
 
-    def intersect(self, origin, directions, steps: int = 32, bisections: int = 18) -> np.ndarray:
+    def intersect(self, origin, directions, steps: int = 32, bisections: int = 12) -> np.ndarray:
         """Ray parameter ``t`` of each ray's first hit on the height field.
 
         ``origin`` (3,) above the terrain, ``directions`` (N, 3) pointing
@@ -187,19 +207,17 @@ class Terrain:
         then the bracket is bisected and finished by a secant step, so steep
         parts (the scarp) converge as well as flat ones.
         """
-        o = np.asarray(origin, float)
+        ox, oy, oz = (float(c) for c in origin)
         d = np.asarray(directions, float)
-        down = -d[:, 2]
-        t0 = np.maximum((o[2] - self.h_max) / down, 0.0)
-        t1 = (o[2] - self.h_min) / down
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        t0 = np.maximum((oz - self.h_max) / -dz, 0.0)
+        t1 = (oz - self.h_min) / -dz
 
-        def f(t, idx):
-            p = o + t[:, None] * d[idx]
-            return p[:, 2] - self.height(p[:, 0], p[:, 1])
+        def f(t, sel=slice(None)):
+            return oz + t * dz[sel] - self.height(ox + t * dx[sel], oy + t * dy[sel])
 
-        n = len(d)
         lo, hi = t0.copy(), t1.copy()
-        todo = np.arange(n)
+        todo = np.arange(len(d))
         prev = t0.copy()
         for s in range(1, steps + 1):
             if not len(todo):
@@ -210,11 +228,10 @@ class Terrain:
             lo[hit], hi[hit] = prev[todo][below], t[below]
             prev[todo] = t
             todo = todo[~below]
-        idx = np.arange(n)
-        f_lo, f_hi = f(lo, idx), f(hi, idx)
+        f_lo, f_hi = f(lo), f(hi)
         for _ in range(bisections):
             mid = 0.5 * (lo + hi)
-            fm = f(mid, idx)
+            fm = f(mid)
             above = fm > 0
             lo, f_lo = np.where(above, mid, lo), np.where(above, fm, f_lo)
             hi, f_hi = np.where(above, hi, mid), np.where(above, f_hi, fm)
@@ -222,10 +239,10 @@ class Terrain:
         w = np.where(span > 0, f_lo / np.where(span > 0, span, 1.0), 0.5)
         return lo + np.clip(w, 0.0, 1.0) * (hi - lo)
 
-    def shadowed(self, points, lamp, samples: int = 16, clearance: float = 0.02) -> np.ndarray:
+    def shadowed(self, points, lamp, samples: int = 12, clearance: float = 0.02) -> np.ndarray:
         """Whether the straight path from each point (N, 3) to ``lamp`` (3,) passes under the terrain."""
         v = np.asarray(lamp, float) - points
-        length = np.linalg.norm(v, axis=1)
+        length = _length(v)
         rise = np.maximum(v[:, 2], 1e-9)
         s_max = np.clip((self.h_max - points[:, 2]) / rise, 0.0, 1.0)
         s_min = np.minimum(clearance / np.maximum(length, 1e-9), s_max)
@@ -235,6 +252,10 @@ class Terrain:
             q = points + s[:, None] * v
             blocked |= self.height(q[:, 0], q[:, 1]) > q[:, 2] + 1e-4
         return blocked
+
+
+def _length(v):
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
 def beam_exponent(beam_deg: float) -> float:
@@ -260,9 +281,10 @@ class Lighting:
     attenuation: np.ndarray
     backscatter: float = 0.0
 
-    def beam(self, k: int, vectors) -> np.ndarray:
-        """Lamp ``k``'s relative intensity toward points at ``vectors`` (lamp -> point, (N, 3))."""
-        r = np.linalg.norm(vectors, axis=-1)
+    def beam(self, k: int, vectors, r=None) -> np.ndarray:
+        """Lamp ``k``'s relative intensity toward points at ``vectors`` (lamp -> point, (N, 3), lengths ``r``)."""
+        if r is None:
+            r = _length(vectors)
         cos = np.clip((vectors @ self.axes[k]) / np.maximum(r, 1e-12), 0.0, 1.0)
         return cos ** self.exponent
 
@@ -271,9 +293,9 @@ class Lighting:
         total = np.zeros((len(points), len(self.attenuation)))
         for k, lamp in enumerate(self.lamps):
             v = lamp - points  # point -> lamp
-            r = np.linalg.norm(v, axis=1)
+            r = _length(v)
             cos_inc = np.clip(np.einsum("ij,ij->i", normals, v) / r, 0.0, None)
-            e = self.power * self.beam(k, -v) * cos_inc / r ** 2
+            e = self.power * self.beam(k, -v, r) * cos_inc / (r * r)
             if terrain is not None:
                 lit = e > 0
                 shadow = np.zeros(len(points), bool)
@@ -299,8 +321,9 @@ class Lighting:
             p = camera_centre + s[:, None] * directions
             for k, lamp in enumerate(self.lamps):
                 v = p - lamp
-                r = np.maximum(np.linalg.norm(v, axis=1), min_range)
-                inten = self.power * self.beam(k, v) / r ** 2
+                length = _length(v)
+                r = np.maximum(length, min_range)
+                inten = self.power * self.beam(k, v, length) / (r * r)
                 out += (self.backscatter * inten * ds)[:, None] * np.exp(-np.outer(r + s, self.attenuation))
         return out
 

@@ -424,7 +424,7 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
         raise OptionError(f"relief: {opts.relief} must not be negative")
     if opts.relief > 0:
         rseed = opts.seed if opts.relief_seed is None else opts.relief_seed
-        hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin, exact=True)
+        hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin)
         if terrain_params is None:
             x, y = survey_xy
             centre = (0.5 * (float(np.min(x)) + float(np.max(x))), 0.5 * (float(np.min(y)) + float(np.max(y))))
@@ -479,9 +479,11 @@ def frame_rays(opts: SynthOptions, camera: Camera, pose: dict, k: int, xn, yn):
     centre = ref + R @ np.asarray(camera.lever_arm, float)
     # Camera axes (right, down, looking) are body (starboard, aft, down).
     xn, yn = np.ravel(xn), np.ravel(yn)
-    body = np.column_stack([-yn, xn, np.ones_like(xn)])
-    rays = body @ R.T
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    # body (-yn, xn, 1) -> map; unit length.
+    rays = np.empty((len(xn), 3))
+    scale = 1.0 / np.sqrt(1.0 + xn * xn + yn * yn)
+    for i in range(3):
+        rays[:, i] = (R[i, 2] - R[i, 0] * yn + R[i, 1] * xn) * scale
     if np.any(rays[:, 2] >= -1e-6):
         raise OptionError(f"synth: frame {k} would see the horizon; lower attitude_deg")
     return centre, rays, R, ref
