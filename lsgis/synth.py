@@ -508,7 +508,12 @@ def frame_lighting(opts: SynthOptions, camera: Camera, bands: int, R, ref) -> Li
                     beam_exponent(opts.lamp_beam_deg) if len(lamps_b) else 1.0, att, opts.backscatter)
 
 
-def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None) -> np.ndarray:
+def pixel_rays(camera: Camera, ideal=None) -> tuple:
+    """Each pixel's normalised ray coordinates ``(xn, yn)``, for :func:`render_radiance` to reuse over frames."""
+    return _pixel_rays(camera, ideal)
+
+
+def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None, rays=None) -> np.ndarray:
     """Frame ``k``'s radiance at the lens, before exposure: float64 (rows, cols, bands).
 
     Every pixel's ray is cast onto the seafloor; the albedo there is lit by
@@ -517,10 +522,10 @@ def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None
     smooth) added, and the result vignetted.
     """
     opts = scene.opts
-    xn, yn = _pixel_rays(camera, ideal)
-    centre, rays, R, ref = frame_rays(opts, camera, pose, k, xn, yn)
-    rng_ = scene.intersect(centre, rays)
-    points = centre + rng_[:, None] * rays
+    xn, yn = _pixel_rays(camera, ideal) if rays is None else rays
+    centre, dirs, R, ref = frame_rays(opts, camera, pose, k, xn, yn)
+    rng_ = scene.intersect(centre, dirs)
+    points = centre + rng_[:, None] * dirs
     albedo = scene.seabed.albedo(points[:, 0], points[:, 1])
     lighting = frame_lighting(opts, camera, scene.bands, R, ref)
     if len(lighting.lamps):
@@ -661,10 +666,11 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     flags = [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality] if opts.jpeg_quality is not None \
         else IMAGE_FORMATS[opts.image_format]
     gains = np.ones(opts.frames)
+    rays = pixel_rays(camera, ideal) if realistic else None
 
     def render_one(k):
         if realistic:
-            img, gains[k] = expose(opts, render_radiance(scene, camera, pose, k, ideal), k, scale, dtype)
+            img, gains[k] = expose(opts, render_radiance(scene, camera, pose, k, ideal, rays), k, scale, dtype)
         else:
             img = _render(camera, seafloor, pose, k, ideal, scale, dtype)
         if img.ndim == 3:
