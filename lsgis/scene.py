@@ -178,6 +178,8 @@ class Terrain:
         dv = (np.roll(tex, -1, axis=0) - np.roll(tex, 1, axis=0)) / (2 * c)
         self._slope = Layer(np.dstack([du, -dv]).astype(np.float32), c, self.hills.origin, self.hills.exact)
         self._across = (-math.sin(self.angle), math.cos(self.angle))
+        #: An upper bound on the terrain's slope (rise over run) anywhere.
+        self.max_slope = 0.5 * self.relief * (float(np.hypot(du, dv).max()) + 1.0 / self.width)
 
     def _distance(self, x, y):
         """Signed distance from the scarp's line, m."""
@@ -198,7 +200,7 @@ class Terrain:
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return n / np.sqrt(1.0 + gx * gx + gy * gy)[..., None]
 
-    def intersect(self, origin, directions, steps: int = 32, bisections: int = 12) -> np.ndarray:
+    def intersect(self, origin, directions, steps: int = 24, bisections: int = 10) -> np.ndarray:
         """Ray parameter ``t`` of each ray's first hit on the height field.
 
         ``origin`` (3,) above the terrain, ``directions`` (N, 3) pointing
@@ -213,21 +215,23 @@ class Terrain:
         t0 = np.maximum((oz - self.h_max) / -dz, 0.0)
         t1 = (oz - self.h_min) / -dz
 
-        def f(t, sel=slice(None)):
-            return oz + t * dz[sel] - self.height(ox + t * dx[sel], oy + t * dy[sel])
+        def f(t, rx=dx, ry=dy, rz=dz):
+            return oz + t * rz - self.height(ox + t * rx, oy + t * ry)
 
         lo, hi = t0.copy(), t1.copy()
-        todo = np.arange(len(d))
-        prev = t0.copy()
+        # The rays still marching, compacted as they hit.
+        todo, a, span, prev = np.arange(len(d)), t0, t1 - t0, t0
+        rx, ry, rz = dx, dy, dz
         for s in range(1, steps + 1):
             if not len(todo):
                 break
-            t = t0[todo] + (t1[todo] - t0[todo]) * (s / steps)
-            below = f(t, todo) <= 0
+            t = a + span * (s / steps)
+            below = f(t, rx, ry, rz) <= 0
             hit = todo[below]
-            lo[hit], hi[hit] = prev[todo][below], t[below]
-            prev[todo] = t
-            todo = todo[~below]
+            lo[hit], hi[hit] = prev[below], t[below]
+            keep = ~below
+            todo, a, span, prev = todo[keep], a[keep], span[keep], t[keep]
+            rx, ry, rz = rx[keep], ry[keep], rz[keep]
         f_lo, f_hi = f(lo), f(hi)
         for _ in range(bisections):
             mid = 0.5 * (lo + hi)
@@ -242,15 +246,23 @@ class Terrain:
     def shadowed(self, points, lamp, samples: int = 12, clearance: float = 0.02) -> np.ndarray:
         """Whether the straight path from each point (N, 3) to ``lamp`` (3,) passes under the terrain."""
         v = np.asarray(lamp, float) - points
+        blocked = np.zeros(len(points), bool)
+        # A path rising faster than the terrain can anywhere cannot pass under it.
+        run = np.hypot(v[:, 0], v[:, 1])
+        maybe = np.flatnonzero(v[:, 2] <= self.max_slope * run)
+        if not len(maybe):
+            return blocked
+        p, v = points[maybe], v[maybe]
         length = _length(v)
         rise = np.maximum(v[:, 2], 1e-9)
-        s_max = np.clip((self.h_max - points[:, 2]) / rise, 0.0, 1.0)
+        s_max = np.clip((self.h_max - p[:, 2]) / rise, 0.0, 1.0)
         s_min = np.minimum(clearance / np.maximum(length, 1e-9), s_max)
-        blocked = np.zeros(len(points), bool)
+        hit = np.zeros(len(p), bool)
         for i in range(samples):
             s = s_min + (s_max - s_min) * ((i + 0.5) / samples)
-            q = points + s[:, None] * v
-            blocked |= self.height(q[:, 0], q[:, 1]) > q[:, 2] + 1e-4
+            q = p + s[:, None] * v
+            hit |= self.height(q[:, 0], q[:, 1]) > q[:, 2] + 1e-4
+        blocked[maybe] = hit
         return blocked
 
 

@@ -92,6 +92,28 @@ def test_attenuation_darkens_red_by_the_exp_of_the_path(tmp_path):
     assert (water[:3, :3, 2] / clear[:3, :3, 2]).mean() < ratio[..., 2].mean()
 
 
+def test_vignetting_is_cos4_and_backscatter_a_veil_that_saturates_with_range(tmp_path):
+    base = dict(frames=1, width=64, height=48, bits=16, colour=True, seabed="basalt", texture_cell=0.01,
+                texture_size=256, exposure=0.5, **LEVEL)
+    flat = _frame(make_survey(tmp_path / "flat", SynthOptions(altitude=3.0, **base)))
+    vig = _frame(make_survey(tmp_path / "vig", SynthOptions(altitude=3.0, vignetting=1.0, **base)))
+    cam = SynthOptions(**base).camera()
+    v, u = np.mgrid[0:48, 0:64] + 0.5
+    cos = 1.0 / np.sqrt(1 + ((u - cam.cx) / cam.fx) ** 2 + ((v - cam.cy) / cam.fy) ** 2)
+    np.testing.assert_allclose(vig, flat * (cos ** 4)[..., None], atol=1.01)
+    lamp = dict(lamps=((0.0, 0.5, 0.0),), attenuation=(0.3, 0.05, 0.03), **base)
+    veil = {}
+    for h in (2.0, 4.0, 8.0):
+        clear = _frame(make_survey(tmp_path / f"c{h}", SynthOptions(altitude=h, **lamp)))
+        hazy = _frame(make_survey(tmp_path / f"h{h}", SynthOptions(altitude=h, backscatter=0.02, **lamp)))
+        veil[h] = (hazy - clear).mean(axis=(0, 1))  # B, G, R
+        assert (hazy >= clear - 1).all()
+    assert veil[2.0][0] > 0 and veil[2.0][0] > veil[2.0][2]  # blue scattered back more than red
+    # Grows with range, but less and less: the beam spreads and the water absorbs.
+    assert veil[2.0][0] < veil[4.0][0] < veil[8.0][0]
+    assert veil[8.0][0] - veil[4.0][0] < veil[4.0][0] - veil[2.0][0]
+
+
 def test_auto_exposure_gains_vary_and_are_recorded(tmp_path):
     base = dict(frames=10, width=96, height=64, altitude=4.0, altitude_wobble=1.2, lamps=((0.2, 0.0, 0.0),),
                 seabed="basalt", sand=0.4, texture_size=512)

@@ -9,26 +9,31 @@ from .options import progress_option, quiet_option, run
 
 @click.command(short_help="Render a synthetic survey (frames, navigation, camera, ground truth).")
 @click.argument("out_dir", type=click.Path(file_okay=False))
-@click.option("--frames", default=100, show_default=True, type=int)
-@click.option("--size", nargs=2, type=int, default=(576, 384), show_default=True, metavar="W H")
-@click.option("--fov", nargs=2, type=float, default=(45.0, 31.0), show_default=True, metavar="H V")
+@click.option("--frames", default=100, show_default=True, type=int, help="Number of frames.")
+@click.option("--size", nargs=2, type=int, default=(576, 384), show_default=True, metavar="W H",
+              help="Frame size, px.")
+@click.option("--fov", nargs=2, type=float, default=(45.0, 31.0), show_default=True, metavar="H V",
+              help="Horizontal and vertical field of view, deg.")
 @click.option("--K", "k", nargs=4, type=float, metavar="FX FY CX CY", help="Intrinsics instead of --fov.")
-@click.option("--distortion", nargs=5, type=float, metavar="K1 K2 P1 P2 K3")
-@click.option("--lever-arm", nargs=3, type=float, default=(0.0, 0.0, 0.0), show_default=True, metavar="F S D")
-@click.option("--altitude", default=8.0, show_default=True, type=float)
+@click.option("--distortion", nargs=5, type=float, metavar="K1 K2 P1 P2 K3", help="OpenCV lens distortion.")
+@click.option("--lever-arm", nargs=3, type=float, default=(0.0, 0.0, 0.0), show_default=True, metavar="F S D",
+              help="Camera position in body axes (forward, starboard, down), m.")
+@click.option("--altitude", default=8.0, show_default=True, type=float, help="Altitude above the seafloor, m.")
 @click.option("--attitude-deg", default=0.0, show_default=True, type=float, help="Pitch/roll amplitude.")
 @click.option("--crab-deg", default=0.0, show_default=True, type=float, help="Heading wander amplitude.")
 @click.option("--spacing", default=3.0, show_default=True, type=float, help="Along-track frame spacing, m.")
 @click.option("--line-spacing", default=5.0, show_default=True, type=float, help="Between lines, m.")
-@click.option("--frames-per-line", type=int)
-@click.option("--origin", nargs=2, type=float, default=(564300.0, 4127100.0), show_default=True, metavar="X Y")
-@click.option("--crs", default="EPSG:32625", show_default=True)
+@click.option("--frames-per-line", type=int, help="Frames per line (default: a square-ish survey).")
+@click.option("--origin", nargs=2, type=float, default=(564300.0, 4127100.0), show_default=True, metavar="X Y",
+              help="Map position of the first frame.")
+@click.option("--crs", default="EPSG:32625", show_default=True, help="CRS of the navigation's x, y.")
 @click.option("--colour", is_flag=True, help="RGB frames.")
-@click.option("--bits", type=click.Choice(["8", "16"]), default="8", show_default=True)
-@click.option("--format", "image_format", type=click.Choice(["png", "jpg", "tif"]), default="png", show_default=True)
+@click.option("--bits", type=click.Choice(["8", "16"]), default="8", show_default=True, help="Bits per sample.")
+@click.option("--format", "image_format", type=click.Choice(["png", "jpg", "tif"]), default="png", show_default=True,
+              help="Frame file format (--jpeg-quality overrides it).")
 @click.option("--degrees", is_flag=True, help="Write angles in degrees.")
-@click.option("--no-truth", is_flag=True, help="Do not write truth.tif.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--no-truth", is_flag=True, help="Do not write truth.tif (nor albedo.tif, dem.tif).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the texture and poses.")
 @click.option("--pattern", type=click.Choice(["lawnmower", "grid"]), default="lawnmower", show_default=True,
               help="grid: north-south lines, then east-west lines crossing them.")
 @click.option("--nav-drift", default=0.0, show_default=True, type=float,
