@@ -300,7 +300,7 @@ class Lighting:
         cos = np.clip((vectors @ self.axes[k]) / np.maximum(r, 1e-12), 0.0, 1.0)
         return cos ** self.exponent
 
-    def irradiance(self, points, normals, terrain: Terrain | None) -> tuple:
+    def irradiance(self, points, normals, terrain: Terrain | None) -> np.ndarray:
         """Per-band irradiance at seafloor points (N, bands), attenuated on the lamp -> point leg."""
         total = np.zeros((len(points), len(self.attenuation)))
         for k, lamp in enumerate(self.lamps):

@@ -162,7 +162,8 @@ def test_scarp_hits_agree_with_brute_force_sampling(tmp_path):
     cam = SynthOptions(width=64, height=48).camera()
     checked = 0
     for k in range(12):
-        xn, yn = np.meshgrid((np.arange(0, 64, 3) + 0.5 - cam.cx) / cam.fx, (np.arange(0, 48, 3) + 0.5 - cam.cy) / cam.fy)
+        xn, yn = np.meshgrid((np.arange(0, 64, 3) + 0.5 - cam.cx) / cam.fx,
+                             (np.arange(0, 48, 3) + 0.5 - cam.cy) / cam.fy)
         centre, rays, _, _ = frame_rays(scene.opts, cam, pose, k, xn, yn)
         ranges = t.intersect(centre, rays)
         hits = centre + ranges[:, None] * rays
@@ -257,37 +258,49 @@ def _cog(survey_dir, out):
 
 
 @pytest.mark.slow
-def test_albedo_rms_sees_the_lamps(tmp_path):
+def test_albedo_rms_and_seam_excess_see_the_lamps(tmp_path):
+    """True navigation, nadir blend: only the lighting differs between the two mosaics."""
+    from lsgis.mosaic import survey_from_files, survey_grid
+
     small = dict(frames=24, width=192, height=128, texture_size=1024)
     lit = make_survey(tmp_path / "lit", realistic_options(**small))
     uniform = make_survey(tmp_path / "uniform", realistic_options(
         lamps=(), attenuation=(0.0, 0.0, 0.0), backscatter=0.0, vignetting=0.0, auto_exposure=False, noise=0.0,
         jpeg_quality=None, **small))
-    rms = {}
+    rms, seams = {}, {}
     for name, paths in (("lit", lit), ("uniform", uniform)):
         m, valid, transform = read_mosaic(_cog(paths["dir"], tmp_path / f"{name}.tif"))
         albedo = albedo_on_grid(paths["albedo"], transform, m.shape[2], m.shape[1])
         assert np.isfinite(albedo[:, valid]).mean() > 0.99
         rms[name] = albedo_rms(m, valid, albedo)
-    assert rms["uniform"] < 8.0
-    assert rms["lit"] > 2.5 * rms["uniform"] and rms["lit"] > 15.0, rms
+        _, survey = survey_from_files(paths["navigation"], "EPSG:32625", camera_path=paths["camera"])
+        seams[name] = seam_excess(m, valid, albedo, mosaic_labels(survey, survey_grid(survey)))
+    # Measured: lit 24.9 %, 7.4 DN; uniform 1.3 %, 0.2 DN.
+    assert rms["uniform"] < 4.0 and abs(seams["uniform"]) < 1.0, (rms, seams)
+    assert rms["lit"] > 5 * rms["uniform"] and rms["lit"] > 15.0, rms
+    assert seams["lit"] > 3.0, seams
 
 
-@pytest.mark.slow
 def test_cli_realistic_writes_jpeg_albedo_and_gains(tmp_path):
     res = CliRunner().invoke(cli, ["synth", str(tmp_path / "s"), "--realistic", "--frames", "4", "--size", "64",
-                                   "48", "--relief", "0.5", "--noise", "1", "-q"])
+                                   "48", "--relief", "0.5", "--noise", "1", "--texture-size", "256", "-q"])
     assert res.exit_code == 0, res.output
     meta = json.loads((tmp_path / "s/synth.json").read_text())
-    assert meta["jpeg_quality"] == 85 and meta["relief"] == 0.5 and meta["noise"] == 1.0 and meta["frames"] == 4
+    assert meta["texture_size"] == 256 and meta["jpeg_quality"] == 85 and meta["relief"] == 0.5
+    assert meta["noise"] == 1.0 and meta["frames"] == 4
     assert meta["lamps"] == [[0.3, -0.4, 0.0], [0.3, 0.4, 0.0]] and len(meta["exposure_gains"]) == 4
     assert (tmp_path / "s/albedo.tif").exists() and (tmp_path / "s/dem.tif").exists()
     assert not (tmp_path / "s/truth.tif").exists()
     assert len(list((tmp_path / "s/images").glob("*.jpg"))) == 4
     res = CliRunner().invoke(cli, ["synth", str(tmp_path / "t"), "--frames", "2", "--size", "32", "24",
-                                   "--lamps", "0", "0.4", "0", "--lamps", "0", "-0.4", "0", "-q"])
+                                   "--lamps", "0", "0.4", "0", "--lamps", "0", "-0.4", "0", "--texture-size", "256",
+                                   "-q"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "t/synth.json").read_text())["lamps"] == [[0, 0.4, 0], [0, -0.4, 0]]
+    res = CliRunner().invoke(cli, ["synth", str(tmp_path / "u"), "--realistic", "--frames", "2", "--size", "32",
+                                   "24", "--format", "png", "--texture-size", "256", "-q"])
+    assert res.exit_code == 0, res.output
+    assert len(list((tmp_path / "u/images").glob("*.png"))) == 2
 
 
 # --- the quality measures on constructed arrays ---

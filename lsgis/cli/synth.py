@@ -48,7 +48,7 @@ from .options import progress_option, quiet_option, run
 @click.option("--realistic", is_flag=True,
               help="A typical lamp-lit colour survey (lamps, water, vignetting, auto-exposure, noise, JPEG q85, "
                    "basalt and sand, crossing lines, 5 m altitude, 384 x 256, 120 frames); options given "
-                   "explicitly override it.")
+                   "explicitly override it (--format: no JPEG unless --jpeg-quality).")
 @click.option("--lamps", multiple=True, nargs=3, type=float, metavar="F S D",
               help="A lamp at body position (forward, starboard, down), m; repeat for more lamps. None: uniform "
                    "light.")
@@ -73,6 +73,8 @@ from .options import progress_option, quiet_option, run
                    "navigation altitude = vertical range to the seafloor.  [default: 0]")
 @click.option("--relief-seed", type=int, help="Seed of the relief (default: --seed).")
 @click.option("--albedo-cell", type=float, help="Pixel size of albedo.tif, m (default: the nadir GSD).")
+@click.option("--texture-size", type=int, help="Side of the periodic seafloor texture, texels (smaller: faster, "
+                                               "repeats sooner).  [default: 2048]")
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
@@ -80,7 +82,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
           auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
-          quiet, progress_mode):
+          texture_size, quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
     Realistic frames (lamps, water, camera effects, seabed, relief): see
@@ -113,7 +115,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
         "exposure_target": {"exposure_target": exposure_target}, "noise": {"noise": noise},
         "jpeg_quality": {"jpeg_quality": jpeg_quality}, "seabed": {"seabed": seabed}, "sand": {"sand": sand},
         "relief": {"relief": relief}, "relief_seed": {"relief_seed": relief_seed},
-        "albedo_cell": {"albedo_cell": albedo_cell},
+        "albedo_cell": {"albedo_cell": albedo_cell}, "texture_size": {"texture_size": texture_size},
     }
     # Without --realistic every idealised option applies as before; the realistic
     # ones (and, with --realistic, every option) only when given.
@@ -125,6 +127,8 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
     for name, values in fields.items():
         if name in given or (not realistic and name in idealised):
             chosen.update(values)
+    if realistic and "image_format" in given and "jpeg_quality" not in given:
+        chosen["jpeg_quality"] = None  # an explicit --format replaces the preset's JPEG
     opts = realistic_options(**chosen) if realistic else SynthOptions(**chosen)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
