@@ -137,7 +137,8 @@ def seam_excess(mosaic, valid, albedo, labels, min_pairs: int = 20) -> float:
     by label, axis and 32 x 32-pixel block. A group's step is its
     ``|mean|`` (noise averages out); each side's step is the pair-weighted
     mean over groups with at least ``min_pairs`` pairs. The result is the
-    seam step minus the interior step (NaN when there is no such seam group):
+    seam step minus the interior step (NaN when there is no such seam group;
+    the interior step counts as 0 when no frame has such a block):
     about 0 for a seamless mosaic, slightly negative when blending leaves
     seams smoother than the frames' own gradient.
     """
