@@ -161,20 +161,23 @@ def test_scarp_hits_agree_with_brute_force_sampling(tmp_path):
     t = scene.terrain
     cam = SynthOptions(width=64, height=48).camera()
     checked = 0
+    cols, rows = np.meshgrid(np.arange(0, 64, 3), np.arange(0, 48, 3))
     for k in range(12):
-        xn, yn = np.meshgrid((np.arange(0, 64, 3) + 0.5 - cam.cx) / cam.fx,
-                             (np.arange(0, 48, 3) + 0.5 - cam.cy) / cam.fy)
+        xn, yn = (cols + 0.5 - cam.cx) / cam.fx, (rows + 0.5 - cam.cy) / cam.fy
         centre, rays, _, _ = frame_rays(scene.opts, cam, pose, k, xn, yn)
         ranges = t.intersect(centre, rays)
         hits = centre + ranges[:, None] * rays
         d = (hits[:, 0] - t.centre[0]) * -math.sin(t.angle) + (hits[:, 1] - t.centre[1]) * math.cos(t.angle)
         on_scarp = np.flatnonzero(np.abs(d) < 1.5 * t.width)
+        image = render_radiance(scene, cam, pose, k)[..., 0]  # uniform light: the albedo where each ray lands
         for i in on_scarp[:6]:
             s = np.arange(0.0, 8.0, 2e-4)
             p = centre + s[:, None] * rays[i]
             first = np.argmax(p[:, 2] <= t.height(p[:, 0], p[:, 1]))
             assert first > 0
             assert abs(s[first] - ranges[i]) < 5e-4, (k, i)
+            brute = scene.seabed.albedo(p[first, 0:1], p[first, 1:2])[0, 0]
+            assert image.ravel()[rows.ravel()[i] * 64 + cols.ravel()[i]] == pytest.approx(brute, abs=0.01)
             checked += 1
     assert checked >= 10, "no rays hit the scarp: the test would not test"
     # The scarp is steep: somewhere on it the slope exceeds 45°.
