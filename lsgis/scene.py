@@ -200,7 +200,7 @@ class Terrain:
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return n / np.sqrt(1.0 + gx * gx + gy * gy)[..., None]
 
-    def intersect(self, origin, directions, steps: int = 24, bisections: int = 10) -> np.ndarray:
+    def intersect(self, origin, directions, steps: int = 24, bisections: int = 8) -> np.ndarray:
         """Ray parameter ``t`` of each ray's first hit on the height field.
 
         ``origin`` (3,) above the terrain, ``directions`` (N, 3) pointing
@@ -219,26 +219,35 @@ class Terrain:
             return oz + t * rz - self.height(ox + t * rx, oy + t * ry)
 
         lo, hi = t0.copy(), t1.copy()
+        f_lo = np.full(len(d), np.inf)  # z - h where the march last was above, and below
+        f_hi = np.full(len(d), -np.inf)
         # The rays still marching, compacted as they hit.
-        todo, a, span, prev = np.arange(len(d)), t0, t1 - t0, t0
+        todo, a, span, prev, f_prev = np.arange(len(d)), t0, t1 - t0, t0, f(t0)
         rx, ry, rz = dx, dy, dz
         for s in range(1, steps + 1):
             if not len(todo):
                 break
             t = a + span * (s / steps)
-            below = f(t, rx, ry, rz) <= 0
+            ft = f(t, rx, ry, rz)
+            below = ft <= 0
             hit = todo[below]
             lo[hit], hi[hit] = prev[below], t[below]
+            f_lo[hit], f_hi[hit] = f_prev[below], ft[below]
             keep = ~below
-            todo, a, span, prev = todo[keep], a[keep], span[keep], t[keep]
+            todo, a, span, prev, f_prev = todo[keep], a[keep], span[keep], t[keep], ft[keep]
             rx, ry, rz = rx[keep], ry[keep], rz[keep]
-        f_lo, f_hi = f(lo), f(hi)
+        if len(todo):  # never below within the slab (numerically): take its bottom
+            f_lo[todo], f_hi[todo] = 1.0, 0.0
+            lo[todo] = hi[todo]
         for _ in range(bisections):
             mid = 0.5 * (lo + hi)
             fm = f(mid)
             above = fm > 0
-            lo, f_lo = np.where(above, mid, lo), np.where(above, fm, f_lo)
-            hi, f_hi = np.where(above, hi, mid), np.where(above, f_hi, fm)
+            np.copyto(lo, mid, where=above)
+            np.copyto(f_lo, fm, where=above)
+            above = ~above
+            np.copyto(hi, mid, where=above)
+            np.copyto(f_hi, fm, where=above)
         span = f_lo - f_hi
         w = np.where(span > 0, f_lo / np.where(span > 0, span, 1.0), 0.5)
         return lo + np.clip(w, 0.0, 1.0) * (hi - lo)

@@ -134,3 +134,6 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
         opts.fx, opts.fy, opts.cx, opts.cy = k
     paths = run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode)
     click.echo(f"survey: {paths['navigation']} with {opts.frames} frames; camera {paths['camera']}")
+    truth = [str(paths[k]) for k in ("truth", "albedo", "dem") if k in paths]
+    if truth:
+        click.echo(f"truth:  {', '.join(truth)}")
