@@ -562,6 +562,29 @@ def expose(opts: SynthOptions, radiance: np.ndarray, k: int, scale: float, dtype
     return (img[..., 0] if img.shape[-1] == 1 else img), gain
 
 
+def check_realistic(opts: SynthOptions) -> None:
+    """Refuse realistic options outside their meaning, naming the field."""
+    try:
+        lamps = np.asarray(opts.lamps, dtype=float)
+    except (TypeError, ValueError):
+        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions") from None
+    if lamps.size and (lamps.ndim != 2 or lamps.shape[1] != 3 or not np.isfinite(lamps).all()):
+        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions")
+    if not 0 < opts.lamp_beam_deg < 90:
+        raise OptionError(f"lamp_beam_deg: {opts.lamp_beam_deg} is not between 0 and 90 degrees")
+    if not 0 <= opts.lamp_tilt_deg < 90:
+        raise OptionError(f"lamp_tilt_deg: {opts.lamp_tilt_deg} is not between 0 and 90 degrees")
+    if len(opts.attenuation) != 3 or min(opts.attenuation) < 0:
+        raise OptionError(f"attenuation: {opts.attenuation!r} is not three coefficients >= 0 (R, G, B)")
+    for name in ("lamp_power", "backscatter", "vignetting", "noise", "exposure"):
+        if not getattr(opts, name) >= 0:
+            raise OptionError(f"{name}: {getattr(opts, name)} must not be negative")
+    if not 0 < opts.exposure_target <= 1:
+        raise OptionError(f"exposure_target: {opts.exposure_target} is not a fraction of full scale in (0, 1]")
+    if opts.albedo_cell is not None and not opts.albedo_cell > 0:
+        raise OptionError(f"albedo_cell: {opts.albedo_cell} must be positive")
+
+
 def _survey_bounds(opts: SynthOptions, pose: dict) -> tuple:
     margin = 0.6 * opts.altitude + 2.0
     return (pose["x"].min() - margin, pose["y"].min() - margin, pose["x"].max() + margin,
@@ -639,6 +662,8 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     if opts.bits not in (8, 16):
         raise OptionError("--bits: 8 or 16")
     realistic = is_realistic(opts)
+    if realistic:
+        check_realistic(opts)
     if opts.jpeg_quality is not None and not (1 <= opts.jpeg_quality <= 100 and opts.bits == 8):
         raise OptionError(f"jpeg_quality: {opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
     out = Path(out_dir)

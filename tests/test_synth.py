@@ -218,6 +218,18 @@ def test_relief_too_high_for_the_vehicle_is_refused(tmp_path):
                                            texture_size=256))
 
 
+@pytest.mark.parametrize("bad, field", [
+    (dict(lamps=((0.0, 0.4),)), "lamps"), (dict(lamp_beam_deg=90.0), "lamp_beam_deg"),
+    (dict(attenuation=(0.1, -0.1, 0.0)), "attenuation"), (dict(noise=-1.0), "noise"),
+    (dict(sand=1.5), "sand"), (dict(exposure_target=0.0), "exposure_target"),
+    (dict(jpeg_quality=85, bits=16), "jpeg_quality"), (dict(seabed="granite"), "seabed"),
+])
+def test_bad_realistic_options_name_the_field(tmp_path, bad, field):
+    with pytest.raises(OptionError, match=f"^{field}:"):
+        make_survey(tmp_path, SynthOptions(frames=2, width=32, height=24, texture_size=256, **bad))
+    assert not list(tmp_path.glob("images/*")), "frames written before the options were checked"
+
+
 def test_noise_has_the_documented_variance_and_jpeg_is_written(tmp_path):
     base = dict(frames=2, width=96, height=64, seabed="basalt", lamps=((0.0, 0.0, 0.0),), altitude=3.0,
                 texture_size=256)
