@@ -168,7 +168,7 @@ def realistic_options(**overrides) -> SynthOptions:
     base = dict(frames=120, width=384, height=256, altitude=5.0, attitude_deg=2.0,
                 crab_deg=3.0, spacing=1.2, line_spacing=3.0, pattern="grid", colour=True,
                 lamps=((0.3, -0.4, 0.0), (0.3, 0.4, 0.0)), lamp_tilt_deg=10.0,
-                attenuation=(0.25, 0.06, 0.045), backscatter=0.004, vignetting=0.5, auto_exposure=True,
+                attenuation=(0.25, 0.06, 0.045), backscatter=0.001, vignetting=0.5, auto_exposure=True,
                 noise=2.0, jpeg_quality=85, seabed="basalt", sand=0.3)
     base.update(overrides)
     names = set(SynthOptions.__dataclass_fields__)
@@ -199,6 +199,21 @@ def make_texture(size: int, seed: int = 0, bands: int = 1, min_wavelength: float
         lo, hi = np.percentile(band, [0.5, 99.5])
         out.append(np.clip((band - lo) / (hi - lo), 0, 1).astype(np.float32))
     return out[0] if bands == 1 else np.stack(out, axis=-1)
+
+
+def fine_texture(size: int, seed: int = 0, min_wavelength: float = 3.0, max_wavelength: float = 16.0) -> np.ndarray:
+    """Periodic band-pass noise, float32 in [0, 1]: a flat spectrum between the two wavelengths (texels).
+
+    The fine, high-contrast structure of rock (cracks, vesicles, grain) that
+    feature detectors find in real frames; a 1/f texture alone has little of it.
+    """
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(size)
+    fr = np.hypot(f[:, None], f[None, :])
+    gain = np.exp(-((fr * min_wavelength) ** 4)) * (1.0 - np.exp(-((fr * max_wavelength) ** 2)))
+    band = np.fft.ifft2(np.fft.fft2(rng.standard_normal((size, size))) * gain).real
+    lo, hi = np.percentile(band, [0.5, 99.5])
+    return np.clip((band - lo) / (hi - lo), 0, 1).astype(np.float32)
 
 
 @dataclass
@@ -411,8 +426,7 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
         # A second, finer and differently sized layer: sharper rock detail, and the
         # combination repeats far less often than the texture alone.
         size = max(256, min(1024, opts.texture_size // 2))
-        seabed.detail = Layer(make_texture(size, opts.seed + 404, 1, min_wavelength=3.0), 0.77 * seafloor.cell,
-                              seafloor.origin)
+        seabed.detail = Layer(fine_texture(size, opts.seed + 404), 0.77 * seafloor.cell, seafloor.origin)
     if opts.sand > 0:
         patches = make_texture(512, opts.seed + 202, 1, min_wavelength=12.0)
         seabed.patches = Layer(patches, 0.25, seafloor.origin)
