@@ -426,7 +426,7 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
         # A second, finer and differently sized layer: sharper rock detail, and the
         # combination repeats far less often than the texture alone.
         size = max(256, min(1024, opts.texture_size // 2))
-        seabed.detail = Layer(fine_texture(size, opts.seed + 404), 0.77 * seafloor.cell, seafloor.origin)
+        seabed.detail = Layer(fine_texture(size, opts.seed + 404), 2.07 * seafloor.cell, seafloor.origin)
     if opts.sand > 0:
         patches = make_texture(512, opts.seed + 202, 1, min_wavelength=12.0)
         seabed.patches = Layer(patches, 0.25, seafloor.origin)
