@@ -290,7 +290,7 @@ def test_albedo_rms_and_seam_excess_see_the_lamps(tmp_path):
         rms[name] = albedo_rms(m, valid, albedo)
         _, survey = survey_from_files(paths["navigation"], "EPSG:32625", camera_path=paths["camera"])
         seams[name] = seam_excess(m, valid, albedo, mosaic_labels(survey, survey_grid(survey)))
-    # Measured: lit 24.9 %, 7.4 DN; uniform 1.3 %, 0.2 DN.
+    # Measured: lit 24.5 %, 6.9 DN; uniform 1.1 %, 0.1 DN.
     assert rms["uniform"] < 4.0 and abs(seams["uniform"]) < 1.0, (rms, seams)
     assert rms["lit"] > 5 * rms["uniform"] and rms["lit"] > 15.0, rms
     assert seams["lit"] > 3.0, seams
