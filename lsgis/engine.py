@@ -5,7 +5,9 @@ levels, into a work folder beside the output (:class:`~lsgis.pyramid.PyramidWrit
 Parts share nothing, so they run in this process, in local worker processes
 (``workers``) or on a dask.distributed cluster (``scheduler``) with the same
 result, pixel for pixel. A part is finished when its marker file exists; an
-interrupted run keeps the finished parts, and ``resume`` reuses them.
+interrupted run keeps the finished parts, and ``resume`` reuses them. Each
+part also keeps its seamline pieces (:mod:`lsgis.seamlines`), written before
+its marker, so they are reused with it.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from . import __version__
 from .errors import BadFrameWarning, ImageError, OptionError
 from .grid import MosaicGrid
 from .pyramid import PyramidWriter, reduce_for_pyramid
+from .seamlines import PART_SUFFIX, PartSeamlines
 
 #: Tile rows per part: large enough that few frames straddle two parts (and
 #: are decoded twice), small enough to spread over workers and lose little
@@ -53,6 +56,8 @@ class Job:
     threads: int = 2
     index: dict | None = None
     illumination: object = None
+    #: Vectorise the labels into seamline pieces (off only to measure what they cost).
+    seamlines: bool = True
 
 
 def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART) -> list:
@@ -70,6 +75,12 @@ def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART
 
 def part_stem(folder, rows) -> Path:
     return Path(folder) / f"part{rows[0]:05d}-{rows[1]:05d}.tif"
+
+
+def part_seamlines(folder, rows) -> Path:
+    """A part's seamline pieces (:func:`lsgis.seamlines.write_part`), beside its GeoTIFF."""
+    stem = part_stem(folder, rows)
+    return stem.with_name(stem.name + PART_SUFFIX)
 
 
 _PART_LOCK = threading.Lock()
@@ -98,6 +109,7 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
     parts = sorted(tuple(p) for p in parts)
     row_part = {r: p for p in parts for r in range(*p)}
     summaries, writer, current = [], None, None
+    seams = PartSeamlines() if job.seamlines else None
     with _PART_LOCK:
         compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
                                 job.illumination)
@@ -106,6 +118,8 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
             nonlocal writer
             if writer is not None:
                 writer.__exit__(None, None, None)
+            if seams is not None:
+                seams.write(part_seamlines(job.folder, part))  # before the marker: reused with it
             summary = _mark_done(job, part, compositor, writer is not None)
             writer = None
             summaries.append(summary)
@@ -127,6 +141,8 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
                         writer = PyramidWriter(part_stem(job.folder, part), job.grid, data.shape[0], data.dtype,
                                                job.crs, part).__enter__()
                     writer.write(window, data, mask, levels)
+                    if seams is not None:
+                        seams.add(window, labels)
                 # parts after the last tile (their frames all bad) still get their markers
                 while current != parts[-1]:
                     if current is not None:
@@ -188,7 +204,7 @@ def job_fingerprint(job: Job, navigation_bytes: bytes) -> str:
     for arr in (survey.H, survey.index):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(repr((survey.camera, job.grid, job.crs.to_wkt(), job.blend, job.skip_bad_frames,
-                   ROWS_PER_PART, __version__)).encode())
+                   ROWS_PER_PART, __version__, job.seamlines)).encode())
     h.update(pickle.dumps(job.illumination))  # its arrays in full (repr would elide them)
     return h.hexdigest()
 

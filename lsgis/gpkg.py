@@ -1,10 +1,12 @@
 """The survey GeoPackage: frame footprints, the camera track, a coverage count.
 
-One file, three tables (``shared/spec/geometry.md``, "Outputs"):
+One file, three tables, and a fourth beside a mosaic:
 
 - ``footprints``: one polygon a frame, with the navigation attributes;
 - ``track``: the camera path, one line a continuous run of frames;
-- ``coverage``: UInt16 raster, how many footprints contain each cell centre.
+- ``coverage``: UInt16 raster, how many footprints contain each cell centre;
+- ``seamlines`` (only with a mosaic, :mod:`lsgis.seamlines`): per frame, the
+  (Multi)Polygon of mosaic pixels taken from it.
 
 Vectors go through pyogrio (numpy arrays and shapely WKB, no geopandas), the
 raster through rasterio's GPKG driver, appended to the same file.  Everything
@@ -56,8 +58,9 @@ _GDAL_ERRORS = (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError,
 _SIDECARS = ("-journal", "-wal", "-shm")
 
 
-def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, progress=None) -> None:
-    """Write the survey GeoPackage: ``footprints``, ``track`` and ``coverage``.
+def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, progress=None,
+               seamlines=None) -> None:
+    """Write the survey GeoPackage: ``footprints``, ``track``, ``coverage`` and maybe ``seamlines``.
 
     Parameters
     ----------
@@ -83,6 +86,11 @@ def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, pr
     progress : callable, optional
         ``progress(fraction, message)``, called with fractions rising from 0
         to 1.0.  Whatever it raises propagates, after the file is removed.
+    seamlines : dict, optional
+        The mosaic's seamlines (:func:`lsgis.seamlines.seamline_layer`):
+        ``geometry`` (MultiPolygons), ``fields`` (``image``, ``index``,
+        ``area_m2``) and ``metadata`` (layer metadata, str to str).  None:
+        no ``seamlines`` layer (no mosaic).
 
     Raises
     ------
@@ -106,6 +114,9 @@ def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, pr
         write_footprints(path, srs, polygons, fields)
         report(0.1, "writing track")
         write_track(path, srs, centres, fields["index"])
+        if seamlines is not None:
+            report(0.15, "writing seamlines")
+            write_seamlines(path, srs, seamlines)
         report(0.2, "writing coverage")
         write_coverage(path, srs, polygons, footprints, coverage_cell,
                        lambda f: report(0.2 + 0.75 * f, "writing coverage"))
@@ -231,6 +242,18 @@ def write_footprints(path, srs, polygons, fields):
             dataset_options={"VERSION": "1.2"},
             layer_options={"SPATIAL_INDEX": "YES",
                            "DESCRIPTION": "Seafloor footprint of each frame"})
+
+
+def write_seamlines(path, srs, seamlines):
+    """Write layer ``seamlines``, one MultiPolygon a frame the mosaic took pixels from."""
+    fields = seamlines["fields"]
+    with gdal_errors(path, "layer 'seamlines'"):
+        pyogrio.raw.write(
+            str(path), shapely.to_wkb(seamlines["geometry"]), list(fields.values()), list(fields),
+            layer="seamlines", driver="GPKG", geometry_type="MultiPolygon", crs=srs,
+            layer_metadata=seamlines.get("metadata"),
+            layer_options={"SPATIAL_INDEX": "YES",
+                           "DESCRIPTION": "Mosaic pixels taken from each frame"})
 
 
 def track_segments(centres, gap=None):

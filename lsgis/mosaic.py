@@ -30,6 +30,7 @@ from .output import OutputSet, check_writable, refuse_inputs, write_error
 from .progress import Stages
 from . import engine
 from .pyramid import PyramidWriter, assemble_pyramid
+from .seamlines import mosaic_seamlines
 from .survey import Survey
 from .warp import FrameWarper
 
@@ -398,7 +399,7 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
 def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend="nadir",
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
-                 vignetting=False, progress=None) -> MosaicResult:
+                 vignetting=False, progress=None, seamlines=True) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -436,6 +437,9 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         agree, and division by the survey's smoothed median frame.
     progress : callable, optional
         ``progress(fraction, message)``.
+    seamlines : bool
+        Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.seamlines`);
+        False only to measure what it costs.
 
     Returns
     -------
@@ -482,7 +486,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     index = tile_frames(survey, grid)
     parts = engine.plan_parts(index, grid)
     folder = engine.work_folder(mosaic_path)
-    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination)
+    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination,
+                     seamlines=seamlines)
     nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
     try:
         done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
@@ -522,9 +527,10 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
             write_cog(pyramid, tmp_mosaic, profile)
             stages.report("cog", 1.0, "COG written")
             used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
+            seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
             try:
                 write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
-                           coverage_cell=coverage_cell, progress=stages.stage("gpkg"))
+                           coverage_cell=coverage_cell, progress=stages.stage("gpkg"), seamlines=seams)
             except OutputError as exc:
                 raise write_error(gpkg_path, exc) from None  # says when the disk is full
     finally:
