@@ -10,6 +10,7 @@ Run with the project's venv (``make benchmark`` does)::
     .venv/bin/python benchmarks/run.py --section align       # global alignment, 20,000 frames, vs scipy
     .venv/bin/python benchmarks/run.py --section align --frames 2000 --align-baseline-frames 300  # quick
     .venv/bin/python benchmarks/run.py --section optimize    # lsgis optimize + heading, 1,000 drifting frames
+    .venv/bin/python benchmarks/run.py --section seamlines   # what the seamlines cost, 1,389 LUSTRE frames
 
 Surveys are rendered with ``lsgis synth`` into ``benchmarks/data/`` (git-ignored)
 and reused while their ``synth.json`` matches. The tables go to stdout and,
@@ -1036,11 +1037,92 @@ def section_optimize(frames: int) -> tuple[str, list]:
     commands += [(f"heading: {label}", fmt_cmd(c)) for label, _, _, c in heading_runs]
     return "\n".join(lines) + "\n", commands
 
+# ---------------------------------------------------------------- section 6: what the seamlines cost
+
+#: Frames of the seamlines section: three of the LUSTRE survey's lines (its density, a fraction of its area).
+SEAMLINE_FRAMES = 3 * LUSTRE["frames_per_line"]
+#: Tile rows composited for the per-tile measure.
+SEAMLINE_TILE_ROWS = 24
+
+
+def seamline_tile_costs(survey: Path, factors=(1, 2, 4, 8)) -> tuple[list, int, float]:
+    """CPU per tile of compositing, and of vectorising the labels at each decimation factor.
+
+    In this process: the first ``SEAMLINE_TILE_ROWS`` tile rows with data are
+    composited (CPU time of all threads), then their labels vectorised row by
+    row as the engine does (:class:`lsgis.seamlines.PartSeamlines`).
+    """
+    import tempfile
+
+    from lsgis.mosaic import Compositor, survey_from_files, survey_grid
+    from lsgis.seamlines import PartSeamlines
+
+    _, sv = survey_from_files(survey / "navigation.txt", CRS, survey / "camera.json")
+    grid = survey_grid(sv, PIXEL)
+    comp = Compositor(sv, grid)
+    rows = sorted({r for r, _ in comp.index})[:SEAMLINE_TILE_ROWS]
+    t0 = time.process_time()
+    tiles = [(w, labels.copy()) for w, _, _, labels in comp.tiles(rows=set(rows))]
+    composite = (time.process_time() - t0) / len(tiles)
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in factors:
+            seams = PartSeamlines(f)
+            t0 = time.process_time()
+            for w, labels in tiles:
+                seams.add(w, labels)
+            seams.write(Path(tmp) / f"f{f}.npz")
+            out.append((f, (time.process_time() - t0) / len(tiles)))
+    return out, len(tiles), composite
+
+
+def section_seamlines(frames: int, repeat: int) -> tuple[str, list]:
+    survey, _, synth_cmd = ensure_survey("lustre", LUSTRE, frames, truth=False)
+    costs, ntiles, composite = seamline_tile_costs(survey)
+    from lsgis.seamlines import FACTOR
+
+    lines = [f"### Section 6: what the seamlines cost ({frames:,} frames of the LUSTRE'96-scale survey)", "",
+             f"Per tile, CPU time (all threads), {ntiles} tiles of the first {SEAMLINE_TILE_ROWS} tile rows:", "",
+             "| work | factor | CPU ms / tile | / compositing | seamline tolerance, m |", "|---|---:|---:|---:|---:|",
+             f"| compositing (warps, blend) | | {composite * 1e3:.2f} | 1 | |"]
+    for f, c in costs:
+        mark = " (used)" if f == FACTOR else ""
+        lines.append(f"| vectorising the labels{mark} | 1/{f} | {c * 1e3:.2f} | {c / composite:.3f} | "
+                     f"{f * math.sqrt(2) * PIXEL:.3f} |")
+    code = ("import sys; from lsgis.mosaic import mosaic_from_files; "
+            "mosaic_from_files(sys.argv[1], sys.argv[2], sys.argv[3], camera_path=sys.argv[4], "
+            "pixel_size=float(sys.argv[5]), seamlines=sys.argv[6] == 'on')")
+    walls = {"off": [], "on": []}
+    cmds = {}
+    out_dir = DATA / "runs" / f"seamlines-{frames}"
+    for k in range(repeat):
+        for mode in ("off", "on"):  # alternated, so drifting machine load hits both alike
+            if out_dir.exists():
+                shutil.rmtree(out_dir)
+            out_dir.mkdir(parents=True)
+            cmd = [sys.executable, "-c", code, str(survey / "navigation.txt"), str(out_dir / "mosaic.tif"), CRS,
+                   str(survey / "camera.json"), str(PIXEL), mode]
+            cmds[mode] = cmd
+            m = check(run_measured(cmd), f"mosaic, seamlines {mode}")
+            walls[mode].append(m.wall)
+            log(f"  run {k + 1}/{repeat}, seamlines {mode}: {m.wall:.1f} s")
+    off, on = median(walls["off"]), median(walls["on"])
+    lines += ["", f"Whole mosaic (`build_mosaic`, default workers), wall time, median of {repeat} alternated runs:", "",
+              "| seamlines | runs, s | median, s | ratio |", "|---|---|---:|---:|",
+              f"| off (before) | {', '.join(f'{w:.1f}' for w in walls['off'])} | {off:.1f} | 1 |",
+              f"| on (after) | {', '.join(f'{w:.1f}' for w in walls['on'])} | {on:.1f} | {on / off:.3f} |", "",
+              "Notes:",
+              f"- Tolerance: a seamline's edge is within one cell (factor x sqrt(2) pixels) of the true pixel "
+              f"boundary; pixel size {PIXEL} m.",
+              f"- Machine load average at the end: {'%.2f %.2f %.2f' % os.getloadavg()} (1, 5, 15 min)."]
+    commands = [("survey", fmt_cmd(synth_cmd))] + [(f"seamlines {k}", fmt_cmd(c)) for k, c in cmds.items()]
+    return "\n".join(lines) + "\n", commands
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "seamlines", "all"], default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -1053,6 +1135,8 @@ def main(argv=None) -> int:
                     f"[{' '.join(map(str, ALIGN_BASELINE_FRAMES))}].")
     ap.add_argument("--optimize-frames", type=int, help="Frames of the optimize section only (beats --frames) "
                     f"[{OPTIMIZE['frames']}].")
+    ap.add_argument("--seamline-frames", type=int, help="Frames of the seamlines section only (beats --frames) "
+                    f"[{SEAMLINE_FRAMES}].")
     ap.add_argument("--align-worker", help=argparse.SUPPRESS)
     ap.add_argument("--repeat", type=int, default=3, help="Repeats of the gdal section; medians quoted [3].")
     ap.add_argument("--no-tps", action="store_true", help="Skip the gdalwarp -tps variant.")
@@ -1067,7 +1151,9 @@ def main(argv=None) -> int:
         ap.error("--repeat must be >= 1 and the frame counts >= 2")
     align_frames = args.align_frames or args.frames or ALIGN["frames"]
     optimize_frames = args.optimize_frames or args.frames or OPTIMIZE["frames"]
-    sections = ["gdal", "lustre", "scale", "align", "optimize"] if args.section == "all" else [args.section]
+    seamline_frames = args.seamline_frames or args.frames or SEAMLINE_FRAMES
+    sections = ["gdal", "lustre", "scale", "align", "optimize", "seamlines"] if args.section == "all" \
+        else [args.section]
     ensure_gdal(required="gdal" in sections)
     info = machine_info()
     t_start = time.perf_counter()
@@ -1081,6 +1167,8 @@ def main(argv=None) -> int:
             text, cmds = section_align(align_frames, args.align_baseline_frames)
         elif section == "optimize":
             text, cmds = section_optimize(optimize_frames)
+        elif section == "seamlines":
+            text, cmds = section_seamlines(seamline_frames, args.repeat)
         else:
             text, cmds = section_scale()
         print(text, flush=True)

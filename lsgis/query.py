@@ -3,7 +3,9 @@
 What the QGIS plugin's "Identify source frames" tool and ``lsgis:findframes``
 ask, answered from the GeoPackage alone (pyogrio + shapely, no mosaic, no
 images decoded), and the one step that does need the survey again: a frame
-as its own georeferenced GeoTIFF, built on demand.
+as its own georeferenced GeoTIFF, built on demand. When the GeoPackage has
+the mosaic's ``seamlines`` (:mod:`lsgis.seamlines`), each answer also says
+which frame the mosaic took the place from (``taken_from``).
 """
 
 from __future__ import annotations
@@ -19,7 +21,11 @@ import pyogrio.raw
 import shapely
 
 from .errors import BadFrameWarning, FrameError, InputError, OptionError
+from .seamlines import METADATA_KEY, SeamlineRule, pixel_source
 from .vector import resolve_layer
+
+#: The mosaic's seamlines layer (``lsgis cog`` writes it; ``lsgis footprints`` does not).
+SEAMLINES_LAYER = "seamlines"
 
 #: Footprint fields a query needs (``lsgis.gpkg.write_footprints`` writes them).
 QUERY_FIELDS = ("image", "index", "x", "y", "altitude", "heading")
@@ -54,14 +60,66 @@ def _resolve(image, base_dir):
     return str(path.resolve()) if path.is_file() else None
 
 
-def _records(columns, rows, distances, base_dir):
+def _records(columns, rows, distances, base_dir, taken=None):
     out = []
     for r, d in zip(rows, distances):
         image = str(columns["image"][r])
-        out.append({"index": int(columns["index"][r]), "image": image, "path": _resolve(image, base_dir),
+        index = int(columns["index"][r])
+        out.append({"index": index, "image": image, "path": _resolve(image, base_dir),
                     "distance_m": float(d), "x": float(columns["x"][r]), "y": float(columns["y"][r]),
-                    "altitude": float(columns["altitude"][r]), "heading": float(columns["heading"][r])})
+                    "altitude": float(columns["altitude"][r]), "heading": float(columns["heading"][r]),
+                    "taken_from": None if taken is None else index in taken})
     return out
+
+
+def has_seamlines(gpkg_path) -> bool:
+    """Whether the GeoPackage holds the mosaic's ``seamlines`` layer."""
+    return SEAMLINES_LAYER in [name for name, _ in pyogrio.list_layers(gpkg_path)]
+
+
+def _seamline_rule(gpkg_path):
+    """The layer's :class:`~lsgis.seamlines.SeamlineRule` (its metadata), or None."""
+    info = pyogrio.read_info(gpkg_path, layer=SEAMLINES_LAYER)
+    meta = (info.get("layer_metadata") or {}).get(METADATA_KEY)
+    return SeamlineRule.from_json(meta) if meta else None
+
+
+def source_frames(gpkg_path, geometry, layer="footprints") -> set | None:
+    """Navigation indices of the frames the mosaic took ``geometry``'s pixels from.
+
+    A point gets one frame (or none where the mosaic has no pixel): from the
+    seamline holding it, or, within the seamlines' tolerance of an edge, by the
+    blend rule applied to the pixel (:func:`lsgis.seamlines.pixel_source`).
+    Any other geometry gets every frame whose seamline meets it (edges as
+    the seamlines draw them, within their tolerance). None when the
+    GeoPackage has no ``seamlines`` layer (``lsgis footprints``, older runs).
+    """
+    if not has_seamlines(gpkg_path):
+        return None
+    rule = _seamline_rule(gpkg_path)
+    tol = rule.tolerance_m if rule is not None else 0.0
+    x0, y0, x1, y1 = geometry.bounds
+    _, _, wkb, values = pyogrio.raw.read(gpkg_path, layer=SEAMLINES_LAYER, columns=["index"],
+                                         bbox=(x0 - tol, y0 - tol, x1 + tol, y1 + tol))
+    seams = shapely.from_wkb(wkb) if wkb is not None else np.empty(0, dtype=object)
+    index = np.asarray(values[0], dtype=np.int64)
+    if shapely.get_type_id(geometry) != shapely.GeometryType.POINT:
+        return {int(i) for i in index[shapely.intersects(seams, geometry)]}
+    inside = np.flatnonzero(shapely.covers(seams, geometry))
+    near = shapely.distance(shapely.boundary(seams), geometry) <= tol if len(seams) else np.zeros(0, bool)
+    if len(inside) == 1 and not near[inside[0]]:
+        return {int(index[inside[0]])}  # well inside one seamline: the decimation cannot matter
+    if rule is not None and near.any():
+        # Near an edge: the blend rule on this very pixel, over the frames whose footprint holds its centre.
+        s = rule.pixel_size
+        polygons, columns = _read(gpkg_path, layer, bbox=(x0 - s, y0 - s, x1 + s, y1 + s))
+        if len(polygons):
+            # Footprints are written counter-clockwise from TL: TL, BL, BR, TR (see lsgis.gpkg).
+            corners = shapely.get_coordinates(shapely.get_exterior_ring(polygons)).reshape(len(polygons), 5, 2)
+            found = pixel_source(rule, corners[:, [0, 3, 2, 1]], columns["index"], geometry.x, geometry.y)
+            if found is not None or not rule.distorted:
+                return set() if found is None else {found}
+    return {int(index[inside[0]])} if len(inside) else set()
 
 
 def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=None) -> list:
@@ -74,7 +132,9 @@ def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=No
     geometry : shapely.Geometry
         In the layer's CRS. A point selects the footprints that contain it
         (its boundary included: a click on an edge counts); any other
-        geometry, the footprints it intersects.
+        geometry, the footprints it intersects. The frame the mosaic took a
+        point's pixel from is listed even when its footprint's edge, crossing
+        that pixel, misses the point itself.
     layer : str
         The footprints layer.
     base_dir : path-like, optional
@@ -90,7 +150,10 @@ def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=No
         file), ``path`` (resolved absolute path, or None when the file is not
         found), ``distance_m`` (from the point, or the geometry's centroid, to
         the camera centre ``x, y``: the nadir), ``x``, ``y``, ``altitude``,
-        ``heading``; sorted by distance, then index.
+        ``heading``, and ``taken_from``: whether the mosaic took the point
+        (for an area: some of its pixels) from this frame
+        (:func:`source_frames`), None when the GeoPackage has no
+        ``seamlines`` layer; sorted by distance, then index.
 
     Raises
     ------
@@ -110,10 +173,18 @@ def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=No
     if not shapely.is_valid(geometry):
         raise OptionError(f"the query geometry is invalid: {shapely.is_valid_reason(geometry)}")
     _open_footprints(gpkg_path, layer)
-    # The bbox filter uses the layer's R-tree, so a 20k-frame survey reads only nearby rows.
-    polygons, columns = _read(gpkg_path, layer, bbox=tuple(geometry.bounds))
     is_point = shapely.get_type_id(geometry) == shapely.GeometryType.POINT
+    taken = source_frames(gpkg_path, geometry, layer)
+    x0, y0, x1, y1 = geometry.bounds
+    # The frame the mosaic took a point's pixel from may miss the point itself by
+    # part of a pixel (its edge crosses the pixel): read a pixel further.
+    rule = _seamline_rule(gpkg_path) if is_point and taken else None
+    pad = rule.pixel_size if rule is not None else 0.0
+    # The bbox filter uses the layer's R-tree, so a 20k-frame survey reads only nearby rows.
+    polygons, columns = _read(gpkg_path, layer, bbox=(x0 - pad, y0 - pad, x1 + pad, y1 + pad))
     hit = shapely.covers(polygons, geometry) if is_point else shapely.intersects(polygons, geometry)
+    if taken:
+        hit |= np.isin(columns["index"], list(taken))
     rows = np.flatnonzero(hit)
     ref = geometry if is_point else geometry.centroid
     distances = np.hypot(columns["x"][rows] - ref.x, columns["y"][rows] - ref.y)
@@ -121,13 +192,13 @@ def find_frames(gpkg_path, geometry, layer="footprints", base_dir=None, limit=No
     if limit is not None:
         order = order[:limit]
     base = Path(base_dir) if base_dir is not None else Path(gpkg_path).resolve().parent
-    return _records(columns, rows[order], distances[order], base)
+    return _records(columns, rows[order], distances[order], base, taken)
 
 
 def frames_by_index(gpkg_path, indices, layer="footprints", base_dir=None) -> list:
     """The footprint records of the frames with these navigation indices, in that order.
 
-    Same dicts as :func:`find_frames`, ``distance_m`` 0.
+    Same dicts as :func:`find_frames`, ``distance_m`` 0, ``taken_from`` None (no place asked about).
 
     Raises
     ------

@@ -37,7 +37,12 @@ from .options import progress_option, quiet_option, run
 @progress_option
 def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, as_json, geotiff_dir, navigation,
            camera_path, fov, resolution_at_1m, crs, degrees, pixel_size, quiet, progress_mode):
-    """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first."""
+    """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first.
+
+    With a mosaic's GeoPackage (it has the seamlines layer), "<- mosaic" marks
+    the frame the mosaic took the point from (for an area: every frame it took
+    pixels from); --json gives it as "taken_from" (null without seamlines).
+    """
     from pathlib import Path
 
     from ..errors import OptionError
@@ -84,7 +89,8 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
         return
     for f in found:
         click.echo(f"{f['index']:6d}  {f['distance_m']:8.2f} m  {f['path'] or f['image'] + ' (not found)'}"
-                   + (f"  -> {f['geotiff']}" if "geotiff" in f else ""))
+                   + (f"  -> {f['geotiff']}" if "geotiff" in f else "")
+                   + ("  <- mosaic" if f.get("taken_from") else ""))
 
 
 def _geometry(point, bbox, wkt):
