@@ -37,8 +37,9 @@ from affine import Affine
 
 from .errors import OutputError
 
-#: Labels are vectorised every FACTOR pixels (a divisor of the 512-px tile).
-FACTOR = 4
+#: Labels are vectorised every FACTOR pixels (a divisor of the 512-px tile): 1/4 cost 7.6% of the
+#: compositing CPU, 1/8 3.5% (benchmarks/run.py --section seamlines); the exact answer comes from the rule.
+FACTOR = 8
 
 #: Suffix of a part's seamline file (beside ``partNNNNN-NNNNN.tif``).
 PART_SUFFIX = ".seams.npz"

@@ -211,6 +211,7 @@ def test_gpkg_layers(hard_survey, tmp_path):
     gpkg = tmp_path / "survey.gpkg"
     layers = dict(pyogrio.list_layers(gpkg))
     assert layers["footprints"] == "Polygon" and layers["track"] == "LineString"
+    assert layers["seamlines"] == "MultiPolygon"
     meta, _, geoms, fields = pyogrio.raw.read(gpkg, layer="footprints")
     assert len(geoms) == 48
     names = dict(zip(meta["fields"], fields))

@@ -67,6 +67,6 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
         click.echo(f"pixel size: {g.pixel_size:.6g} m (median ground sampling distance)", err=True)
     click.echo(f"mosaic: {result.mosaic} ({g.width} x {g.height} px, {g.pixel_size:.6g} m, "
                f"{result.frames_used} frames)")
-    click.echo(f"gpkg:   {result.gpkg} (layers footprints, track, coverage)")
+    click.echo(f"gpkg:   {result.gpkg} (layers footprints, track, coverage, seamlines)")
     if result.frames_dir:
         click.echo(f"frames: {result.frames_dir}/")
