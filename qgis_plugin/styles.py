@@ -21,21 +21,34 @@ PROP = "lsgis/"
 MAX_COVERAGE_CLASSES = 10
 
 
+def has_seamlines(gpkg) -> bool:
+    """Whether the GeoPackage holds a mosaic's ``seamlines`` layer (``lsgis footprints`` writes none)."""
+    layer = QgsVectorLayer(f"{gpkg}|layername=seamlines", "seamlines", "ogr")
+    return layer.isValid() and layer.fields().indexOf("index") >= 0
+
+
 def gpkg_layers(gpkg, stem=None) -> dict:
-    """``{"footprints", "track", "coverage"}`` layers of a survey GeoPackage (not added anywhere)."""
+    """``{"footprints", "seamlines", "track", "coverage"}`` layers of a survey GeoPackage (not added anywhere).
+
+    ``seamlines`` only when the GeoPackage has them (a mosaic's).
+    """
     gpkg = str(gpkg)
     stem = stem or Path(gpkg).stem
-    return {
-        "footprints": QgsVectorLayer(f"{gpkg}|layername=footprints", f"{stem} footprints", "ogr"),
-        "track": QgsVectorLayer(f"{gpkg}|layername=track", f"{stem} track", "ogr"),
-        "coverage": QgsRasterLayer(f"GPKG:{gpkg}:coverage", f"{stem} coverage", "gdal"),
-    }
+    layers = {"footprints": QgsVectorLayer(f"{gpkg}|layername=footprints", f"{stem} footprints", "ogr")}
+    if has_seamlines(gpkg):
+        layers["seamlines"] = QgsVectorLayer(f"{gpkg}|layername=seamlines", f"{stem} seamlines", "ogr")
+    layers["track"] = QgsVectorLayer(f"{gpkg}|layername=track", f"{stem} track", "ogr")
+    layers["coverage"] = QgsRasterLayer(f"GPKG:{gpkg}:coverage", f"{stem} coverage", "gdal")
+    return layers
 
 
-def layer_uris(gpkg) -> dict:
-    """Data source strings of the three GeoPackage layers (Processing outputs)."""
-    return {"footprints": f"{gpkg}|layername=footprints", "track": f"{gpkg}|layername=track",
+def layer_uris(gpkg, seamlines=False) -> dict:
+    """Data source strings of the GeoPackage layers (Processing outputs); ``seamlines`` for a mosaic's."""
+    uris = {"footprints": f"{gpkg}|layername=footprints", "track": f"{gpkg}|layername=track",
             "coverage": f"GPKG:{gpkg}:coverage"}
+    if seamlines:
+        uris["seamlines"] = f"{gpkg}|layername=seamlines"
+    return uris
 
 
 def style_footprints(layer: QgsVectorLayer):
@@ -52,6 +65,13 @@ def style_footprints(layer: QgsVectorLayer):
     label.setFormat(text)
     layer.setLabeling(QgsVectorLayerSimpleLabeling(label))
     layer.setLabelsEnabled(True)
+    layer.triggerRepaint()
+
+
+def style_seamlines(layer: QgsVectorLayer):
+    """Outlines only, thin and dark: where the mosaic switches from one frame to the next."""
+    layer.setRenderer(QgsSingleSymbolRenderer(QgsFillSymbol.createSimple({
+        "style": "no", "outline_color": "200,0,120,220", "outline_width": "0.35", "outline_width_unit": "MM"})))
     layer.triggerRepaint()
 
 
@@ -88,7 +108,8 @@ def style_coverage(layer: QgsRasterLayer):
     layer.triggerRepaint()
 
 
-STYLES = {"footprints": style_footprints, "track": style_track, "coverage": style_coverage}
+STYLES = {"footprints": style_footprints, "seamlines": style_seamlines, "track": style_track,
+          "coverage": style_coverage}
 
 
 def style_links(layer: QgsVectorLayer):
@@ -146,14 +167,14 @@ def add_results(gpkg, mosaic=None, survey=None, project=None, group_name=None) -
     project = project or QgsProject.instance()
     stem = Path(mosaic or gpkg).stem
     layers = gpkg_layers(gpkg, stem)
-    ordered = [layers["footprints"], layers["track"], layers["coverage"]]
+    ordered = list(layers.values())  # footprints, seamlines (a mosaic's), track, coverage
     if mosaic:
         ordered.append(QgsRasterLayer(str(mosaic), f"{stem} mosaic", "gdal"))
     bad = [lyr.name() for lyr in ordered if not lyr.isValid()]
     if bad:
         raise ValueError(f"QGIS cannot open {', '.join(bad)}")
-    for role, style in STYLES.items():
-        style(layers[role])
+    for role, layer in layers.items():
+        STYLES[role](layer)
     if survey is not None:
         tag_footprints(layers["footprints"], survey)
     root = project.layerTreeRoot()

@@ -45,6 +45,14 @@ def thumbnail(path, size=THUMBNAIL):
     return None if image.isNull() else QIcon(QPixmap.fromImage(image))
 
 
+def source_frame(frames) -> dict | None:
+    """The frame the mosaic took the clicked pixel from (``taken_from``), or None.
+
+    None also for a GeoPackage without seamlines (``lsgis footprints``, older runs).
+    """
+    return next((f for f in frames if f.get("taken_from")), None)
+
+
 class FramesPanel(QDockWidget):
     """The frames found at the last click: thumbnails, nearest nadir first; double-click adds one."""
 
@@ -66,13 +74,23 @@ class FramesPanel(QDockWidget):
 
     def show_frames(self, frames, where: str):
         self.list.clear()
-        self.header.setText(f"{len(frames)} frame(s) see {where}; double-click one to add it to the map."
+        source = source_frame(frames)
+        self.header.setText((f"{len(frames)} frame(s) see {where}"
+                             + (f"; the mosaic pixel came from frame {source['index']}" if source else "")
+                             + "; double-click one to add it to the map.")
                             if frames else f"No frame sees {where}.")
         for f in frames:
-            text = f"frame {f['index']}   {f['distance_m']:.2f} m from nadir\n{f['image']}"
+            text = f"frame {f['index']}   {f['distance_m']:.2f} m from nadir"
+            if f is source:
+                text += "   ◀ mosaic pixel"
+            text += f"\n{f['image']}"
             if not f["path"]:
                 text += "  (image not found)"
             item = QListWidgetItem(text)
+            if f is source:
+                font = item.font()
+                font.setBold(True)
+                item.setFont(font)
             icon = thumbnail(f["path"])
             if icon is not None:
                 item.setIcon(icon)
@@ -90,6 +108,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
         self.panel = None
         self.layer = None  # the footprints layer of the last query
         self.frames = []
+        self.source = None  # the frame the mosaic took the last clicked pixel from
         self.canvasClicked.connect(lambda point, button: self.identify(point))
         self.setCursor(QCursor(Qt.CursorShape.WhatsThisCursor))
 
@@ -110,7 +129,11 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
         return layers[0] if layers else None
 
     def identify(self, point):
-        """The frames whose footprint contains ``point`` (canvas CRS), shown in the panel."""
+        """The frames whose footprint contains ``point`` (canvas CRS), shown in the panel.
+
+        With a mosaic's GeoPackage the one the mosaic took that pixel from is
+        marked and kept as :attr:`source`.
+        """
         layer = self.choose_layer()
         if layer is None:
             self.iface.messageBar().pushWarning(
@@ -128,7 +151,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
         except LsgisRunError as exc:
             self._fail(str(exc))
             return []
-        self.layer, self.frames = layer, frames
+        self.layer, self.frames, self.source = layer, frames, source_frame(frames)
         p = geometry.asPoint() if geometry.type() == QgsWkbTypes.GeometryType.PointGeometry else point
         self.ensure_panel().show_frames(frames, f"({p.x():.2f}, {p.y():.2f})")
         return frames

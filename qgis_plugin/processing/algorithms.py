@@ -67,7 +67,7 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
     NAV, CAMERA, HFOV, VFOV, CRS = "NAV", "CAMERA", "HFOV", "VFOV", "CRS"
     DEGREES, SKIP_BAD_FRAMES, COVERAGE_CELL = "DEGREES", "SKIP_BAD_FRAMES", "COVERAGE_CELL"
     OUTPUT_GPKG = "OUTPUT_GPKG"
-    FOOTPRINTS, TRACK, COVERAGE = "FOOTPRINTS", "TRACK", "COVERAGE"
+    FOOTPRINTS, TRACK, COVERAGE, SEAMLINES = "FOOTPRINTS", "TRACK", "COVERAGE", "SEAMLINES"
 
     def tr(self, text):
         return QCoreApplication.translate("lsgis", text)
@@ -166,12 +166,13 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         except LsgisRunError as exc:
             raise QgsProcessingException(str(exc)) from None
 
-    def load_gpkg_on_completion(self, gpkg, context, survey):
-        """Have QGIS open the GeoPackage's three layers when the algorithm ends (styled)."""
+    def load_gpkg_on_completion(self, gpkg, context, survey, seamlines=False):
+        """Have QGIS open the GeoPackage's layers when the algorithm ends (styled); ``seamlines``: a mosaic's."""
         stem = Path(gpkg).stem
-        uris = layer_uris(gpkg)
-        outputs = {"footprints": self.FOOTPRINTS, "track": self.TRACK, "coverage": self.COVERAGE}
-        for role in ("footprints", "track", "coverage"):
+        uris = layer_uris(gpkg, seamlines)
+        outputs = {"footprints": self.FOOTPRINTS, "seamlines": self.SEAMLINES, "track": self.TRACK,
+                   "coverage": self.COVERAGE}
+        for role in uris:
             details = QgsProcessingContext.LayerDetails(f"{stem} {role}", context.project(), outputs[role])
             processor = StyleLayer(role, survey)
             _POST_PROCESSORS.append(processor)
@@ -207,7 +208,8 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
     def shortHelpString(self):  # noqa: N802
         return self.tr("Projects every frame of a survey onto the seafloor plane from its navigation and "
                        "camera, and writes a Cloud-Optimized GeoTIFF mosaic plus a GeoPackage of frame "
-                       "footprints, the camera track and a coverage count. Pixel size 0 or empty: the "
+                       "footprints, their seamlines (the pixels the mosaic took from each frame), the "
+                       "camera track and a coverage count. Pixel size 0 or empty: the "
                        "median ground sampling distance.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
@@ -222,6 +224,8 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             self.OUTPUT_GPKG, self.tr("Survey GeoPackage (empty: beside the mosaic)"), "GeoPackage (*.gpkg)",
             optional=True, createByDefault=True))
         self.add_gpkg_outputs()
+        self.addOutput(QgsProcessingOutputVectorLayer(self.SEAMLINES, self.tr("Seamlines"),
+                                                      QgsProcessing.SourceType.TypeVectorPolygon))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         survey = self.survey_inputs(parameters, context)
@@ -239,10 +243,10 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             coverage_cell=survey["coverage_cell"], progress=feedback_progress(feedback),
             cancelled=feedback.isCanceled)
         survey["pixel_size"] = result["pixel_size"]
-        self.load_gpkg_on_completion(gpkg, context, survey)
-        uris = layer_uris(gpkg)
+        self.load_gpkg_on_completion(gpkg, context, survey, seamlines=True)
+        uris = layer_uris(gpkg, seamlines=True)
         return {self.OUTPUT_MOSAIC: mosaic, self.OUTPUT_GPKG: gpkg, self.FOOTPRINTS: uris["footprints"],
-                self.TRACK: uris["track"], self.COVERAGE: uris["coverage"]}
+                self.SEAMLINES: uris["seamlines"], self.TRACK: uris["track"], self.COVERAGE: uris["coverage"]}
 
 
 class FootprintsAlgorithm(LsgisAlgorithm):
@@ -287,7 +291,7 @@ class FindFramesAlgorithm(LsgisAlgorithm):
     FIELDS = (("query_id", QVariant.LongLong), ("rank", QVariant.Int), ("frame_index", QVariant.Int),
               ("image", QVariant.String), ("path", QVariant.String), ("distance_m", QVariant.Double),
               ("x", QVariant.Double), ("y", QVariant.Double), ("altitude", QVariant.Double),
-              ("heading", QVariant.Double))
+              ("heading", QVariant.Double), ("taken_from", QVariant.Bool))
 
     def name(self):
         return "findframes"
@@ -364,7 +368,7 @@ class FindFramesAlgorithm(LsgisAlgorithm):
             for rank, f in enumerate(found, start=1):
                 out = QgsFeature(fields)
                 out.setAttributes([int(query_id), rank, f["index"], f["image"], f["path"], f["distance_m"],
-                                   f["x"], f["y"], f["altitude"], f["heading"]])
+                                   f["x"], f["y"], f["altitude"], f["heading"], f.get("taken_from")])
                 sink.addFeature(out, QgsFeatureSink.Flag.FastInsert)
             feedback.setProgress(100.0 * (k + 1) / len(queries))
         return {self.OUTPUT: dest}

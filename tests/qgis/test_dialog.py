@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 from qgis.core import Qgis, QgsCoordinateReferenceSystem, QgsProject, QgsRasterLayer
-from qgis.PyQt.QtCore import QSize
+from qgis.PyQt.QtCore import QSize, Qt
 
 from ._fixtures import wait_for
 
@@ -68,16 +68,19 @@ def test_run_adds_styled_results(mode, dialog, survey, tmp_path, qgis_iface):
     assert task.error is None and task.result is not None
     layers = dialog.added_layers
     names = [lyr.name() for lyr in layers]
-    assert names == ["mosaic footprints", "mosaic track", "mosaic coverage", "mosaic mosaic"]
+    assert names == ["mosaic footprints", "mosaic seamlines", "mosaic track", "mosaic coverage", "mosaic mosaic"]
     group = QgsProject.instance().layerTreeRoot().findGroup("lsgis: mosaic")
     assert [n.layer() for n in group.findLayers()] == layers
-    footprints, track, coverage, mosaic = layers
+    footprints, seamlines, track, coverage, mosaic = layers
     assert all(lyr.isValid() for lyr in layers)
     assert mosaic.crs().authid() == "EPSG:32625" and footprints.featureCount() == 30
     # Outlines over a nearly transparent fill, labelled by frame index.
     symbol = footprints.renderer().symbol()
     assert symbol.color().alpha() < 64 and symbol.symbolLayer(0).strokeColor().alpha() > 128
     assert footprints.labelsEnabled() and footprints.labeling().settings().fieldName == "index"
+    # Seamlines: outlines only, one (multi)polygon a frame the mosaic used.
+    assert seamlines.featureCount() == 30 and seamlines.crs().authid() == "EPSG:32625"
+    assert seamlines.renderer().symbol().symbolLayer(0).brushStyle() == Qt.BrushStyle.NoBrush
     # Coverage: a graduated palette with a legend entry per count.
     assert coverage.renderer().type() == "singlebandpseudocolor"
     legend = [label for label, _ in coverage.renderer().legendSymbologyItems()]

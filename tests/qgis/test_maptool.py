@@ -61,6 +61,37 @@ def test_click_lists_frames_nearest_nadir_first_with_thumbnails(mode, plugin, lo
     assert panel.header.text().startswith(f"{len(items)} frame(s) see")
 
 
+def test_click_names_the_frame_the_mosaic_pixel_came_from(mode, plugin, loaded, survey, mosaic, qgis_canvas):
+    x, y = float(survey["pose"]["x"][11]), float(survey["pose"]["y"][11])
+    at = click(qgis_canvas, plugin.tool, x + 0.05, y - 0.05)
+    expected = [f["index"] for f in find_frames(mosaic["gpkg"], shapely.Point(at.x(), at.y())) if f["taken_from"]]
+    # Near frame 11's nadir the nadir blend took the pixel from frame 11.
+    assert expected == [11] and plugin.tool.source["index"] == 11
+    panel = plugin.tool.panel
+    items = [panel.list.item(i) for i in range(panel.list.count())]
+    marked = [it for it in items if "mosaic pixel" in it.text()]
+    assert len(marked) == 1 and marked[0].data(Qt.UserRole)["index"] == 11 and marked[0].font().bold()
+    assert "the mosaic pixel came from frame 11" in panel.header.text()
+
+
+def test_without_seamlines_no_frame_is_named(mode, plugin, survey, qgis_canvas, tmp_path):
+    gpkg = tmp_path / "fp.gpkg"
+    Backend("library").footprints(survey["navigation"], gpkg, "EPSG:32625", camera=survey["camera"])
+    props = dict(navigation=str(survey["navigation"]), camera=str(survey["camera"]), fov=None, crs="EPSG:32625",
+                 degrees=False, pixel_size=None)
+    layers = add_results(gpkg, None, props)
+    assert [lyr.name() for lyr in layers] == ["fp footprints", "fp track", "fp coverage"]
+    qgis_canvas.setDestinationCrs(QgsCoordinateReferenceSystem("EPSG:32625"))
+    qgis_canvas.setExtent(layers[0].extent())
+    qgis_canvas.setMapTool(plugin.tool)
+    try:
+        click(qgis_canvas, plugin.tool, float(survey["pose"]["x"][11]), float(survey["pose"]["y"][11]))
+    finally:
+        qgis_canvas.unsetMapTool(plugin.tool)
+    assert plugin.tool.frames and plugin.tool.source is None
+    assert "mosaic pixel" not in plugin.tool.panel.header.text()
+
+
 def test_click_where_no_frame_looked(plugin, loaded, qgis_canvas):
     e = loaded[0].extent()
     click(qgis_canvas, plugin.tool, e.xMinimum() + 0.01, e.yMinimum() + 0.01)  # a corner outside every footprint

@@ -81,6 +81,15 @@ def test_buildmosaic_outputs_are_valid_layers(mode, survey, tmp_path):
     assert coverage.isValid() and coverage.crs().authid() == "EPSG:32625"
     stats = coverage.dataProvider().bandStatistics(1)
     assert stats.maximumValue >= 2  # neighbouring frames overlap
+    seamlines = QgsVectorLayer(result["SEAMLINES"], "seamlines", "ogr")
+    assert seamlines.isValid() and seamlines.featureCount() == 30
+    assert seamlines.crs().authid() == "EPSG:32625"
+    assert {"image", "index", "area_m2"} <= set(seamlines.fields().names())
+    # findframes says which frame the mosaic took a point from (near frame 11's nadir: frame 11)
+    at = point_layer([(float(survey["pose"]["x"][11]) + 0.05, float(survey["pose"]["y"][11]) - 0.05)])
+    rows = table_rows(processing.run("lsgis:findframes", {"GPKG": result["OUTPUT_GPKG"], "INPUT": at,
+                                                          "OUTPUT": "TEMPORARY_OUTPUT"})["OUTPUT"])
+    assert len(rows) >= 2 and [r["frame_index"] for r in rows if r["taken_from"]] == [11]
 
 
 def test_buildmosaic_field_of_view_pixel_size_blend(mode, survey, tmp_path):
@@ -98,7 +107,9 @@ def test_buildmosaic_field_of_view_pixel_size_blend(mode, survey, tmp_path):
 def test_run_and_load_results_adds_styled_layers(plugin, survey, tmp_path):
     processing.runAndLoadResults("lsgis:buildmosaic", mosaic_params(survey, tmp_path))
     layers = {lyr.name(): lyr for lyr in QgsProject.instance().mapLayers().values()}
-    assert len(layers) == 4, list(layers)
+    assert len(layers) == 5, list(layers)
+    seamlines = next(lyr for lyr in layers.values() if lyr.source().endswith("layername=seamlines"))
+    assert seamlines.renderer().symbol().symbolLayer(0).brushStyle() == Qt.BrushStyle.NoBrush
     footprints = next(lyr for lyr in layers.values() if lyr.customProperty("lsgis/role") == "footprints")
     assert footprints.labelsEnabled() and footprints.labeling().settings().fieldName == "index"
     assert footprints.customProperty("lsgis/navigation") == str(survey["navigation"])
@@ -113,6 +124,7 @@ def test_footprints_writes_no_mosaic(mode, survey, tmp_path):
     layer = QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr")
     assert layer.isValid() and layer.featureCount() == 30
     assert QgsRasterLayer(result["COVERAGE"], "c", "gdal").isValid()
+    assert "SEAMLINES" not in result  # no mosaic, no seamlines
 
 
 def test_footprints_previews_20k_frames_quickly(plugin, tmp_path):
@@ -182,6 +194,7 @@ def test_findframes_points(mode, survey, survey_gpkg):
     assert rows[0]["frame_index"] == 4 and rows[0]["rank"] == 1
     assert [r["distance_m"] for r in rows] == sorted(r["distance_m"] for r in rows)
     assert all(os.path.isfile(r["path"]) for r in rows)
+    assert not any(r["taken_from"] for r in rows)  # footprints alone: no seamlines, no answer
     result = processing.run("lsgis:findframes", {"GPKG": str(survey_gpkg), "INPUT": far, "OUTPUT": "TEMPORARY_OUTPUT"})
     assert table_rows(result["OUTPUT"]) == []
 
