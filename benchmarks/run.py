@@ -64,6 +64,7 @@ STAGE_EVENTS = [
     ("COG written", "COG written"),
     ("writing footprints", "GeoPackage: footprints"),
     ("writing track", "GeoPackage: track"),
+    ("writing seamlines", "GeoPackage: seamlines"),
     ("writing coverage", "GeoPackage: coverage raster"),
     ("GeoPackage written", "GeoPackage written"),
     ("done", "done"),
@@ -1071,7 +1072,7 @@ def seamline_tile_costs(survey: Path, factors=(1, 2, 4, 8)) -> tuple[list, int, 
             t0 = time.process_time()
             for w, labels in tiles:
                 seams.add(w, labels)
-            seams.write(Path(tmp) / f"f{f}.npz")
+            seams.write(Path(tmp) / f"f{f}.wkb")
             out.append((f, (time.process_time() - t0) / len(tiles)))
     return out, len(tiles), composite
 

@@ -42,7 +42,7 @@ from .errors import OutputError
 FACTOR = 8
 
 #: Suffix of a part's seamline file (beside ``partNNNNN-NNNNN.tif``).
-PART_SUFFIX = ".seams.npz"
+PART_SUFFIX = ".seams.wkb"
 
 
 def tolerance_m(pixel_size: float, factor: int = FACTOR) -> float:
@@ -161,30 +161,48 @@ def union_by_frame(frames: np.ndarray, polygons: np.ndarray):
     out = polygons[starts].copy()  # frames of one piece need no union
     for k in np.flatnonzero(stops - starts > 1):
         # Not coverage_union_all: neighbouring pieces share edges but not always their vertices,
-        # which it needs. Whole-number coordinates make the overlay exact anyway.
-        out[k] = shapely.union_all(polygons[starts[k]:stops[k]])
+        # which it needs. Whole-number coordinates make the overlay exact anyway, and the
+        # simplification (collinear vertices left where pieces met) too.
+        out[k] = shapely.simplify(shapely.union_all(polygons[starts[k]:stops[k]]), 0.0)
     return frames[starts], out
 
 
 def write_part(path, frames: np.ndarray, polygons: np.ndarray) -> None:
-    """Keep a part's seamline pieces (unioned per frame) at ``path``, atomically."""
+    """Keep a part's seamline pieces (unioned per frame) at ``path``, atomically.
+
+    The file: the count N (int64), N frames (int32), N WKB sizes (int64),
+    then the WKB, one after the other (no header to parse: a run reads hundreds).
+    """
     frames, geometries = union_by_frame(frames, polygons)
-    wkb = shapely.to_wkb(geometries) if len(geometries) else np.empty(0, dtype=object)
+    wkb = shapely.to_wkb(geometries) if len(geometries) else []
     sizes = np.array([len(b) for b in wkb], dtype=np.int64)
-    blob = np.frombuffer(b"".join(wkb), dtype=np.uint8)
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, frames=frames, sizes=sizes, wkb=blob)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(np.int64(len(frames)).tobytes() + frames.astype(np.int32).tobytes() + sizes.tobytes())
+        f.write(b"".join(wkb))
     os.replace(tmp, path)
 
 
 def read_part(path):
-    """``(frames, geometries)`` written by :func:`write_part`."""
-    with np.load(path) as f:
-        frames, sizes, blob = f["frames"], f["sizes"], f["wkb"].tobytes()
-    ends = np.cumsum(sizes)
-    wkb = [blob[a:b] for a, b in zip(ends - sizes, ends)]
-    return frames, shapely.from_wkb(np.array(wkb, dtype=object)) if wkb else np.empty(0, dtype=object)
+    """``(frames, geometries)`` written by :func:`write_part`.
+
+    Raises
+    ------
+    ValueError
+        The file is cut short.
+    """
+    data = Path(path).read_bytes()
+    n = int(np.frombuffer(data, np.int64, 1)[0]) if len(data) >= 8 else -1
+    if n < 0 or len(data) < 8 + 12 * n:
+        raise ValueError(f"{path}: not a complete seamline file")
+    frames = np.frombuffer(data, np.int32, n, 8)
+    sizes = np.frombuffer(data, np.int64, n, 8 + 4 * n)
+    ends = 8 + 12 * n + np.cumsum(sizes)
+    if n and ends[-1] != len(data):
+        raise ValueError(f"{path}: not a complete seamline file")
+    wkb = np.array([data[a:b] for a, b in zip(ends - sizes, ends)], dtype=object)
+    return frames.copy(), shapely.from_wkb(wkb) if n else np.empty(0, dtype=object)
 
 
 def merge_parts(paths, grid):
@@ -202,8 +220,6 @@ def merge_parts(paths, grid):
     if not len(frames):
         return frames, geometries
     s = grid.pixel_size
-    # Merge collinear vertices left along tile edges; integer coordinates keep this exact.
-    geometries = shapely.simplify(geometries, 0.0)
     geometries = shapely.transform(geometries, lambda xy: np.column_stack([grid.x0 + xy[:, 0] * s,
                                                                            grid.y0 - xy[:, 1] * s]))
     # y flips: the rings' orientation is restored (GeoPackage readers expect CCW exteriors).
@@ -215,9 +231,10 @@ def merge_parts(paths, grid):
 
 
 def _as_multi(geometries):
-    polygon = shapely.get_type_id(geometries) == shapely.GeometryType.POLYGON
+    polygon = np.flatnonzero(shapely.get_type_id(geometries) == shapely.GeometryType.POLYGON)
     out = geometries.copy()
-    out[polygon] = [shapely.MultiPolygon([g]) for g in geometries[polygon]]
+    if len(polygon):
+        out[polygon] = shapely.multipolygons(geometries[polygon], indices=np.arange(len(polygon)))
     return out
 
 

@@ -19,7 +19,7 @@ from lsgis.cli.main import cli
 from lsgis.mosaic import footprints_from_files, mosaic_from_files
 from lsgis.navigation import read_navigation
 from lsgis.query import find_frames
-from lsgis.seamlines import tolerance_m
+from lsgis.seamlines import PART_SUFFIX, tolerance_m
 from lsgis.synth import SynthOptions, make_survey, ray_cast_image_to_map
 
 PIXEL = 0.002
@@ -262,7 +262,7 @@ def test_resume_reuses_the_parts_seamlines(survey, reference, tmp_path):
         build(survey, out, workers=1, progress=interrupt)
     folder = engine.work_folder(out)
     kept = sorted(folder.glob("part*" + engine.MARKER))
-    assert len(kept) == 2 and len(list(folder.glob("part*.seams.npz"))) == 2
+    assert len(kept) == 2 and len(list(folder.glob("part*" + PART_SUFFIX))) == 2
     messages = []
     build(survey, out, workers=1, resume=True, progress=lambda f, m: messages.append(m))
     assert any("(2 reused)" in m for m in messages)
