@@ -465,7 +465,7 @@ CASES = [
          ("overwrite the input",)),
     Case("export/polygon-missing", lambda w: w.export("--polygon", str(w.inp / "none.gpkg")),
          ("none.gpkg", "not found")),
-    Case("export/polygon-ambiguous", lambda w: w.export("--polygon", str(w.gpkg)), ("mosaic.gpkg", "2 layers")),
+    Case("export/polygon-ambiguous", lambda w: w.export("--polygon", str(w.gpkg)), ("mosaic.gpkg", "3 layers")),
     Case("export/polygon-of-lines", lambda w: w.export("--polygon", f"{w.gpkg}:track"), ("LineString",)),
     Case("export/area-without-pixels", lambda w: w.export("--window", "0", "110", "1", "1"), ("no mosaic pixel",)),
 
