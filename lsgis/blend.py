@@ -10,9 +10,11 @@ touches it, in navigation order::
 window (rows, cols[, bands]); ``score`` its per-pixel distance from the
 frame's principal point (normalised image-plane units, ``inf`` where the frame
 does not see the pixel); ``window`` the (row, col) slices of the tile it covers;
-``frame`` the frame's position in the survey. Every method keeps
+``frame`` the frame's position in the survey. A method with a ``split``
+attribute (a :class:`BandSplit`) gets ``data`` as ``(image, bands)``: the
+compositor splits each frame into frequency bands as it is decoded. Every method keeps
 ``tile.label``: the position of the frame each pixel was taken from (for
-``mean``, the nearest-nadir frame), -1 where no frame sees it. The labels
+``mean`` and ``multiband``, the nearest-nadir frame), -1 where no frame sees it. The labels
 become the GeoPackage's ``seamlines``.
 """
 
@@ -24,13 +26,18 @@ import numpy as np
 class TileAccumulator:
     """Per-tile state shared by the blend modes."""
 
-    def __init__(self, shape, bands: int, dtype, mean: bool = False):
+    def __init__(self, shape, bands: int, dtype, mean: bool = False, taus=None):
         full = shape if bands == 1 else shape + (bands,)
         self.dtype = np.dtype(dtype)
-        self.data = np.zeros(full, dtype=np.float32 if mean else dtype)
+        soft = taus is not None
+        self.data = np.zeros(full, dtype=np.float32 if mean or soft else dtype)
         self.best = np.full(shape, np.inf, dtype=np.float32)
         self.count = np.zeros(shape, dtype=np.uint16) if mean else None
         self.label = np.full(shape, -1, dtype=np.int32)
+        # multiband: per soft band, the softmin-weighted sum and the weights' sum
+        self.taus = tuple(taus) if soft else ()
+        self.num = [np.zeros(full, dtype=np.float32) for _ in self.taus]
+        self.den = [np.zeros(shape, dtype=np.float32) for _ in self.taus]
 
     @property
     def valid(self) -> np.ndarray:
@@ -39,6 +46,13 @@ class TileAccumulator:
 
     def result(self) -> np.ndarray:
         """The tile's pixels in the frames' dtype."""
+        if self.taus:
+            out = self.data
+            for num, den in zip(self.num, self.den):
+                den = np.maximum(den, np.float32(1e-30))
+                out += num / (den[:, :, None] if num.ndim == 3 else den)
+            top = float(np.iinfo(self.dtype).max)
+            return np.clip(np.rint(out), 0, top).astype(self.dtype)
         if self.count is None:
             return self.data
         count = np.maximum(self.count, 1).astype(np.float32)
@@ -86,7 +100,115 @@ def blend_mean(tile, data, score, window, frame):
     np.minimum(best, score, out=best)
 
 
+class BandSplit:
+    """How the ``multiband`` mode splits a frame into frequency bands, and how wide each band's seam is.
+
+    A frame ``I`` is split by Gaussian blurs ``L_k = G(sigmas[k]) * I`` into a
+    high band ``I - L_0``, taken from the nadir frame alone (sharp, no
+    ghosting), and soft bands ``L_0 - L_1``, ..., ``L_last``, each blended
+    across frames with softmin weights over the nadir score,
+    ``w_i = exp(-(s_i - s_min) / tau_k)``. ``tau_k`` is chosen per survey
+    (:meth:`taus`) so that band ``k``'s transition across a nadir seam is
+    ``widths[k]`` frame pixels wide (10-90 %): the multi-band principle of
+    Burt and Adelson (1983), with the pyramid in frame space instead of mosaic
+    space, so every mosaic pixel is exact without tile margins.
+
+    Blurred bands are smooth, so they are kept at ``1 / factors[k]`` of the
+    frame's size (less memory for the strip's decoded frames) and warped from
+    there.
+    """
+
+    def __init__(self, sigmas=(3.0, 12.0), widths=(24.0, 160.0), factors=(2, 4)):
+        self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
+
+    def __repr__(self):
+        return f"BandSplit(sigmas={self.sigmas}, widths={self.widths}, factors={self.factors})"
+
+    def split(self, image: np.ndarray) -> list:
+        """The blurred frames ``L_k`` (float32, reduced by ``factors[k]``), sharpest first."""
+        import cv2
+
+        f = image.astype(np.float32)
+        h, w = f.shape[:2]
+        out = []
+        for sigma, factor in zip(self.sigmas, self.factors):
+            f = cv2.GaussianBlur(f, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+            small = cv2.resize(f, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
+            out.append(small)
+        return out
+
+    def taus(self, camera, centres, neighbours: int = 4) -> tuple:
+        """Softmin temperatures, one per soft band, for a survey's camera and camera centres.
+
+        Across the seam between two frames whose centres are ``D`` frame
+        pixels apart, the difference of their nadir scores (squared distance
+        from the principal point in focal lengths) changes by ``2 D / f^2``
+        per frame pixel; a softmin of two goes from 10 % to 90 % over
+        ``4.39 tau`` of score difference. ``D`` is the median distance to a
+        frame's ``neighbours``-th nearest frame (along and across the track).
+        """
+        from scipy.spatial import cKDTree
+
+        centres = np.asarray(centres, dtype=np.float64)
+        f = float(np.sqrt(camera.fx * camera.fy))
+        if len(centres) > 1:
+            k = min(int(neighbours), len(centres) - 1)
+            dist, _ = cKDTree(centres[:, :2]).query(centres[:, :2], k=k + 1)
+            d = dist[:, k] / np.maximum(centres[:, 2], 1e-6) * f  # metres at altitude -> frame pixels
+            spacing = float(np.median(d))
+        else:
+            spacing = 0.0
+        spacing = max(spacing, 1.0)
+        gradient = 2.0 * spacing / f ** 2
+        return tuple(max(w * gradient / 4.39, 1e-9) for w in self.widths)
+
+
+#: The ``multiband`` mode's split (see :class:`BandSplit`).
+MULTIBAND = BandSplit()
+
+
+def blend_multiband(tile, data, score, window, frame):
+    """Frequency bands blended over seams as wide as their wavelength; the high band from the nadir frame.
+
+    ``data`` is ``(image, lows)``: the frame warped onto the window and its
+    blurred bands ``L_k`` (:meth:`BandSplit.split`) warped too. ``tile.label``
+    and ``tile.best`` follow the nadir rule exactly.
+    """
+    image, lows = data
+    best = tile.best[window]
+    seen = np.isfinite(score)
+    better = score < best
+    new_best = np.minimum(best, score)
+    with np.errstate(invalid="ignore"):
+        shift = best - new_best  # inf - inf where no frame yet: nothing to rescale
+        rise = score - new_best
+    shift[~seen] = 0.0
+    shift[~np.isfinite(shift)] = np.inf
+    rise[~seen] = np.inf
+    image = image.astype(np.float32)
+    high = image - lows[0]
+    np.copyto(tile.data[window], high, where=_expand(better, high))
+    bands = [lows[k] - lows[k + 1] for k in range(len(lows) - 1)] + [lows[-1]]
+    for k, band in enumerate(bands):
+        tau = np.float32(tile.taus[k])
+        decay = np.exp(-shift / tau)
+        weight = np.exp(-rise / tau)
+        num, den = tile.num[k][window], tile.den[k][window]
+        den *= decay
+        den += weight
+        if num.ndim == 3:
+            decay, weight = decay[:, :, None], weight[:, :, None]
+        num *= decay
+        num += weight * band
+    np.copyto(best, new_best)
+    tile.label[window][better] = frame
+
+
+blend_multiband.split = MULTIBAND
+
+
 BLEND_METHODS = {
+    "multiband": blend_multiband,
     "nadir": blend_nadir,
     "last": blend_last,
     "first": blend_first,

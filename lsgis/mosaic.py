@@ -185,9 +185,9 @@ def tile_frames(survey: Survey, grid: MosaicGrid):
 class _FrameCache:
     """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
-    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None):
+    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None, split=None):
         self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
-        self.illumination = illumination
+        self.illumination, self.split = illumination, split
         self.images, self.bad, self.pending = {}, {}, {}
         self.kind = None  # (bands, dtype) of the first frame: every frame must match
 
@@ -197,7 +197,11 @@ class _FrameCache:
         if self.illumination is not None:
             # vignetting is a sensor-plane effect: corrected before undistortion
             image = self.illumination.apply(image, i)
-        return self.warper.undistort(image)
+        image = self.warper.undistort(image)
+        if self.split is None:
+            return image
+        # multiband: the frame's frequency bands, split once per decoded frame
+        return image, self.split.split(image)
 
     def prefetch(self, needed):
         """Queue the decoding of the frames in ``needed`` not cached or queued yet."""
@@ -214,7 +218,8 @@ class _FrameCache:
                 continue
             try:
                 image = future.result()
-                kind = (frame_bands(image), image.dtype)
+                pixels = image[0] if isinstance(image, tuple) else image
+                kind = (frame_bands(pixels), pixels.dtype)
                 if self.kind is None:
                     self.kind = kind
                 elif kind != self.kind:
@@ -245,6 +250,8 @@ class Compositor:
             raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
         self.survey, self.grid = survey, grid
         self.method = BLEND_METHODS[blend]
+        self.split = getattr(self.method, "split", None)
+        self.taus = None if self.split is None else self.split.taus(survey.camera, survey.centres)
         self.warper = FrameWarper(survey.camera, grid)
         self.workers = workers or os.cpu_count() or 1
         self.skip_bad_frames = skip_bad_frames
@@ -272,7 +279,7 @@ class Compositor:
         if not frames:
             return None
         bands, dtype = self.cache.kind
-        acc = TileAccumulator((h, w), bands, dtype, mean=self.method is blend_mean)
+        acc = TileAccumulator((h, w), bands, dtype, mean=self.method is blend_mean, taus=self.taus)
         fp = self.survey.footprints[frames]
         fc0, fr0, fc1, fr1 = self.grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1),
                                                     fp[..., 0].max(1), fp[..., 1].max(1))
@@ -281,8 +288,15 @@ class Compositor:
             b0, b1 = max(fr0[k], r0), min(fr1[k], r0 + h)
             if a1 <= a0 or b1 <= b0:
                 continue
-            data, score = self.warper.warp(self.cache.images[i], self.survey.H[i],
-                                           (int(a0), int(b0), int(a1 - a0), int(b1 - b0)))
+            sub = (int(a0), int(b0), int(a1 - a0), int(b1 - b0))
+            frame = self.cache.images[i]
+            if self.split is None:
+                data, score = self.warper.warp(frame, self.survey.H[i], sub)
+            else:
+                image, lows = frame
+                data, score = self.warper.warp(image, self.survey.H[i], sub)
+                data = data, [self.warper.warp_reduced(low, f, self.survey.H[i], sub)
+                              for low, f in zip(lows, self.split.factors)]
             self.method(acc, data, score, (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0)), int(i))
         valid = acc.valid
         if not valid.any():
@@ -315,7 +329,8 @@ class Compositor:
         # tiles, so the workers stay busy while this thread writes results.
         pool = concurrent.futures.ThreadPoolExecutor(self.workers)
         try:
-            self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool, self.illumination)
+            self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool, self.illumination,
+                                     self.split)
             if rows:
                 self.cache.prefetch(needed[rows[0]])
             if progress is not None:

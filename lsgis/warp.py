@@ -74,3 +74,13 @@ class FrameWarper:
         score = cv2.warpPerspective(self.score, M, (width, height), flags=cv2.INTER_NEAREST | flags,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
         return data, score
+
+    def warp_reduced(self, band: np.ndarray, factor: int, H: np.ndarray, window: tuple) -> np.ndarray:
+        """Warp a band kept at ``1 / factor`` of the frame's size onto ``window`` (bilinear, float32)."""
+        col_off, row_off, width, height = window
+        f = float(factor)
+        # full-size OpenCV pixel index -> reduced one (pixel centres at (i + 0.5) / f - 0.5)
+        S = np.array([[1.0 / f, 0.0, 0.5 / f - 0.5], [0.0, 1.0 / f, 0.5 / f - 0.5], [0.0, 0.0, 1.0]])
+        M = S @ self.matrix(H, col_off, row_off)
+        return cv2.warpPerspective(band, M, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
