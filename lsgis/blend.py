@@ -167,43 +167,66 @@ class BandSplit:
 MULTIBAND = BandSplit()
 
 
-def blend_multiband(tile, data, score, window, frame):
-    """Frequency bands blended over seams as wide as their wavelength; the high band from the nadir frame.
+#: A soft band skips pixels where a frame's weight is below exp(-CUTOFF) (4e-8).
+CUTOFF = 17.0
 
-    ``data`` is ``(image, lows)``: the frame warped onto the window and its
-    blurred bands ``L_k`` (:meth:`BandSplit.split`) warped too. ``tile.label``
-    and ``tile.best`` follow the nadir rule exactly.
-    """
-    image, lows = data
+
+def _box(mask):
+    """The (row, col) slices bounding ``mask``'s true pixels, or None."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not len(rows):
+        return None
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
+def rank_nadir(tile, score, window, frame):
+    """The multiband mode's first pass: the nadir rule on scores alone (``tile.best``, ``tile.label``)."""
     best = tile.best[window]
-    seen = np.isfinite(score)
-    better = score < best
-    new_best = np.minimum(best, score)
-    with np.errstate(invalid="ignore"):
-        shift = best - new_best  # inf - inf where no frame yet: nothing to rescale
-        rise = score - new_best
-    shift[~seen] = 0.0
-    shift[~np.isfinite(shift)] = np.inf
-    rise[~seen] = np.inf
-    image = image.astype(np.float32)
-    high = image - lows[0]
-    np.copyto(tile.data[window], high, where=_expand(better, high))
-    bands = [lows[k] - lows[k + 1] for k in range(len(lows) - 1)] + [lows[-1]]
-    for k, band in enumerate(bands):
-        tau = np.float32(tile.taus[k])
-        decay = np.exp(-shift / tau)
-        weight = np.exp(-rise / tau)
-        num, den = tile.num[k][window], tile.den[k][window]
-        den *= decay
-        den += weight
-        if num.ndim == 3:
-            decay, weight = decay[:, :, None], weight[:, :, None]
-        num *= decay
-        num += weight * band
-    np.copyto(best, new_best)
+    better = score < best  # strict: on a tie the earlier frame stays
+    np.copyto(best, score, where=better)
     tile.label[window][better] = frame
 
 
+def blend_multiband(tile, data, score, window, frame):
+    """Frequency bands blended over seams as wide as their wavelength; the high band from the nadir frame.
+
+    Runs after :func:`rank_nadir` has seen every frame of the tile, so
+    ``tile.best`` is each pixel's lowest score and ``tile.label`` its nadir
+    frame, and weights need no rescaling. ``data`` warps the frame's bands on
+    demand (:class:`lsgis.warp.BandWarp`): only over the part of the window
+    where this frame's weight in a band is not negligible.
+    """
+    best, label = tile.best[window], tile.label[window]
+    with np.errstate(invalid="ignore"):
+        rise = score - best  # inf where the frame does not see the pixel
+    rise[~np.isfinite(score)] = np.inf
+    taus = tile.taus
+    boxes = [_box(rise < CUTOFF * tau) for tau in taus]
+    lows = [None] * len(taus)
+    for k, box in enumerate(boxes):
+        if box is not None:
+            lows[k] = (box, data.low(k, box))
+
+    def low_on(k, box):  # band k's blurred frame on a box inside the one it was warped on
+        (r, c), arr = lows[k]
+        return arr[box[0].start - r.start:box[0].stop - r.start, box[1].start - c.start:box[1].stop - c.start]
+
+    won = label == frame
+    win = _box(won)
+    if win is not None:
+        high = data.image(win).astype(np.float32) - low_on(0, win)
+        sub = tile.data[window][win]
+        np.copyto(sub, high, where=_expand(won[win], high))
+    for k, box in enumerate(boxes):
+        if box is None:
+            continue
+        band = low_on(k, box) if k + 1 == len(taus) else low_on(k, box) - low_on(k + 1, box)
+        weight = np.exp(-rise[box] / np.float32(taus[k]))
+        tile.den[k][window][box] += weight
+        tile.num[k][window][box] += (weight[:, :, None] if band.ndim == 3 else weight) * band
+
+
+blend_multiband.rank = rank_nadir
 blend_multiband.split = MULTIBAND
 
 

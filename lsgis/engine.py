@@ -190,6 +190,9 @@ def job_fingerprint(job: Job, navigation_bytes: bytes) -> str:
     h.update(repr((survey.camera, job.grid, job.crs.to_wkt(), job.blend, job.skip_bad_frames,
                    ROWS_PER_PART, __version__)).encode())
     h.update(pickle.dumps(job.illumination))  # its arrays in full (repr would elide them)
+    from .blend import BLEND_METHODS  # a multiband split's bands and seam widths are options too
+
+    h.update(repr(getattr(BLEND_METHODS.get(job.blend), "split", None)).encode())
     return h.hexdigest()
 
 

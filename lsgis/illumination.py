@@ -48,7 +48,11 @@ class Illumination:
     flat : ndarray or None
         Flat field (rows, cols) or (rows, cols, bands), mean 1 per band: frames are divided by it.
     gains : ndarray or None
-        One gain per survey position: frames are divided by it.
+        One gain per survey position, or (positions, bands) one per colour
+        channel: frames are divided by it.
+    lamp : LampModel or None
+        The survey's lamp fall-off, a flat field that changes with altitude:
+        frames are divided by the flat field at their altitude.
     """
 
     clahe: bool = False
@@ -56,11 +60,12 @@ class Illumination:
     tile_grid: tuple = (8, 8)
     flat: np.ndarray | None = None
     gains: np.ndarray | None = None
+    lamp: "LampModel | None" = None
 
     @property
     def active(self) -> bool:
         """Whether :meth:`apply` changes anything."""
-        return self.clahe or self.flat is not None or self.gains is not None
+        return self.clahe or self.flat is not None or self.gains is not None or self.lamp is not None
 
     def apply(self, image: np.ndarray, position: int) -> np.ndarray:
         """The corrected frame, same shape and dtype as ``image``.
@@ -82,11 +87,77 @@ class Illumination:
         f = image.astype(np.float32)
         if self.flat is not None:
             f /= self.flat
+        if self.lamp is not None:
+            f /= self.lamp.flat(position, f.shape)
         if self.clahe:
             f = _clahe(f, dtype, top, self.clip_limit, self.tile_grid)
         if gain and self.gains is not None:
-            f /= np.float32(self.gains[position])
+            f /= np.asarray(self.gains[position], dtype=np.float32)
         return np.clip(np.rint(f), 0, top).astype(dtype)
+
+
+#: Correction schemes of :func:`plan_correction` (``build_mosaic(correction=...)``).
+CORRECTIONS = ("lamp", "none")
+
+#: The lamp flat field never divides a pixel by less than this (mean 1): a
+#: corner the lamps hardly reach is left darker rather than amplified into noise.
+LAMP_FLOOR = 0.3
+
+
+@dataclass
+class LampModel:
+    """A flat field (lamps, lens, water) that changes with the camera's altitude.
+
+    The survey's frames are binned by altitude; each bin's flat field is the
+    smooth surface (:func:`_smooth_surface`'s 8 terms per colour channel)
+    fitted to the median of its frames, and a frame's flat field is the
+    linear interpolation of the coefficients at its altitude (constant beyond
+    the outermost bins).
+
+    Attributes
+    ----------
+    altitudes : ndarray (bins,)
+        Median camera height of each bin, m, ascending.
+    coefs : ndarray (bins, 8, bands)
+        Surface coefficients of each bin (see :func:`_poly_terms`).
+    frame_altitudes : ndarray (frames,)
+        Camera height of each survey position, m.
+    size : (width, height)
+        Frame size the surfaces are evaluated at.
+    """
+
+    altitudes: np.ndarray
+    coefs: np.ndarray
+    frame_altitudes: np.ndarray
+    size: tuple
+    floor: float = LAMP_FLOOR
+
+    def coefficients(self, altitude: float) -> np.ndarray:
+        """Surface coefficients (8, bands) at ``altitude``, m."""
+        a = self.altitudes
+        if len(a) == 1:
+            return self.coefs[0]
+        k = int(np.clip(np.searchsorted(a, altitude) - 1, 0, len(a) - 2))
+        t = float(np.clip((altitude - a[k]) / max(a[k + 1] - a[k], 1e-9), 0.0, 1.0))
+        return (1 - t) * self.coefs[k] + t * self.coefs[k + 1]
+
+    def flat(self, position: int, shape) -> np.ndarray:
+        """The flat field of survey position ``position``, shaped like the frame (mean 1, at least ``floor``)."""
+        W, H = self.size
+        # Evaluated on a coarse grid and resized: the surface is smooth, and
+        # 8 terms at every pixel of every frame would cost more than the frame's decoding.
+        sw = min(W, 96)
+        sh = max(2, int(round(H * sw / W)))
+        coef = self.coefficients(float(self.frame_altitudes[position]))
+        us = (np.arange(sw) + 0.5) / sw * 2 - 1
+        vs = (np.arange(sh) + 0.5) / sh * 2 - 1
+        small = (_poly_terms(*np.meshgrid(us, vs)) @ coef).astype(np.float32)
+        small /= small.reshape(-1, small.shape[-1]).mean(0)
+        full = cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+        full = np.maximum(full, np.float32(self.floor))
+        if len(shape) == 2:
+            return full if full.ndim == 2 else full.mean(axis=2)
+        return full if full.ndim == 3 else full[:, :, None]
 
 
 def _clahe(f, dtype, top, clip_limit, tile_grid):
@@ -165,6 +236,84 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
     return np.maximum(flat, 0.05).astype(np.float32)
 
 
+def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 40, workers=None,
+                  skip_bad_frames=False, progress=None) -> LampModel:
+    """The survey's lamp fall-off: a flat field per altitude bin, fitted across the survey.
+
+    Lamps beside the camera light the seafloor less evenly the lower the
+    vehicle flies (the lamps' beams overlap less, the angle to the seafloor
+    grows), and water attenuates the far corners more the higher it flies,
+    so one flat field for the whole survey is wrong at both ends of its
+    altitude range. A sample of frames (evenly through the survey) is
+    reduced to ``size`` pixels across, each divided by its own mean per
+    channel (so a bright patch or a stronger exposure votes for the shape
+    only), and binned by altitude into quantile bins of at least ``per_bin``
+    frames (at most ``max_bins``; one bin when the altitude varies by less
+    than 5 %). Each bin's per-pixel median is fitted by a smooth surface.
+
+    Returns
+    -------
+    LampModel
+
+    Raises
+    ------
+    ImageError
+        No frame of the sample could be read.
+    """
+    cam = survey.camera
+    W, H = cam.size
+    sw = max(4, min(W, int(size)))
+    sh = max(4, int(round(H * sw / W)))
+    positions = _positions(len(survey), sample)
+    heights = np.asarray(survey.centres[:, 2], dtype=np.float64)
+
+    def load(i):
+        image = _read(survey, int(i), skip_bad_frames)
+        if image is None:
+            return None
+        small = cv2.resize(image.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+        if small.ndim == 2:
+            small = small[:, :, None]
+        return small / np.maximum(small.reshape(-1, small.shape[2]).mean(0), 1e-6)
+
+    small, alts = [], []
+    with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
+        for n, (i, s) in enumerate(zip(positions, pool.map(load, positions)), start=1):
+            if s is not None:
+                small.append(s)
+                alts.append(heights[i])
+            if progress is not None and (n % 20 == 0 or n == len(positions)):
+                progress(n / len(positions), f"lamp fall-off: {n}/{len(positions)} frames")
+    if not small:
+        raise ImageError(survey.nav.source, "lamp fall-off: no frame could be read")
+    small, alts = np.stack(small), np.asarray(alts)
+    nbins = int(np.clip(len(alts) // max(1, int(per_bin)), 1, max(1, int(max_bins))))
+    if np.ptp(alts) < 0.05 * max(float(np.median(alts)), 1e-9):
+        nbins = 1
+    edges = np.quantile(alts, np.linspace(0, 1, nbins + 1))
+    which = np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1)
+    centres, coefs = [], []
+    for b in range(nbins):
+        members = which == b
+        if not members.any():
+            continue
+        median = np.median(small[members], axis=0).astype(np.float64)
+        coefs.append(_surface_coefficients(median))
+        centres.append(float(np.median(alts[members])))
+    order = np.argsort(centres)
+    return LampModel(np.asarray(centres)[order], np.stack(coefs)[order].astype(np.float64), heights.copy(), (W, H))
+
+
+def _surface_coefficients(small):
+    """Least-squares coefficients (8, bands) of :func:`_poly_terms` fitted to ``small`` (rows, cols, bands)."""
+    sh, sw = small.shape[:2]
+    us = (np.arange(sw) + 0.5) / sw * 2 - 1
+    vs = (np.arange(sh) + 0.5) / sh * 2 - 1
+    A = _poly_terms(*np.meshgrid(us, vs)).reshape(sh * sw, -1)
+    coef, *_ = np.linalg.lstsq(A, small.reshape(sh * sw, -1), rcond=None)
+    return coef
+
+
 def _poly_terms(u, v):
     r2 = u * u + v * v
     return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v, r2 * r2, r2 * r2 * r2], axis=-1)
@@ -195,7 +344,7 @@ def _smooth_surface(small, width, height):
 
 
 def overlap_samples(survey, correct=None, points_across: int = 24, workers=None, skip_bad_frames=False,
-                    progress=None):
+                    progress=None, per_channel: bool = False):
     """Each frame's brightness on a coarse map grid (for :func:`estimate_gains`).
 
     The grid's cell is the median footprint's size over ``points_across``; a
@@ -211,7 +360,8 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     -------
     point : int64 array, the grid cell of each sample
     frame : int32 array, the survey position of each sample
-    value : float32 array, the frame's luminance there
+    value : float32 array, the frame's luminance there; with ``per_channel``,
+        (samples, bands), each colour channel
     """
     from .warp import FrameWarper
 
@@ -232,7 +382,8 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
             return None
         if correct is not None:
             image = correct(image, i)
-        f = _luminance(undistort(image).astype(np.float32))
+        f = undistort(image).astype(np.float32)
+        f = f if per_channel else _luminance(f)
         small = cv2.resize(f, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA)
         c0 = int(math.floor((fp[i, :, 0].min() - x0) / cell))
         c1 = int(math.ceil((fp[i, :, 0].max() - x0) / cell))
@@ -247,7 +398,8 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
         sx, sy = small.shape[1] / W, small.shape[0] / H
         mx = (u[inside] * sx - 0.5).astype(np.float32).reshape(1, -1)
         my = (v[inside] * sy - 0.5).astype(np.float32).reshape(1, -1)
-        vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+        vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        vals = vals.reshape(-1, small.shape[2]) if per_channel and small.ndim == 3 else vals.ravel()
         pid = rr.ravel()[inside].astype(np.int64) * ncols + cc.ravel()[inside]
         return pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
 
@@ -326,7 +478,7 @@ def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prio
 
 
 def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignetting: bool = False,
-                      sample: int = 200, clip_limit: float = 2.0, tile_grid=(8, 8), points_across: int = 24,
+                      lamp: bool = False, sample: int = 200, clip_limit: float = 2.0, tile_grid=(8, 8), points_across: int = 24,
                       workers=None, skip_bad_frames: bool = False, progress=None) -> Illumination:
     """Plan the illumination corrections of a survey (decodes frames only for what needs them).
 
@@ -337,6 +489,10 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
         takes positions into it.
     clahe, gain, vignetting : bool
         Which corrections (``lsgis cog --clahe --normalise-gain --vignetting``).
+    lamp : bool
+        The lamp correction (``lsgis cog``'s default): the altitude-dependent
+        flat field (:func:`estimate_lamp`), then one gain per frame and colour
+        channel, estimated on the flat-fielded frames.
     sample : int
         Frames in the vignetting median (evenly spread through the survey).
     clip_limit, tile_grid
@@ -363,6 +519,8 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
     if int(sample) < 1:
         raise OptionError(f"vignetting sample: must be at least 1 frame, got {sample!r}")
     illum = Illumination(clahe=bool(clahe), clip_limit=float(clip_limit), tile_grid=tuple(tile_grid))
+    if lamp:
+        return _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress)
     share = {"v": 0.3 if vignetting else 0.0, "g": 0.7 if gain else 0.0}
     total = sum(share.values()) or 1.0
 
@@ -380,3 +538,56 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
                                   progress=stage(share["v"], share["g"]))
         illum.gains = estimate_gains(*samples, n_frames=len(survey))
     return illum
+
+
+def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress):
+    def stage(offset, weight):
+        if progress is None:
+            return None
+        return lambda f, msg: progress(offset + weight * f, msg)
+
+    illum.lamp = estimate_lamp(survey, max(int(sample), 240), workers=workers, skip_bad_frames=skip_bad_frames,
+                               progress=stage(0.0, 0.2))
+    point, frame, value = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
+                                          points_across=points_across, workers=workers,
+                                          skip_bad_frames=skip_bad_frames, progress=stage(0.2, 0.8),
+                                          per_channel=True)
+    value = value.reshape(len(value), -1)
+    gains = np.stack([estimate_gains(point, frame, value[:, c], n_frames=len(survey))
+                      for c in range(value.shape[1])], axis=1)
+    illum.gains = gains if gains.shape[1] > 1 else gains[:, 0]
+    return illum
+
+
+def plan_correction(survey, correction: str = "lamp", clahe: bool = False, normalise_gain: bool = False,
+                    vignetting: bool = False, workers=None, skip_bad_frames: bool = False,
+                    progress=None) -> Illumination | None:
+    """The corrections a mosaic applies: ``correction`` unless older, explicit ones are asked for.
+
+    Parameters
+    ----------
+    correction : str
+        One of :data:`CORRECTIONS`: ``"lamp"`` (the default: altitude-dependent
+        flat field and per-channel gains) or ``"none"`` (raw pixels).
+    clahe, normalise_gain, vignetting : bool
+        The earlier, separate corrections; any of them replaces ``correction``
+        (so they keep giving exactly what they gave before the lamp model).
+
+    Returns
+    -------
+    Illumination, or None when nothing is corrected.
+
+    Raises
+    ------
+    OptionError
+        ``correction`` is not one of :data:`CORRECTIONS`.
+    ImageError
+    """
+    if correction not in CORRECTIONS:
+        raise OptionError(f"correction: {correction!r} is not one of {', '.join(CORRECTIONS)}")
+    if clahe or normalise_gain or vignetting:
+        return plan_illumination(survey, clahe=clahe, gain=normalise_gain, vignetting=vignetting, workers=workers,
+                                 skip_bad_frames=skip_bad_frames, progress=progress)
+    if correction == "none":
+        return None
+    return plan_illumination(survey, lamp=True, workers=workers, skip_bad_frames=skip_bad_frames, progress=progress)

@@ -31,7 +31,7 @@ from .progress import Stages
 from . import engine
 from .pyramid import PyramidWriter, assemble_pyramid
 from .survey import Survey
-from .warp import FrameWarper
+from .warp import BandWarp, FrameWarper
 
 
 @dataclass
@@ -283,21 +283,26 @@ class Compositor:
         fp = self.survey.footprints[frames]
         fc0, fr0, fc1, fr1 = self.grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1),
                                                     fp[..., 0].max(1), fp[..., 1].max(1))
+        ranked = []
         for k, i in enumerate(frames):
             a0, a1 = max(fc0[k], c0), min(fc1[k], c0 + w)
             b0, b1 = max(fr0[k], r0), min(fr1[k], r0 + h)
             if a1 <= a0 or b1 <= b0:
                 continue
             sub = (int(a0), int(b0), int(a1 - a0), int(b1 - b0))
-            frame = self.cache.images[i]
+            window = (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0))
             if self.split is None:
-                data, score = self.warper.warp(frame, self.survey.H[i], sub)
+                data, score = self.warper.warp(self.cache.images[i], self.survey.H[i], sub)
+                self.method(acc, data, score, window, int(i))
             else:
-                image, lows = frame
-                data, score = self.warper.warp(image, self.survey.H[i], sub)
-                data = data, [self.warper.warp_reduced(low, f, self.survey.H[i], sub)
-                              for low, f in zip(lows, self.split.factors)]
-            self.method(acc, data, score, (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0)), int(i))
+                # multiband, first pass: every pixel's nadir frame and lowest score
+                score = self.warper.warp_score(self.survey.H[i], sub)
+                self.method.rank(acc, score, window, int(i))
+                ranked.append((i, sub, window, score))
+        for i, sub, window, score in ranked:
+            image, lows = self.cache.images[i]
+            data = BandWarp(self.warper, image, lows, self.split.factors, self.survey.H[i], sub)
+            self.method(acc, data, score, window, int(i))
         valid = acc.valid
         if not valid.any():
             return None
@@ -410,10 +415,15 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
     return written
 
 
-def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend="nadir",
+#: ``build_mosaic``'s (and ``lsgis cog``'s) default blend mode and illumination correction.
+DEFAULT_BLEND = "multiband"
+DEFAULT_CORRECTION = "lamp"
+
+
+def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend=DEFAULT_BLEND,
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
-                 vignetting=False, progress=None) -> MosaicResult:
+                 vignetting=False, correction=DEFAULT_CORRECTION, progress=None) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -429,7 +439,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     pixel_size : float, optional
         Metres; default the median ground sampling distance of the frames.
     blend : str
-        A key of :data:`lsgis.blend.BLEND_METHODS`.
+        A key of :data:`lsgis.blend.BLEND_METHODS`; default ``"multiband"``
+        (seam-free), ``"nadir"`` the earlier default.
     compress : str
         A key of :data:`lsgis.cog.COG_PROFILES`.
     coverage_cell : float
@@ -446,9 +457,13 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     resume : bool
         Reuse the parts an interrupted run of the same job finished.
     clahe, normalise_gain, vignetting : bool
-        Illumination corrections applied to each frame as it is decoded
-        (:mod:`lsgis.illumination`): CLAHE, one gain per frame so overlaps
-        agree, and division by the survey's smoothed median frame.
+        The earlier illumination corrections (:mod:`lsgis.illumination`):
+        CLAHE, one gain per frame so overlaps agree, and division by the
+        survey's smoothed median frame. Any of them replaces ``correction``.
+    correction : str
+        ``"lamp"`` (default): each frame divided by the survey's lamp flat
+        field at its altitude and by one gain per colour channel
+        (:func:`lsgis.illumination.plan_correction`); ``"none"``: raw pixels.
     progress : callable, optional
         ``progress(fraction, message)``.
 
@@ -484,16 +499,16 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     check_coverage_cell(survey, coverage_cell)
     if blend not in BLEND_METHODS:
         raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
-    corrections = clahe or normalise_gain or vignetting
+    from .illumination import CORRECTIONS, plan_correction
+
+    if correction not in CORRECTIONS:
+        raise OptionError(f"correction: {correction!r} is not one of {', '.join(CORRECTIONS)}")
+    corrections = clahe or normalise_gain or vignetting or correction != "none"
     stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
                                "frames": 2 if frames_dir else 0})
-    illumination = None
-    if corrections:
-        from .illumination import plan_illumination
-
-        illumination = plan_illumination(survey, clahe=clahe, gain=normalise_gain, vignetting=vignetting,
-                                         workers=workers, skip_bad_frames=skip_bad_frames,
-                                         progress=stages.stage("illumination"))
+    illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
+                                   vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
+                                   progress=stages.stage("illumination"))
     index = tile_frames(survey, grid)
     parts = engine.plan_parts(index, grid)
     folder = engine.work_folder(mosaic_path)

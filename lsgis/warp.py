@@ -75,6 +75,19 @@ class FrameWarper:
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=float("inf"))
         return data, score
 
+    def warp_pixels(self, image: np.ndarray, H: np.ndarray, window: tuple) -> np.ndarray:
+        """:meth:`warp`'s ``data`` alone."""
+        col_off, row_off, width, height = window
+        return cv2.warpPerspective(image, self.matrix(H, col_off, row_off), (width, height),
+                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+    def warp_score(self, H: np.ndarray, window: tuple) -> np.ndarray:
+        """:meth:`warp`'s ``score`` alone."""
+        col_off, row_off, width, height = window
+        return cv2.warpPerspective(self.score, self.matrix(H, col_off, row_off), (width, height),
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=float("inf"))
+
     def warp_reduced(self, band: np.ndarray, factor: int, H: np.ndarray, window: tuple) -> np.ndarray:
         """Warp a band kept at ``1 / factor`` of the frame's size onto ``window`` (bilinear, float32)."""
         col_off, row_off, width, height = window
@@ -84,3 +97,23 @@ class FrameWarper:
         M = S @ self.matrix(H, col_off, row_off)
         return cv2.warpPerspective(band, M, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                    borderMode=cv2.BORDER_REPLICATE)
+
+
+class BandWarp:
+    """One frame's multiband bands, warped on demand onto boxes of one window (see :mod:`lsgis.blend`)."""
+
+    def __init__(self, warper: FrameWarper, image, lows, factors, H, window):
+        self.warper, self.image_, self.lows, self.factors, self.H = warper, image, lows, factors, H
+        self.col_off, self.row_off = window[0], window[1]
+
+    def _sub(self, box):
+        rows, cols = box
+        return (self.col_off + cols.start, self.row_off + rows.start, cols.stop - cols.start, rows.stop - rows.start)
+
+    def image(self, box):
+        """The frame itself (bilinear, the frame's dtype) on ``box`` = (row slice, col slice) of the window."""
+        return self.warper.warp_pixels(self.image_, self.H, self._sub(box))
+
+    def low(self, k, box):
+        """Blurred frame ``L_k`` (float32) on ``box``."""
+        return self.warper.warp_reduced(self.lows[k], self.factors[k], self.H, self._sub(box))

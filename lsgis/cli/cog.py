@@ -18,8 +18,11 @@ from .options import progress_option, quiet_option, run, survey_options
               help="Only frames that the kept earlier frames cover at most F of (the seed's subset: 0.05).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Mosaic COG path.")
 @click.option("--gpkg", type=click.Path(dir_okay=False), help="GeoPackage path [default: beside the mosaic].")
-@click.option("--blend", default="nadir", show_default=True,
-              type=click.Choice(["nadir", "last", "first", "mean"]), help="How overlapping frames combine.")
+@click.option("--blend", default="multiband", show_default=True,
+              type=click.Choice(["multiband", "nadir", "last", "first", "mean"]),
+              help="How overlapping frames combine: multiband = fine detail from the nearest-nadir frame, "
+                   "coarser bands blended over wider seams (no visible seams); nadir = each pixel from the "
+                   "nearest-nadir frame alone (the earlier default); mean = average of all.")
 @click.option("--compress", default="DEFLATE", show_default=True,
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
@@ -29,15 +32,21 @@ from .options import progress_option, quiet_option, run, survey_options
                    "any choice gives the same mosaic.")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on this dask.distributed scheduler (workers must see the frames and the output folder).")
-@click.option("--clahe", is_flag=True, help="Equalise each frame with CLAHE (as the seed's LUSTRE'96 frames).")
-@click.option("--normalise-gain", is_flag=True, help="One gain per frame so overlapping frames agree.")
-@click.option("--vignetting", is_flag=True, help="Divide frames by the survey's smoothed median frame.")
+@click.option("--no-correction", is_flag=True,
+              help="Raw pixels: no lamp correction (by default each frame is divided by the survey's lamp "
+                   "fall-off at its altitude and by one gain per colour channel so overlaps agree).")
+@click.option("--clahe", is_flag=True, help="Equalise each frame with CLAHE (as the seed's LUSTRE'96 frames); "
+              "replaces the lamp correction.")
+@click.option("--normalise-gain", is_flag=True, help="One luminance gain per frame so overlapping frames agree; "
+              "replaces the lamp correction.")
+@click.option("--vignetting", is_flag=True, help="Divide frames by the survey's smoothed median frame; "
+              "replaces the lamp correction.")
 @click.option("--resume", is_flag=True, help="Reuse the finished parts of an interrupted run of the same job.")
 @quiet_option
 @progress_option
 def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
-        max_overlap, output, gpkg, blend, compress, coverage_cell, frames_dir, workers, scheduler, clahe, normalise_gain, vignetting,
-        resume, quiet, progress_mode):
+        max_overlap, output, gpkg, blend, compress, coverage_cell, frames_dir, workers, scheduler, no_correction, clahe, normalise_gain,
+        vignetting, resume, quiet, progress_mode):
     """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE."""
     from ..errors import OptionError
     from ..gmml import mosaic_from_gmml
@@ -47,7 +56,8 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
         common = dict(gpkg_path=gpkg, pixel_size=pixel_size, blend=blend, compress=compress,
                       coverage_cell=coverage_cell, frames_dir=frames_dir, skip_bad_frames=skip_bad_frames,
                       workers=workers, scheduler=scheduler, resume=resume, max_overlap=max_overlap,
-                      clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting, progress=progress)
+                      clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting,
+                      correction="none" if no_correction else "lamp", progress=progress)
         if (navigation is None) == (gmml_path is None):
             raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
                               "give NAVIGATION or --gmml FILE")
