@@ -101,7 +101,7 @@ CORRECTIONS = ("lamp", "none")
 
 #: The lamp flat field never divides a pixel by less than this (mean 1): a
 #: corner the lamps hardly reach is left darker rather than amplified into noise.
-LAMP_FLOOR = 0.3
+LAMP_FLOOR = 0.2
 
 
 @dataclass
@@ -236,7 +236,7 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
     return np.maximum(flat, 0.05).astype(np.float32)
 
 
-def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 40, workers=None,
+def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 15, workers=None,
                   skip_bad_frames=False, progress=None) -> LampModel:
     """The survey's lamp fall-off: a flat field per altitude bin, fitted across the survey.
 
