@@ -303,17 +303,21 @@ def mib(n_bytes) -> str:
 
 # ---------------------------------------------------------------- section 1: lsgis vs GDAL
 
-def lsgis_cog_cmd(survey: Path, out_dir: Path, quiet=True) -> list:
+#: The GDAL comparison measures geometry with the nadir rule on raw pixels, as the GDAL route has.
+NADIR_RAW = ["--blend", "nadir", "--no-correction"]
+
+
+def lsgis_cog_cmd(survey: Path, out_dir: Path, quiet=True, extra=()) -> list:
     return lsgis_cmd() + ["cog", str(survey / "navigation.txt"), "--camera", str(survey / "camera.json"),
                           "--crs", CRS, "--pixel-size", str(PIXEL), "-o", str(out_dir / "mosaic.tif")] + \
-        (["-q"] if quiet else ["--progress", "json"])
+        (["-q"] if quiet else ["--progress", "json"]) + list(extra)
 
 
 def run_lsgis(survey: Path, out_dir: Path) -> dict:
     if out_dir.exists():
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True)
-    m = check(run_measured(lsgis_cog_cmd(survey, out_dir)), "lsgis cog")
+    m = check(run_measured(lsgis_cog_cmd(survey, out_dir, extra=NADIR_RAW)), "lsgis cog")
     return {"wall": m.wall, "rss": m.rss_bytes, "size": file_size(out_dir / "mosaic.tif"),
             "gpkg": file_size(out_dir / "mosaic.gpkg"), "mosaic": out_dir / "mosaic.tif", "stdout": m.stdout,
             "stages": {}}
@@ -470,7 +474,7 @@ def section_gdal(frames: int, repeat: int, keep_tps: bool = True) -> tuple[str, 
                            runs / "affine/gcp/frame_00000.tif", runs / "affine/warped/frame_00000.tif", False)
     commands = [
         ("survey", fmt_cmd(synth_cmd)),
-        ("lsgis", fmt_cmd(lsgis_cog_cmd(survey, runs / "lsgis"))),
+        ("lsgis", fmt_cmd(lsgis_cog_cmd(survey, runs / "lsgis", extra=NADIR_RAW))),
         ("GDAL, per frame (frame 0 shown)", fmt_cmd(t) + "\n" + fmt_cmd(w)),
         ("GDAL, mosaic", f"gdalbuildvrt -q -input_file_list {runs / 'affine/warped.txt'} {runs / 'affine/mosaic.vrt'}\n"
                          f"gdal_translate -q -of COG -co COMPRESS=DEFLATE -co PREDICTOR=2 {runs / 'affine/mosaic.vrt'} "
@@ -1040,7 +1044,8 @@ def section_optimize(frames: int) -> tuple[str, list]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "imagery", "all"],
+                    default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -1081,6 +1086,10 @@ def main(argv=None) -> int:
             text, cmds = section_align(align_frames, args.align_baseline_frames)
         elif section == "optimize":
             text, cmds = section_optimize(optimize_frames)
+        elif section == "imagery":  # benchmarks/blend.py: seams and albedo error of the blend modes
+            from blend import section_imagery
+
+            text, cmds = section_imagery()
         else:
             text, cmds = section_scale()
         print(text, flush=True)

@@ -88,7 +88,7 @@ class Illumination:
         if self.flat is not None:
             f /= self.flat
         if self.lamp is not None:
-            f /= self.lamp.flat(position, f.shape)
+            f = self.lamp.correct(f, position)
         if self.clahe:
             f = _clahe(f, dtype, top, self.clip_limit, self.tile_grid)
         if gain and self.gains is not None:
@@ -131,15 +131,34 @@ class LampModel:
     frame_altitudes: np.ndarray
     size: tuple
     floor: float = LAMP_FLOOR
+    veils: np.ndarray | None = None
 
-    def coefficients(self, altitude: float) -> np.ndarray:
-        """Surface coefficients (8, bands) at ``altitude``, m."""
+    def coefficients(self, altitude: float, coefs=None) -> np.ndarray:
+        """Surface coefficients (8, bands) at ``altitude``, m (of ``coefs``, default the flat fields')."""
+        coefs = self.coefs if coefs is None else coefs
         a = self.altitudes
         if len(a) == 1:
-            return self.coefs[0]
+            return coefs[0]
         k = int(np.clip(np.searchsorted(a, altitude) - 1, 0, len(a) - 2))
         t = float(np.clip((altitude - a[k]) / max(a[k + 1] - a[k], 1e-9), 0.0, 1.0))
-        return (1 - t) * self.coefs[k] + t * self.coefs[k + 1]
+        return (1 - t) * coefs[k] + t * coefs[k + 1]
+
+    def correct(self, f: np.ndarray, position: int) -> np.ndarray:
+        """``(f - veil) / flat`` for a float32 frame of survey position ``position``."""
+        if self.veils is not None:
+            f = np.maximum(f - self._surface(position, f.shape, self.veils), 0)
+        return f / self.flat(position, f.shape)
+
+    def _surface(self, position, shape, coefs):
+        W, H = self.size
+        sw = min(W, 96)
+        sh = max(2, int(round(H * sw / W)))
+        coef = self.coefficients(float(self.frame_altitudes[position]), coefs)
+        small = _evaluate_surface(coef, sw, sh).astype(np.float32)
+        full = cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+        if len(shape) == 2:
+            return full if full.ndim == 2 else full.mean(axis=2)
+        return full if full.ndim == 3 else full[:, :, None]
 
     def flat(self, position: int, shape) -> np.ndarray:
         """The flat field of survey position ``position``, shaped like the frame (mean 1, at least ``floor``)."""
@@ -236,8 +255,30 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
     return np.maximum(flat, 0.05).astype(np.float32)
 
 
+class _Kinds:
+    """Frames must all have the first frame's bands (and dtype): as the compositor checks."""
+
+    def __init__(self, survey, skip):
+        self.survey, self.skip, self.first = survey, skip, None
+
+    def fits(self, i, bands, dtype=None) -> bool:
+        kind = (int(bands), None if dtype is None else np.dtype(dtype))
+        if self.first is None:
+            self.first = kind
+            return True
+        if kind[0] == self.first[0] and (kind[1] is None or self.first[1] is None or kind[1] == self.first[1]):
+            return True
+        if self.skip:
+            return False  # the compositor lists it as a bad frame when it meets it
+        nav = self.survey.nav
+        first_dtype = self.first[1] if self.first[1] is not None else kind[1]
+        raise ImageError(nav.source, f"image {nav.paths[i]}: {kind[0]} band(s) of {kind[1] or first_dtype}, "
+                         f"the survey's first frame has {self.first[0]} of {first_dtype}",
+                         line=int(nav.lines[i]), field="image")
+
+
 def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 15, workers=None,
-                  skip_bad_frames=False, progress=None) -> LampModel:
+                  skip_bad_frames=False, progress=None, veil: bool = False, veil_percentile: float = 2.0) -> LampModel:
     """The survey's lamp fall-off: a flat field per altitude bin, fitted across the survey.
 
     Lamps beside the camera light the seafloor less evenly the lower the
@@ -272,15 +313,13 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
         if image is None:
             return None
         small = cv2.resize(image.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
-        if small.ndim == 2:
-            small = small[:, :, None]
-        return small / np.maximum(small.reshape(-1, small.shape[2]).mean(0), 1e-6)
+        return (small if small.ndim == 3 else small[:, :, None]), image.dtype
 
-    small, alts = [], []
+    small, alts, kinds = [], [], _Kinds(survey, skip_bad_frames)
     with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
         for n, (i, s) in enumerate(zip(positions, pool.map(load, positions)), start=1):
-            if s is not None:
-                small.append(s)
+            if s is not None and kinds.fits(i, s[0].shape[2], s[1]):
+                small.append(s[0])
                 alts.append(heights[i])
             if progress is not None and (n % 20 == 0 or n == len(positions)):
                 progress(n / len(positions), f"lamp fall-off: {n}/{len(positions)} frames")
@@ -293,15 +332,34 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     edges = np.quantile(alts, np.linspace(0, 1, nbins + 1))
     which = np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1)
     centres, coefs = [], []
+    veils = []
     for b in range(nbins):
         members = which == b
         if not members.any():
             continue
-        median = np.median(small[members], axis=0).astype(np.float64)
+        frames = small[members].astype(np.float64)
+        # The veil (light scattered back by the water, added to every pixel): the darkest
+        # seafloor is close to black, so what a pixel never drops below is mostly veil.
+        if veil:
+            dark = np.percentile(frames, veil_percentile, axis=0)
+            veil_coef = _surface_coefficients(dark)
+            frames = frames - _evaluate_surface(veil_coef, sw, sh)
+        else:
+            veil_coef = np.zeros((8, frames.shape[-1]))
+        means = frames.reshape(len(frames), -1, frames.shape[-1]).mean(1)
+        median = np.median(frames / np.maximum(means, 1e-6)[:, None, None, :], axis=0)
         coefs.append(_surface_coefficients(median))
+        veils.append(veil_coef)
         centres.append(float(np.median(alts[members])))
     order = np.argsort(centres)
-    return LampModel(np.asarray(centres)[order], np.stack(coefs)[order].astype(np.float64), heights.copy(), (W, H))
+    return LampModel(np.asarray(centres)[order], np.stack(coefs)[order].astype(np.float64), heights.copy(), (W, H),
+                     veils=np.stack(veils)[order].astype(np.float64))
+
+
+def _evaluate_surface(coef, width, height):
+    us = (np.arange(width) + 0.5) / width * 2 - 1
+    vs = (np.arange(height) + 0.5) / height * 2 - 1
+    return _poly_terms(*np.meshgrid(us, vs)) @ coef
 
 
 def _surface_coefficients(small):
@@ -405,9 +463,10 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
 
     out = []
     n = len(survey)
+    kinds = _Kinds(survey, skip_bad_frames)
     with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
         for done, r in enumerate(pool.map(one, range(n)), start=1):
-            if r is not None:
+            if r is not None and (not per_channel or kinds.fits(done - 1, r[2].shape[1] if r[2].ndim == 2 else 1)):
                 out.append(r)
             if progress is not None and (done % 20 == 0 or done == n):
                 progress(done / n, f"gains: sampled {done}/{n} frames")

@@ -104,6 +104,8 @@ def test_sigkill_half_way_then_resume(tall_survey, reference, tmp_path):
     res = subprocess.run(cmd + ["--resume", "--progress", "json"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     events = [json.loads(line) for line in res.stderr.splitlines() if line.startswith("{")]
+    # the lamp correction's planning comes first; the parts' count opens the compositing
+    events = [e for e in events if e["message"].startswith("compositing")]
     assert f"({len(markers)} reused)" in events[0]["message"]
     # the finished parts were not recomputed: the resumed run began with them done
     done, total = events[0]["message"].split(": ")[1].split(" ")[0].split("/")

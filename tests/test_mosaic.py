@@ -127,7 +127,7 @@ def test_blend_rules_against_brute_force(tmp_path, rule):
     survey = _flat_survey(tmp_path)
     nav = _label_frames(survey)
     out = tmp_path / f"{rule}.tif"
-    assert cog_cli(survey, out, "--blend", rule, "--pixel-size", "0.01").exit_code == 0
+    assert cog_cli(survey, out, "--blend", rule, "--no-correction", "--pixel-size", "0.01").exit_code == 0
     with rasterio.open(out) as src:
         data, mask = src.read(1), src.read_masks(1) > 0
         from lsgis.grid import MosaicGrid
@@ -142,7 +142,7 @@ def test_blend_mean_is_mean_of_covering_frames(tmp_path):
     survey = _flat_survey(tmp_path)
     nav = _label_frames(survey)
     out = tmp_path / "mean.tif"
-    assert cog_cli(survey, out, "--blend", "mean", "--pixel-size", "0.01").exit_code == 0
+    assert cog_cli(survey, out, "--blend", "mean", "--no-correction", "--pixel-size", "0.01").exit_code == 0
     with rasterio.open(out) as src:
         data, mask = src.read(1).astype(float), src.read_masks(1) > 0
         t = src.transform
@@ -160,7 +160,7 @@ def test_blend_mean_is_mean_of_covering_frames(tmp_path):
 
 
 def test_blend_methods_are_data():
-    assert set(BLEND_METHODS) == {"nadir", "last", "first", "mean"}
+    assert set(BLEND_METHODS) == {"multiband", "nadir", "last", "first", "mean"}
     assert all(callable(f) for f in BLEND_METHODS.values())
 
 
@@ -190,7 +190,8 @@ def test_distorted_lens_is_undistorted(tmp_path):
     s = make_survey(tmp_path / "s", SynthOptions(frames=12, width=160, height=120, altitude=3.0, spacing=0.8,
                                                   line_spacing=1.2, distortion=(-0.12, 0.03, 0.001, -0.001, 0.0)))
     out = tmp_path / "m.tif"
-    assert cog_cli(s, out).exit_code == 0
+    # nadir on raw pixels: blending would soften the misplaced edges this test measures
+    assert cog_cli(s, out, "--blend", "nadir", "--no-correction").exit_code == 0
     errors = georeferencing_error(out, load_seafloor(s["dir"]), block=32)
     assert np.median(errors) <= 0.1
     # ignoring the distortion misplaces the frame edges by pixels
@@ -200,7 +201,7 @@ def test_distorted_lens_is_undistorted(tmp_path):
     spec = json.loads(text)
     spec.pop("distortion")
     cam.write_text(json.dumps(spec))
-    assert cog_cli(s, tmp_path / "nodist.tif").exit_code == 0
+    assert cog_cli(s, tmp_path / "nodist.tif", "--blend", "nadir", "--no-correction").exit_code == 0
     errors_nodist = georeferencing_error(tmp_path / "nodist.tif", load_seafloor(s["dir"]), block=32)
     assert np.percentile(errors_nodist, 90) > max(5 * np.percentile(errors, 90), 0.2)
 

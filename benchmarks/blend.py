@@ -1,0 +1,366 @@
+"""Imagery benchmark: seams and albedo error of every blend and illumination setting, beside OpenCV's blenders.
+
+    .venv/bin/python benchmarks/blend.py                      # ~250 frames x flat / 0.3 m / 1 m relief
+    .venv/bin/python benchmarks/blend.py --frames 120 --reliefs 0 0.3 --lustre-frames 1000
+    .venv/bin/python benchmarks/run.py --section imagery      # the same, as a section of the report
+
+On realistic lamp-lit surveys (``lsgis.synth.realistic_options``: lamps,
+water, vignetting, auto-exposure, noise, JPEG, relief), each setting's
+mosaic is measured against the true albedo with :mod:`lsgis.quality`
+(seam excess, DN; RMS, % of the mean). OpenCV's ``cv2.detail`` blenders get
+the same warped frames (lsgis's warp, one frame on its footprint's window)
+with lsgis's nadir seams, or with their own gain compensator and graph-cut
+seams. Every run is in this one process, timed with ``time.perf_counter``.
+The LUSTRE-scale cost compares ``lsgis cog`` (new default) with
+``lsgis cog --blend nadir --no-correction`` on the same frames in the same run.
+Crops of a seam and of a scarp for each setting go to ``docs/img/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+DATA = HERE / "data"
+IMG = ROOT / "docs" / "img"
+RESULTS = HERE / "results-imagery-latest.md"
+sys.path.insert(0, str(ROOT))
+
+#: lsgis settings: name -> (blend, correction, legacy flags)
+LSGIS = {
+    "lsgis nadir, raw (old default)": ("nadir", "none", {}),
+    "lsgis nadir + gain + vignetting": ("nadir", "none", {"normalise_gain": True, "vignetting": True}),
+    "lsgis mean, raw": ("mean", "none", {}),
+    "lsgis clahe": ("nadir", "none", {"clahe": True}),
+    "lsgis nadir + lamp": ("nadir", "lamp", {}),
+    "lsgis multiband, raw": ("multiband", "none", {}),
+    "lsgis multiband + lamp (default)": ("multiband", "lamp", {}),
+}
+#: OpenCV settings: name -> (blender, gain compensator, seams, frames)
+OPENCV = {
+    "cv2 feather, nadir seams": ("feather", False, "nadir", "raw"),
+    "cv2 multi-band, nadir seams": ("multiband", False, "nadir", "raw"),
+    "cv2 gain blocks + multi-band, nadir seams": ("multiband", True, "nadir", "raw"),
+    "cv2 gain blocks + graph-cut + feather": ("feather", True, "graphcut", "raw"),
+    "cv2 gain blocks + graph-cut + multi-band": ("multiband", True, "graphcut", "raw"),
+    "cv2 multi-band, nadir seams, lamp-corrected frames": ("multiband", False, "nadir", "lamp"),
+}
+DEFAULT = "lsgis multiband + lamp (default)"
+OLD = "lsgis nadir, raw (old default)"
+
+
+def log(msg):
+    print(f"[imagery {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def ensure_realistic(frames: int, relief: float, seed: int = 0) -> Path:
+    """Render a realistic survey under ``benchmarks/data/`` unless it is there."""
+    from lsgis.synth import make_survey, realistic_options
+
+    out = DATA / f"imagery-{frames}-relief{relief:g}-seed{seed}"
+    if (out / "albedo.tif").exists() and (out / "navigation.txt").exists():
+        log(f"reusing {out.relative_to(ROOT)}")
+        return out
+    log(f"rendering {frames} realistic frames, relief {relief:g} m")
+    make_survey(out, realistic_options(frames=frames, relief=relief, seed=seed))
+    return out
+
+
+def load_survey(d: Path):
+    from lsgis.camera import read_camera
+    from lsgis.navigation import read_navigation
+    from lsgis.survey import prepare_survey
+
+    return prepare_survey(read_navigation(d / "navigation.txt"), read_camera(d / "camera.json"))
+
+
+def lsgis_mosaic(survey, grid, blend, correction, legacy, workers=2):
+    """(data float64 (bands, rows, cols), valid) through the Compositor, with the illumination planned."""
+    from lsgis.illumination import plan_correction
+    from lsgis.mosaic import Compositor
+
+    illum = plan_correction(survey, correction, workers=workers, **legacy)
+    out, valid = None, np.zeros((grid.height, grid.width), bool)
+    for window, data, mask, _ in Compositor(survey, grid, blend, workers=workers, illumination=illum).tiles():
+        if out is None:
+            out = np.zeros((data.shape[0], grid.height, grid.width))
+        sl = (slice(window.row_off, window.row_off + window.height),
+              slice(window.col_off, window.col_off + window.width))
+        out[(slice(None),) + sl] = data
+        valid[sl] = mask > 0
+    return out, valid
+
+
+def warped_frames(survey, grid, correction):
+    """Each frame warped by lsgis onto its footprint's window: (corners (x, y), images uint8 BGR-as-read, masks)."""
+    from lsgis.illumination import plan_correction
+    from lsgis.images import read_frame
+    from lsgis.warp import FrameWarper
+
+    illum = plan_correction(survey, correction, workers=2)
+    warper = FrameWarper(survey.camera, grid)
+    fp = survey.footprints
+    c0, r0, c1, r1 = grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1), fp[..., 0].max(1), fp[..., 1].max(1))
+    corners, images, masks, keep = [], [], [], []
+    for i in range(len(survey)):
+        if c1[i] <= c0[i] or r1[i] <= r0[i]:
+            continue
+        image = read_frame(survey.nav.paths[i], survey.camera)
+        if illum is not None:
+            image = illum.apply(image, i)
+        image = warper.undistort(image)
+        data, score = warper.warp(image, survey.H[i], (int(c0[i]), int(r0[i]), int(c1[i] - c0[i]), int(r1[i] - r0[i])))
+        corners.append((int(c0[i]), int(r0[i])))
+        images.append(data if data.ndim == 3 else cv2.cvtColor(data, cv2.COLOR_GRAY2BGR))
+        masks.append(np.isfinite(score).astype(np.uint8) * 255)
+        keep.append(i)
+    return corners, images, masks, keep
+
+
+def opencv_mosaic(grid, frames, labels, blender, gains, seams):
+    """OpenCV's cv2.detail pipeline on lsgis's warped frames: (data float64 (bands, rows, cols), valid)."""
+    corners, images, masks, keep = frames
+    images = [im.copy() for im in images]
+    masks = [m.copy() for m in masks]
+    if gains:
+        comp = cv2.detail.ExposureCompensator_createDefault(cv2.detail.ExposureCompensator_GAIN_BLOCKS)
+        comp.feed(corners=corners, images=[cv2.UMat(im) for im in images], masks=[cv2.UMat(m) for m in masks])
+        for k in range(len(images)):
+            images[k] = comp.apply(k, corners[k], images[k], masks[k])
+            if isinstance(images[k], cv2.UMat):
+                images[k] = images[k].get()
+    if seams == "nadir":
+        seam_masks = []
+        for (x, y), m, i in zip(corners, masks, keep):
+            h, w = m.shape
+            own = labels[y:y + h, x:x + w] == i
+            seam_masks.append(np.where(own & (m > 0), 255, 0).astype(np.uint8))
+    else:  # OpenCV's own graph-cut seams, found at half resolution as its stitcher does
+        scale = 0.5
+        small = [cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float32)
+                 for im in images]
+        small_m = [cv2.UMat(cv2.resize(m, (s.shape[1], s.shape[0]), interpolation=cv2.INTER_NEAREST))
+                   for m, s in zip(masks, small)]
+        small_c = [(int(round(x * scale)), int(round(y * scale))) for x, y in corners]
+        finder = cv2.detail_GraphCutSeamFinder("COST_COLOR")
+        found = finder.find(small, small_c, small_m)
+        seam_masks = []
+        for f, m in zip(found, masks):
+            f = f.get() if isinstance(f, cv2.UMat) else f
+            big = cv2.resize(f, (m.shape[1], m.shape[0]), interpolation=cv2.INTER_NEAREST)
+            seam_masks.append(np.where((big > 0) & (m > 0), 255, 0).astype(np.uint8))
+    if blender == "multiband":
+        b = cv2.detail_MultiBandBlender()
+        b.setNumBands(5)
+    else:
+        b = cv2.detail_FeatherBlender()
+        b.setSharpness(0.02)
+    b.prepare((0, 0, grid.width, grid.height))
+    for im, m, c in zip(images, seam_masks, corners):
+        b.feed(im.astype(np.int16), m, c)
+    result, result_mask = b.blend(None, None)
+    result = result.astype(np.float64)
+    data = np.moveaxis(result, -1, 0) if result.ndim == 3 else result[None]
+    return data[:, :grid.height, :grid.width], (result_mask > 0)[:grid.height, :grid.width]
+
+
+def scarp_point(d: Path, grid):
+    """Mosaic (row, col) of the steepest slope of the survey's DEM, or None without relief."""
+    import rasterio
+
+    dem = d / "dem.tif"
+    if not dem.exists():
+        return None
+    with rasterio.open(dem) as src:
+        z = src.read(1).astype(np.float64)
+        gy, gx = np.gradient(z)
+        r, c = np.unravel_index(np.nanargmax(np.hypot(gx, gy)[5:-5, 5:-5]), (z.shape[0] - 10, z.shape[1] - 10))
+        x, y = src.transform * (c + 5.5, r + 5.5)
+    return int((grid.y0 - y) / grid.pixel_size), int((x - grid.x0) / grid.pixel_size)
+
+
+def seam_point(labels, valid):
+    """A (row, col) on a nadir seam near the mosaic's centre, where the mosaic is valid all round."""
+    h, w = labels.shape
+    seam = np.zeros_like(valid)
+    seam[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    seam[1:, :] |= labels[1:, :] != labels[:-1, :]
+    seam &= valid & (labels >= 0)
+    rr, cc = np.nonzero(seam)
+    k = np.argmin((rr - h / 2) ** 2 + (cc - w / 2) ** 2)
+    return int(rr[k]), int(cc[k])
+
+
+def crop(data, valid, centre, half=70):
+    r, c = centre
+    h, w = valid.shape
+    r = min(max(r, half), h - half)
+    c = min(max(c, half), w - half)
+    sl = (slice(r - half, r + half), slice(c - half, c + half))
+    img = np.clip(np.moveaxis(data[(slice(None),) + sl], 0, -1), 0, 255).astype(np.uint8)
+    if img.shape[2] == 1:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    img[~valid[sl]] = 0
+    return img
+
+
+def contact_sheet(crops, path, scale=2):
+    """Crops side by side, each titled, into one PNG (the frames' channels as the files hold them)."""
+    tiles = []
+    for name, img in crops:
+        big = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        title = np.full((34, big.shape[1], 3), 255, np.uint8)
+        words, lines = name.split(), [""]
+        for word in words:
+            if len(lines[-1]) + len(word) + 1 > 40:
+                lines.append("")
+            lines[-1] = (lines[-1] + " " + word).strip()
+        for k, line in enumerate(lines[:2]):
+            cv2.putText(title, line, (4, 14 + 15 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+        tiles.append(np.vstack([title, big]))
+    cols = 4
+    rows = [tiles[k:k + cols] for k in range(0, len(tiles), cols)]
+    blank = np.full_like(tiles[0], 255)
+    sheet = np.vstack([np.hstack(r + [blank] * (cols - len(r))) for r in rows])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), sheet)
+    return path
+
+
+def measure_relief(frames, relief, crops_dir, settings_cv=True):
+    """{setting: (seam excess DN, RMS %, wall s)} on one survey; writes its crops."""
+    from lsgis.mosaic import survey_grid
+    from lsgis.quality import albedo_on_grid, albedo_rms, mosaic_labels, seam_excess
+
+    d = ensure_realistic(frames, relief)
+    survey = load_survey(d)
+    grid = survey_grid(survey)
+    albedo = albedo_on_grid(d / "albedo.tif", grid.transform, grid.width, grid.height)
+    labels = mosaic_labels(survey, grid)
+    results, mosaics = {}, {}
+    for name, (blend, correction, legacy) in LSGIS.items():
+        t = time.perf_counter()
+        m, v = lsgis_mosaic(survey, grid, blend, correction, legacy)
+        wall = time.perf_counter() - t
+        results[name] = (seam_excess(m, v, albedo, labels), albedo_rms(m, v, albedo), wall)
+        mosaics[name] = (m, v)
+        log(f"  relief {relief:g}: {name}: seam {results[name][0]:.2f} DN, RMS {results[name][1]:.1f} %, {wall:.1f} s")
+    if settings_cv:
+        frames_cache = {}
+        for name, (blender, gains, seams, correction) in OPENCV.items():
+            t = time.perf_counter()
+            if correction not in frames_cache:
+                frames_cache[correction] = warped_frames(survey, grid, correction)
+            t_warp = time.perf_counter() - t
+            t = time.perf_counter()
+            m, v = opencv_mosaic(grid, frames_cache[correction], labels, blender, gains, seams)
+            wall = time.perf_counter() - t + t_warp
+            v &= labels >= 0
+            results[name] = (seam_excess(m, v, albedo, labels), albedo_rms(m, v, albedo), wall)
+            mosaics[name] = (m, v)
+            log(f"  relief {relief:g}: {name}: seam {results[name][0]:.2f} DN, RMS {results[name][1]:.1f} %, "
+                f"{wall:.1f} s")
+    m0, v0 = mosaics[DEFAULT]
+    truth = albedo * 255.0 * np.nanmean(m0[:, v0]) / max(np.nanmean(albedo[:, v0]) * 255.0, 1e-9)
+    truth = np.nan_to_num(truth)
+    sheets = []
+    for what, point in (("seam", seam_point(labels, v0)), ("scarp", scarp_point(d, grid))):
+        if point is None:
+            continue
+        crops = [("true albedo (scaled)", crop(truth, v0, point))]
+        crops += [(name, crop(m, v, point)) for name, (m, v) in mosaics.items()]
+        sheets.append(contact_sheet(crops, crops_dir / f"imagery-{what}-relief{relief:g}.png"))
+    return results, sheets, {"grid": f"{grid.width} x {grid.height} px at {grid.pixel_size:g} m",
+                             "frames": len(survey), "dir": d}
+
+
+def lustre_cost(frames: int):
+    """Wall time of ``lsgis cog`` new default vs ``--blend nadir --no-correction`` on the LUSTRE layout."""
+    sys.path.insert(0, str(HERE))
+    import run as bench
+
+    survey, _, _ = bench.ensure_survey("lustre", bench.LUSTRE, frames, truth=False)
+    out = {}
+    commands = []
+    for name, extra in (("old default: --blend nadir --no-correction", bench.NADIR_RAW), ("new default", [])):
+        out_dir = DATA / "runs" / f"imagery-lustre-{frames}-{'old' if extra else 'new'}"
+        if out_dir.exists():
+            import shutil
+
+            shutil.rmtree(out_dir)
+        out_dir.mkdir(parents=True)
+        cmd = bench.lsgis_cog_cmd(survey, out_dir, extra=extra)
+        log(f"LUSTRE layout, {frames} frames: {name}")
+        m = bench.check(bench.run_measured(cmd), "lsgis cog")
+        out[name] = (m.wall, m.rss_bytes)
+        commands.append((name, bench.fmt_cmd(cmd)))
+        log(f"  {m.wall:.1f} s, peak RSS {bench.mib(m.rss_bytes)} MiB")
+        import shutil
+
+        shutil.rmtree(out_dir)
+    return out, commands
+
+
+def section_imagery(frames: int = 250, reliefs=(0.0, 0.3, 1.0), lustre_frames: int = 3000, crops_dir=IMG,
+                    opencv: bool = True) -> tuple[str, list]:
+    """The imagery section: a markdown text and the commands run."""
+    per_relief, sheets, info = {}, [], {}
+    for relief in reliefs:
+        per_relief[relief], s, info[relief] = measure_relief(frames, relief, crops_dir, opencv)
+        sheets += s
+    names = list(per_relief[reliefs[0]])
+    head = " / ".join(f"{r:g} m" for r in reliefs)
+    lines = ["### Imagery: seams and albedo error of the blend and illumination settings", "",
+             f"Realistic lamp-lit surveys (`realistic_options`, {frames} frames of 384 x 256, ~5 m altitude, "
+             f"true navigation), relief {head}. Seam excess (DN): residual step across nadir seams minus the "
+             "step inside frames; RMS (%): residual after a per-band scale, of the mean (`lsgis.quality`). "
+             "Wall: this process, compositing (and planning the correction, and for OpenCV its warped "
+             "frames, compensation, seams and blending) of the flat survey.", "",
+             f"| setting | seam excess DN ({head}) | RMS vs albedo % ({head}) | wall s (flat) |",
+             "|---|---:|---:|---:|"]
+    for name in names:
+        seams = " / ".join(f"{per_relief[r][name][0]:.2f}" for r in reliefs)
+        rms = " / ".join(f"{per_relief[r][name][1]:.1f}" for r in reliefs)
+        lines.append(f"| {name} | {seams} | {rms} | {per_relief[reliefs[0]][name][2]:.1f} |")
+    commands = []
+    if lustre_frames:
+        cost, commands = lustre_cost(lustre_frames)
+        (old_name, (old_wall, old_rss)), (new_name, (new_wall, new_rss)) = cost.items()
+        lines += ["", f"LUSTRE layout (`benchmarks/run.py`'s survey), {lustre_frames:,} frames, `lsgis cog` in the "
+                  "same run, one after the other:", "",
+                  "| run | wall s | peak RSS MiB | x old |", "|---|---:|---:|---:|",
+                  f"| {old_name} | {old_wall:.1f} | {old_rss / 2**20:,.0f} | 1.00 |",
+                  f"| {new_name} | {new_wall:.1f} | {new_rss / 2**20:,.0f} | {new_wall / old_wall:.2f} |"]
+    lines += ["", "Crops (seam near the centre; steepest slope of the DEM): "
+              + ", ".join(f"`{p.relative_to(ROOT)}`" for p in sheets), ""]
+    return "\n".join(lines) + "\n", commands
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=250, help="Frames of each realistic survey [250].")
+    ap.add_argument("--reliefs", type=float, nargs="+", default=[0.0, 0.3, 1.0], help="Relief, m [0 0.3 1].")
+    ap.add_argument("--lustre-frames", type=int, default=3000,
+                    help="Frames of the LUSTRE-layout cost comparison, 0 to skip [3000].")
+    ap.add_argument("--no-opencv", action="store_true", help="Skip OpenCV's blenders.")
+    ap.add_argument("--output", type=Path, default=RESULTS, help=f"Markdown report [{RESULTS.relative_to(ROOT)}].")
+    args = ap.parse_args(argv)
+    t = time.perf_counter()
+    text, commands = section_imagery(args.frames, tuple(args.reliefs), args.lustre_frames, IMG, not args.no_opencv)
+    text = (f"# lsgis imagery benchmark\n\nGenerated by `benchmarks/blend.py {' '.join(sys.argv[1:])}` on "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {(time.perf_counter() - t) / 60:.1f} min.\n\n"
+            + text + "".join(f"\n- {n}: `{c}`" for n, c in commands) + "\n")
+    args.output.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

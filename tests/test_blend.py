@@ -1,0 +1,182 @@
+"""Seam-free blending (``multiband``) and the lamp correction, on realistic lamp-lit surveys.
+
+Every measure is against the survey's true albedo (``albedo.tif``, written by
+the renderer), with :mod:`lsgis.quality`; the earlier default (``nadir``
+without correction) is measured on the same survey beside the new one, so
+each test can fail both ways.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import rasterio
+from click.testing import CliRunner
+
+from lsgis.blend import BLEND_METHODS, MULTIBAND
+from lsgis.camera import read_camera
+from lsgis.cli.main import cli
+from lsgis.engine import Job, job_fingerprint
+from lsgis.illumination import plan_correction
+from lsgis.mosaic import Compositor, survey_grid
+from lsgis.navigation import read_navigation
+from lsgis.quality import albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
+from lsgis.survey import prepare_survey
+from lsgis.synth import make_survey, realistic_options
+
+CRS = "EPSG:32625"
+
+
+def _survey(root, **overrides):
+    opts = realistic_options(frames=60, width=192, height=128, seed=11, **overrides)
+    paths = make_survey(root, opts)
+    survey = prepare_survey(read_navigation(paths["navigation"]), read_camera(paths["camera"]))
+    return {"dir": root, "paths": paths, "survey": survey}
+
+
+@pytest.fixture(scope="module")
+def flat(tmp_path_factory):
+    return _survey(tmp_path_factory.mktemp("flat"))
+
+
+@pytest.fixture(scope="module")
+def relief(tmp_path_factory):
+    return _survey(tmp_path_factory.mktemp("relief"), relief=0.3)
+
+
+def composite(survey, grid, blend, illumination, workers=2):
+    """The mosaic as float64 (bands, rows, cols) and its valid mask, through the Compositor."""
+    out, valid = None, np.zeros((grid.height, grid.width), bool)
+    for window, data, mask, _ in Compositor(survey, grid, blend, workers=workers, illumination=illumination).tiles():
+        if out is None:
+            out = np.zeros((data.shape[0], grid.height, grid.width))
+        sl = (slice(window.row_off, window.row_off + window.height),
+              slice(window.col_off, window.col_off + window.width))
+        out[(slice(None),) + sl] = data
+        valid[sl] = mask > 0
+    return out, valid
+
+
+def measures(s, settings):
+    """{name: (seam excess DN, RMS vs albedo %)} for (name, blend, correction) settings."""
+    survey = s["survey"]
+    grid = survey_grid(survey)
+    albedo = albedo_on_grid(s["paths"]["albedo"], grid.transform, grid.width, grid.height)
+    labels = mosaic_labels(survey, grid)
+    plans = {}
+    out = {}
+    for name, blend, correction in settings:
+        if correction not in plans:
+            plans[correction] = plan_correction(survey, correction, workers=2)
+        m, valid = composite(survey, grid, blend, plans[correction])
+        out[name] = (seam_excess(m, valid, albedo, labels), albedo_rms(m, valid, albedo))
+    return out
+
+
+def report(capsys, title, result):
+    with capsys.disabled():
+        for name, (seam, rms) in result.items():
+            print(f"\n  {title} {name:22s}: seam excess {seam:6.2f} DN, RMS vs albedo {rms:5.1f} %", end="")
+
+
+def test_default_is_seam_free_and_close_to_the_albedo_on_flat_lamp_lit_imagery(flat, capsys):
+    result = measures(flat, [("old default (nadir, raw)", "nadir", "none"), ("nadir + lamp", "nadir", "lamp"),
+                             ("default (multiband+lamp)", "multiband", "lamp")])
+    report(capsys, "flat", result)
+    old, lamp, new = (result[k] for k in ("old default (nadir, raw)", "nadir + lamp", "default (multiband+lamp)"))
+    assert old[0] > 2.0 and old[1] > 12.0  # the baseline shows the problem
+    assert new[0] <= 0.5
+    assert new[1] <= 8.0
+    assert lamp[1] < 0.7 * old[1]  # the lamp correction alone fixes most of the brightness error
+    assert new[0] < lamp[0]  # and the blend the remaining seams
+
+
+@pytest.mark.slow
+def test_default_is_seam_free_at_30_cm_relief(relief, capsys):
+    result = measures(relief, [("old default (nadir, raw)", "nadir", "none"),
+                               ("default (multiband+lamp)", "multiband", "lamp")])
+    report(capsys, "0.3 m relief", result)
+    old, new = result["old default (nadir, raw)"], result["default (multiband+lamp)"]
+    assert old[0] > 2.0
+    assert new[0] <= 1.0
+    assert new[1] < old[1]
+
+
+def test_tile_borders_are_invisible(flat):
+    """Tiles share nothing: any tiling gives the same pixels, so tile borders are not seams."""
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    illum = plan_correction(survey, "lamp", workers=2)
+    a, va = composite(survey, grid, "multiband", illum)
+    small = dataclasses.replace(grid, tile_size=48)
+    assert small.tiles_shape[0] > 2 and small.tiles_shape[1] > 2
+    b, vb = composite(survey, small, "multiband", illum)
+    assert np.array_equal(va, vb) and va.any()
+    assert np.array_equal(a, b)
+    # and measured as a seam: steps across the small tiles' borders are no larger than inside them
+    albedo = albedo_on_grid(flat["paths"]["albedo"], grid.transform, grid.width, grid.height)
+    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
+    tiles = (rr // 48) * 1000 + cc // 48
+    assert abs(seam_excess(b, vb, albedo, tiles)) < 0.2
+
+
+def test_worker_counts_give_identical_multiband_pixels(flat):
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    illum = plan_correction(survey, "lamp", workers=2)
+    a, _ = composite(survey, grid, "multiband", illum, workers=1)
+    b, _ = composite(survey, grid, "multiband", illum, workers=3)
+    assert np.array_equal(a, b)
+
+
+def test_multiband_labels_are_the_nadir_labels(flat):
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    assert np.array_equal(mosaic_labels(survey, grid, "multiband"), mosaic_labels(survey, grid, "nadir"))
+
+
+def test_one_frame_alone_is_reproduced_exactly(flat):
+    """The bands of one frame sum back to the frame: where a single frame is seen, multiband = nadir."""
+    survey = flat["survey"].drop(list(range(1, len(flat["survey"]))), [])
+    grid = survey_grid(survey)
+    a, va = composite(survey, grid, "multiband", None)
+    b, vb = composite(survey, grid, "nadir", None)
+    assert np.array_equal(va, vb)
+    assert np.abs(a - b)[:, va].max() <= 1.0  # float bands rounded once
+
+
+def test_fingerprint_tells_blend_and_correction_apart(flat):
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    from lsgis.crs import resolve_crs
+
+    crs = resolve_crs(CRS)
+    lamp = plan_correction(survey, "lamp", workers=2)
+    prints = {job_fingerprint(Job(survey, grid, crs, blend, False, "f", illumination=illum), b"nav")
+              for blend in ("multiband", "nadir") for illum in (lamp, None)}
+    assert len(prints) == 4
+    assert "multiband" in BLEND_METHODS and BLEND_METHODS["multiband"].split is MULTIBAND
+
+
+@pytest.mark.slow
+def test_cli_default_is_multiband_with_lamp_correction(flat, tmp_path):
+    p = flat["paths"]
+    base = ["cog", str(p["navigation"]), "--camera", str(p["camera"]), "--crs", CRS, "-q"]
+    runs = {"default": [], "old": ["--blend", "nadir", "--no-correction"],
+            "explicit": ["--blend", "multiband"]}
+    data = {}
+    for name, extra in runs.items():
+        out = tmp_path / f"{name}.tif"
+        res = CliRunner().invoke(cli, base + ["-o", str(out)] + extra)
+        assert res.exit_code == 0, res.output
+        data[name] = read_mosaic(out)
+    assert np.array_equal(data["default"][0], data["explicit"][0])
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    with rasterio.open(tmp_path / "old.tif") as src:
+        assert (src.width, src.height) == (grid.width, grid.height)
+    albedo = albedo_on_grid(p["albedo"], grid.transform, grid.width, grid.height)
+    labels = mosaic_labels(survey, grid)
+    (new, valid_new, _), (old, valid_old, _) = data["default"], data["old"]
+    assert seam_excess(new, valid_new, albedo, labels) <= 0.5 < seam_excess(old, valid_old, albedo, labels)
+    assert albedo_rms(new, valid_new, albedo) <= 8.0 < albedo_rms(old, valid_old, albedo)
