@@ -149,15 +149,17 @@ class Backend:
     # -- operations ----------------------------------------------------------
 
     def build_mosaic(self, navigation, mosaic, gpkg, crs, camera=None, fov=None, pixel_size=None,
-                     blend="nadir", degrees=False, skip_bad_frames=False, coverage_cell=0.1,
-                     progress=None, cancelled=None) -> dict:
+                     blend="multiband", degrees=False, skip_bad_frames=False, coverage_cell=0.1,
+                     progress=None, cancelled=None, correction="lamp") -> dict:
         """``lsgis cog``: the mosaic COG and the survey GeoPackage.
+
+        ``correction`` ``"lamp"`` (the default) or ``"none"`` (``--no-correction``, raw pixels).
 
         Returns ``{"mosaic": path, "gpkg": path, "pixel_size": metres}``.
         """
         try:
             return self._build_mosaic(navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
-                                      skip_bad_frames, coverage_cell, progress, cancelled)
+                                      skip_bad_frames, coverage_cell, progress, cancelled, correction)
         except RunCancelled:
             # lsgis keeps a cancelled run's finished parts for ``--resume``; the
             # plugin offers no resume, so Cancel must leave nothing behind.
@@ -165,7 +167,7 @@ class Backend:
             raise
 
     def _build_mosaic(self, navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
-                      skip_bad_frames, coverage_cell, progress, cancelled) -> dict:
+                      skip_bad_frames, coverage_cell, progress, cancelled, correction="lamp") -> dict:
         outputs = [Path(mosaic), Path(gpkg)]
         if self.mode == "library":
             def call(report):
@@ -174,13 +176,15 @@ class Backend:
                 result = mosaic_from_files(navigation, mosaic, crs, camera_path=camera, fov=fov,
                                            degrees=degrees, skip_bad_frames=skip_bad_frames, gpkg_path=gpkg,
                                            pixel_size=pixel_size, blend=blend, coverage_cell=coverage_cell,
-                                           progress=report)
+                                           correction=correction, progress=report)
                 return result.grid.pixel_size
             size = self._library(call, outputs, progress, cancelled)
         else:
             args = ["cog", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
                     "-o", str(mosaic), "--gpkg", str(gpkg), "--blend", blend,
                     "--coverage-cell", repr(float(coverage_cell))]
+            if correction == "none":
+                args.append("--no-correction")
             if pixel_size:
                 args += ["--pixel-size", repr(float(pixel_size))]
             out = self._process(args, outputs, progress, cancelled)

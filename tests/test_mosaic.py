@@ -39,7 +39,7 @@ def test_hard_survey_georeferencing_within_0_1_px(hard_survey, tmp_path):
 def test_georeferencing_error_detects_a_shift(hard_survey, tmp_path):
     """The measurement itself can fail: a mosaic shifted by half a pixel reads as ~0.5 px."""
     out = tmp_path / "mosaic.tif"
-    assert cog_cli(hard_survey, out, "--compress", "NONE").exit_code == 0
+    assert cog_cli(hard_survey, out, "--compress", "NONE", "--blend", "nadir", "--no-correction").exit_code == 0
     with rasterio.open(out) as src:
         profile = src.profile
         data, mask = src.read(), src.read_masks(1)

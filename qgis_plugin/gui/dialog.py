@@ -105,7 +105,12 @@ class MosaicDialog(QDialog):
         self.pixel_size.setSuffix(" m")
         self.pixel_size.setSpecialValueText("auto (median ground sampling distance)")
         self.blend = QComboBox()
-        self.blend.addItems(BLEND_MODES)
+        self.blend.addItems(BLEND_MODES)  # the first, multiband, is the default
+        self.blend.setToolTip("multiband: no visible seams (fine detail from the nearest-nadir frame, coarser "
+                              "bands blended over wider seams); nadir: the earlier default")
+        self.raw = QCheckBox("Raw pixels (no lamp correction)")
+        self.raw.setToolTip("By default each frame is corrected for the lamps' fall-off at its altitude and "
+                            "given one gain per colour channel so overlapping frames agree")
 
         self.mosaic = QgsFileWidget()
         self.mosaic.setStorageMode(QgsFileWidget.StorageMode.SaveFile)
@@ -125,6 +130,7 @@ class MosaicDialog(QDialog):
         form2 = QFormLayout(mosaic)
         form2.addRow("Pixel size", self.pixel_size)
         form2.addRow("Blend", self.blend)
+        form2.addRow("", self.raw)
         form2.addRow("Mosaic (COG)", self.mosaic)
         form2.addRow("GeoPackage", self.gpkg)
 
@@ -193,7 +199,8 @@ class MosaicDialog(QDialog):
         gpkg = self.gpkg.filePath().strip() or str(Path(mosaic).with_suffix(".gpkg"))
         return {"navigation": navigation, "camera": camera, "fov": fov, "crs": crs_string(crs),
                 "degrees": self.degrees.isChecked(), "pixel_size": self.pixel_size.value() or None,
-                "blend": self.blend.currentText(), "mosaic": mosaic, "gpkg": gpkg}
+                "blend": self.blend.currentText(), "correction": "none" if self.raw.isChecked() else "lamp",
+                "mosaic": mosaic, "gpkg": gpkg}
 
     # -- running -----------------------------------------------------------
 

@@ -25,7 +25,8 @@ from .. import settings
 from ..backend import LsgisRunError, RunCancelled
 from ..styles import STYLES, layer_uris, tag_footprints
 
-BLEND_MODES = ["nadir", "last", "first", "mean"]
+#: ``lsgis cog --blend`` choices; the first (multiband, seam-free) is the default.
+BLEND_MODES = ["multiband", "nadir", "last", "first", "mean"]
 NAV_FILTER = "Navigation (*.txt *.csv *.nav *.tsv);;All files (*.*)"
 
 # Post-processors are called after processAlgorithm returns, from C++; a
@@ -197,6 +198,7 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
     """``lsgis:buildmosaic``: the navigation-based mosaic (COG) and the survey GeoPackage."""
 
     PIXEL_SIZE, BLEND, OUTPUT_MOSAIC = "PIXEL_SIZE", "BLEND", "OUTPUT_MOSAIC"
+    NO_CORRECTION = "NO_CORRECTION"
 
     def name(self):
         return "buildmosaic"
@@ -208,7 +210,10 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
         return self.tr("Projects every frame of a survey onto the seafloor plane from its navigation and "
                        "camera, and writes a Cloud-Optimized GeoTIFF mosaic plus a GeoPackage of frame "
                        "footprints, the camera track and a coverage count. Pixel size 0 or empty: the "
-                       "median ground sampling distance.")
+                       "median ground sampling distance. Blend multiband (default) hides seams: fine detail "
+                       "from the nearest-nadir frame, coarser bands blended over wider seams; nadir is the "
+                       "earlier default. Frames are corrected for the lamps' fall-off at their altitude and "
+                       "given one gain per colour channel, unless raw pixels are asked for.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.add_survey_parameters()
@@ -217,6 +222,8 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             QgsProcessingParameterNumber.Type.Double, optional=True, minValue=0.0))
         self.addParameter(QgsProcessingParameterEnum(self.BLEND, self.tr("Blend"), options=BLEND_MODES,
                                                      defaultValue=0))
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.NO_CORRECTION, self.tr("Raw pixels (no lamp correction)"), defaultValue=False))
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_MOSAIC, self.tr("Mosaic")))
         self.addParameter(QgsProcessingParameterFileDestination(
             self.OUTPUT_GPKG, self.tr("Survey GeoPackage (empty: beside the mosaic)"), "GeoPackage (*.gpkg)",
@@ -232,9 +239,11 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             str(Path(mosaic).with_suffix(".gpkg"))
         pixel_size = self.optional_number(parameters, self.PIXEL_SIZE, context) or None
         blend = BLEND_MODES[self.parameterAsEnum(parameters, self.BLEND, context)]
+        raw = self.parameterAsBoolean(parameters, self.NO_CORRECTION, context)
         result = self.run_backend(
             "build_mosaic", feedback, navigation=survey["navigation"], mosaic=mosaic, gpkg=gpkg,
             crs=survey["crs"], camera=survey["camera"], fov=survey["fov"], pixel_size=pixel_size, blend=blend,
+            correction="none" if raw else "lamp",
             degrees=survey["degrees"], skip_bad_frames=survey["skip_bad_frames"],
             coverage_cell=survey["coverage_cell"], progress=feedback_progress(feedback),
             cancelled=feedback.isCanceled)

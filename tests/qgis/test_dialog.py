@@ -91,7 +91,10 @@ def test_run_adds_styled_results(mode, dialog, survey, tmp_path, qgis_iface):
 def test_field_of_view_and_pixel_size(plugin, dialog, survey, tmp_path):
     fill(dialog, survey, tmp_path, camera=False)
     dialog.pixel_size.setValue(0.04)
+    assert dialog.blend.currentText() == "multiband" and not dialog.raw.isChecked()  # the defaults
     dialog.blend.setCurrentText("mean")
+    dialog.raw.setChecked(True)
+    assert dialog.parameters()["correction"] == "none" and dialog.parameters()["blend"] == "mean"
     task = run(dialog)
     assert task.error is None
     mosaic = QgsRasterLayer(str(tmp_path / "mosaic.tif"), "m", "gdal")

@@ -48,7 +48,8 @@ def test_plugin_registers_provider_and_algorithms(plugin):
     for name in ("buildmosaic", "footprints", "findframes"):
         assert registry.algorithmById(f"lsgis:{name}") is not None, name
     params = [p.name() for p in registry.algorithmById("lsgis:buildmosaic").parameterDefinitions()]
-    for name in ("NAV", "CAMERA", "HFOV", "VFOV", "CRS", "PIXEL_SIZE", "BLEND", "OUTPUT_MOSAIC", "OUTPUT_GPKG"):
+    for name in ("NAV", "CAMERA", "HFOV", "VFOV", "CRS", "PIXEL_SIZE", "BLEND", "NO_CORRECTION", "OUTPUT_MOSAIC",
+                 "OUTPUT_GPKG"):
         assert name in params
 
 
@@ -84,7 +85,10 @@ def test_buildmosaic_outputs_are_valid_layers(mode, survey, tmp_path):
 
 
 def test_buildmosaic_field_of_view_pixel_size_blend(mode, survey, tmp_path):
-    params = mosaic_params(survey, tmp_path, PIXEL_SIZE=0.05, BLEND=3, HFOV=45.0, VFOV=31.0)
+    from qgis_plugin.processing.algorithms import BLEND_MODES
+
+    params = mosaic_params(survey, tmp_path, PIXEL_SIZE=0.05, BLEND=BLEND_MODES.index("mean"), HFOV=45.0,
+                           VFOV=31.0, NO_CORRECTION=True)
     del params["CAMERA"]
     del params["OUTPUT_GPKG"]  # beside the mosaic
     result = processing.run("lsgis:buildmosaic", params)
@@ -345,3 +349,11 @@ def test_graphical_modeler_chain(mode, survey):
     result = processing.run(model, {"nav": str(survey["navigation"]), "ff:frames": "TEMPORARY_OUTPUT"})
     rows = table_rows(result["ff:frames"])
     assert rows and rows[0]["frame_index"] == 0 and os.path.isfile(rows[0]["path"])
+
+
+def test_buildmosaic_defaults_to_multiband_with_the_lamp_correction(plugin):
+    alg = QgsApplication.processingRegistry().algorithmById("lsgis:buildmosaic")
+    blend = alg.parameterDefinition("BLEND")
+    assert blend.options()[blend.defaultValue()] == "multiband"
+    assert set(blend.options()) == {"multiband", "nadir", "last", "first", "mean"}
+    assert alg.parameterDefinition("NO_CORRECTION").defaultValue() is False
