@@ -130,11 +130,16 @@ class BandSplit:
 
         f = image.astype(np.float32)
         h, w = f.shape[:2]
-        out = []
+        out, done, scale = [], 0.0, 1
         for sigma, factor in zip(self.sigmas, self.factors):
-            f = cv2.GaussianBlur(f, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-            small = cv2.resize(f, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
-            out.append(small)
+            # Each blur continues from the previous, smaller level: Gaussians compose
+            # (sigma^2 add up), and a wide blur at full size would cost more than the decoding.
+            extra = np.sqrt(max(sigma ** 2 - done ** 2, 0.0)) / scale
+            if extra > 0:
+                f = cv2.GaussianBlur(f, (0, 0), extra, borderType=cv2.BORDER_REFLECT)
+            f = cv2.resize(f, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
+            out.append(f)
+            done, scale = sigma, factor
         return out
 
     def taus(self, camera, centres, neighbours: int = 4) -> tuple:
@@ -167,8 +172,9 @@ class BandSplit:
 MULTIBAND = BandSplit()
 
 
-#: A soft band skips pixels where a frame's weight is below exp(-CUTOFF) (4e-8).
-CUTOFF = 17.0
+#: A soft band skips pixels where a frame's weight is below exp(-CUTOFF) (1e-4 of the nadir frame's:
+#: under 0.03 DN on 8-bit frames).
+CUTOFF = 9.0
 
 
 def _box(mask):
@@ -220,10 +226,12 @@ def blend_multiband(tile, data, score, window, frame):
     for k, box in enumerate(boxes):
         if box is None:
             continue
-        band = low_on(k, box) if k + 1 == len(taus) else low_on(k, box) - low_on(k + 1, box)
-        weight = np.exp(-rise[box] / np.float32(taus[k]))
+        band = low_on(k, box).copy() if k + 1 == len(taus) else low_on(k, box) - low_on(k + 1, box)
+        weight = rise[box] * np.float32(-1.0 / taus[k])
+        np.exp(weight, out=weight)
         tile.den[k][window][box] += weight
-        tile.num[k][window][box] += (weight[:, :, None] if band.ndim == 3 else weight) * band
+        band *= weight[:, :, None] if band.ndim == 3 else weight
+        tile.num[k][window][box] += band
 
 
 blend_multiband.rank = rank_nadir
