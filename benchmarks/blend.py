@@ -45,11 +45,11 @@ LSGIS = {
 }
 #: OpenCV settings: name -> (blender, gain compensator, seams, frames)
 OPENCV = {
-    "cv2 feather, nadir seams": ("feather", False, "nadir", "raw"),
-    "cv2 multi-band, nadir seams": ("multiband", False, "nadir", "raw"),
-    "cv2 gain blocks + multi-band, nadir seams": ("multiband", True, "nadir", "raw"),
-    "cv2 gain blocks + graph-cut + feather": ("feather", True, "graphcut", "raw"),
-    "cv2 gain blocks + graph-cut + multi-band": ("multiband", True, "graphcut", "raw"),
+    "cv2 feather, nadir seams": ("feather", False, "nadir", "none"),
+    "cv2 multi-band, nadir seams": ("multiband", False, "nadir", "none"),
+    "cv2 gain blocks + multi-band, nadir seams": ("multiband", True, "nadir", "none"),
+    "cv2 gain blocks + graph-cut + feather": ("feather", True, "graphcut", "none"),
+    "cv2 gain blocks + graph-cut + multi-band": ("multiband", True, "graphcut", "none"),
     "cv2 multi-band, nadir seams, lamp-corrected frames": ("multiband", False, "nadir", "lamp"),
 }
 DEFAULT = "lsgis multiband + lamp (default)"

@@ -113,11 +113,13 @@ def test_tile_borders_are_invisible(flat):
     b, vb = composite(survey, small, "multiband", illum)
     assert np.array_equal(va, vb) and va.any()
     assert np.array_equal(a, b)
-    # and measured as a seam: steps across the small tiles' borders are no larger than inside them
+    # and measured as a seam: steps across the small tiles' borders are as small as across
+    # lines that are no border at all (the same lattice shifted by half a tile): the measure's floor
     albedo = albedo_on_grid(flat["paths"]["albedo"], grid.transform, grid.width, grid.height)
     rr, cc = np.mgrid[0:grid.height, 0:grid.width]
-    tiles = (rr // 48) * 1000 + cc // 48
-    assert abs(seam_excess(b, vb, albedo, tiles)) < 0.2
+    borders = seam_excess(b, vb, albedo, (rr // 48) * 1000 + cc // 48)
+    inside = seam_excess(b, vb, albedo, ((rr + 24) // 48) * 1000 + (cc + 24) // 48)
+    assert abs(borders) < 0.35 and abs(borders - inside) < 0.2
 
 
 def test_worker_counts_give_identical_multiband_pixels(flat):
