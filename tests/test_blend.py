@@ -79,6 +79,7 @@ def report(capsys, title, result):
             print(f"\n  {title} {name:22s}: seam excess {seam:6.2f} DN, RMS vs albedo {rms:5.1f} %", end="")
 
 
+@pytest.mark.slow
 def test_default_is_seam_free_and_close_to_the_albedo_on_flat_lamp_lit_imagery(flat, capsys):
     result = measures(flat, [("old default (nadir, raw)", "nadir", "none"), ("nadir + lamp", "nadir", "lamp"),
                              ("default (multiband+lamp)", "multiband", "lamp")])
