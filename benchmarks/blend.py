@@ -212,10 +212,10 @@ def crop(data, valid, centre, half=70):
 
 
 def contact_sheet(crops, path, scale=2):
-    """Crops side by side, each titled, into one PNG (the frames' channels as the files hold them)."""
+    """Crops (RGB) side by side, each titled, into one PNG."""
     tiles = []
     for name, img in crops:
-        big = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        big = cv2.resize(img[..., ::-1], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         title = np.full((34, big.shape[1], 3), 255, np.uint8)
         words, lines = name.split(), [""]
         for word in words:
