@@ -68,20 +68,27 @@ class Layer:
         """The texture at map points (bilinear, wrapping)."""
         x = np.asarray(x, dtype=np.float64)
         rows, cols = self.texture.shape[:2]
-        # Reduced modulo the period in float64 first, so float32 keeps sub-texel precision.
-        u = ((x - self.origin[0]) / self.cell - 0.5) % cols
-        v = ((self.origin[1] - np.asarray(y, dtype=np.float64)) / self.cell - 0.5) % rows
+        u = (x - self.origin[0]) * (1.0 / self.cell) - 0.5
+        v = (self.origin[1] - np.asarray(y, dtype=np.float64)) * (1.0 / self.cell) - 0.5
         if self.exact:
-            return bilinear_wrap(self.texture, u, v)
+            return bilinear_wrap(self.texture, u % cols, v % rows)
+        # OpenCV's remap holds coordinates in 16 bits: reduce them modulo the period
+        # only when needed (BORDER_WRAP does the rest).
+        if u.size and max(abs(float(u.min())), abs(float(u.max()))) > 30000:
+            u = u % cols
+        if v.size and max(abs(float(v.min())), abs(float(v.max()))) > 30000:
+            v = v % rows
         shape = x.shape
         n = u.size
         width = 1024 if n > 1024 else max(n, 1)
         pad = (-n) % width
-        mu = np.pad(u.ravel(), (0, pad)).astype(np.float32).reshape(-1, width)
-        mv = np.pad(v.ravel(), (0, pad)).astype(np.float32).reshape(-1, width)
-        out = cv2.remap(self.texture, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        mu, mv = u.astype(np.float32).ravel(), v.astype(np.float32).ravel()
+        if pad:
+            mu, mv = np.pad(mu, (0, pad)), np.pad(mv, (0, pad))
+        out = cv2.remap(self.texture, mu.reshape(-1, width), mv.reshape(-1, width), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_WRAP)
         bands = self.texture.shape[2:]
-        return out.reshape((-1,) + bands)[:n].reshape(shape + bands).astype(np.float64)
+        return out.reshape((-1,) + bands)[:n].reshape(shape + bands)
 
 
 def smoothstep(t):
@@ -129,7 +136,7 @@ class Seabed:
             t = t[..., None]
         if self.kind == "basalt":
             d = 0.0 if self.detail is None else self.detail.at(x, y)[..., None] - 0.5
-            rock = np.clip(self._tint(BASALT_RGB) * (0.3 + 1.2 * t + 0.8 * d), 0.0, 1.0)
+            rock = np.clip(self._tint(BASALT_RGB) * (0.3 + 1.2 * t + 0.8 * d), 0.01, 1.0)
         else:
             rock = t.astype(np.float64)
         if self.sand <= 0:
@@ -164,21 +171,36 @@ class Terrain:
         # Bounds of the height field, for ray marching (slightly padded).
         self.h_min = 0.5 * self.relief * (lo - 1.0) - self.offset - 1e-6
         self.h_max = 0.5 * self.relief * (hi + 1.0) - self.offset + 1e-6
+        # The hills' slope as two more layers (central differences, wrapping), so
+        # normals are smooth without differencing interpolated heights.
+        c = self.hills.cell
+        du = (np.roll(tex, -1, axis=1) - np.roll(tex, 1, axis=1)) / (2 * c)
+        dv = (np.roll(tex, -1, axis=0) - np.roll(tex, 1, axis=0)) / (2 * c)
+        self._slope = Layer(np.dstack([du, -dv]).astype(np.float32), c, self.hills.origin, self.hills.exact)
+        self._across = (-math.sin(self.angle), math.cos(self.angle))
+        #: An upper bound on the terrain's slope (rise over run) anywhere.
+        self.max_slope = 0.5 * self.relief * (float(np.hypot(du, dv).max()) + 1.0 / self.width)
+
+    def _distance(self, x, y):
+        """Signed distance from the scarp's line, m."""
+        return (x - self.centre[0]) * self._across[0] + (y - self.centre[1]) * self._across[1]
 
     def height(self, x, y) -> np.ndarray:
         x, y = np.asarray(x, float), np.asarray(y, float)
         hills = 0.5 * self.relief * (self.hills.at(x, y) - self._mean)
-        d = (x - self.centre[0]) * -math.sin(self.angle) + (y - self.centre[1]) * math.cos(self.angle)
-        return hills + 0.5 * self.relief * np.tanh(d / self.width) - self.offset
+        return hills + 0.5 * self.relief * np.tanh(self._distance(x, y) / self.width) - self.offset
 
-    def normal(self, x, y, eps: float = 0.005) -> np.ndarray:
-        """Unit upward surface normals, shape ``x.shape + (3,)`` (central differences)."""
-        gx = (self.height(x + eps, y) - self.height(x - eps, y)) / (2 * eps)
-        gy = (self.height(x, y + eps) - self.height(x, y - eps)) / (2 * eps)
+    def normal(self, x, y) -> np.ndarray:
+        """Unit upward surface normals, shape ``x.shape + (3,)``."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        g = 0.5 * self.relief * self._slope.at(x, y)
+        step = 0.5 * self.relief / self.width / np.cosh(self._distance(x, y) / self.width) ** 2
+        gx = g[..., 0] + step * self._across[0]
+        gy = g[..., 1] + step * self._across[1]
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
-        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        return n / np.sqrt(1.0 + gx * gx + gy * gy)[..., None]
 
-    def intersect(self, origin, directions, steps: int = 32, bisections: int = 18) -> np.ndarray:
+    def intersect(self, origin, directions, steps: int = 24, bisections: int = 8) -> np.ndarray:
         """Ray parameter ``t`` of each ray's first hit on the height field.
 
         ``origin`` (3,) above the terrain, ``directions`` (N, 3) pointing
@@ -187,54 +209,74 @@ class Terrain:
         then the bracket is bisected and finished by a secant step, so steep
         parts (the scarp) converge as well as flat ones.
         """
-        o = np.asarray(origin, float)
+        ox, oy, oz = (float(c) for c in origin)
         d = np.asarray(directions, float)
-        down = -d[:, 2]
-        t0 = np.maximum((o[2] - self.h_max) / down, 0.0)
-        t1 = (o[2] - self.h_min) / down
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        t0 = np.maximum((oz - self.h_max) / -dz, 0.0)
+        t1 = (oz - self.h_min) / -dz
 
-        def f(t, idx):
-            p = o + t[:, None] * d[idx]
-            return p[:, 2] - self.height(p[:, 0], p[:, 1])
+        def f(t, rx=dx, ry=dy, rz=dz):
+            return oz + t * rz - self.height(ox + t * rx, oy + t * ry)
 
-        n = len(d)
         lo, hi = t0.copy(), t1.copy()
-        todo = np.arange(n)
-        prev = t0.copy()
+        f_lo = np.full(len(d), np.inf)  # z - h where the march last was above, and below
+        f_hi = np.full(len(d), -np.inf)
+        # The rays still marching, compacted as they hit.
+        todo, a, span, prev, f_prev = np.arange(len(d)), t0, t1 - t0, t0, f(t0)
+        rx, ry, rz = dx, dy, dz
         for s in range(1, steps + 1):
             if not len(todo):
                 break
-            t = t0[todo] + (t1[todo] - t0[todo]) * (s / steps)
-            below = f(t, todo) <= 0
+            t = a + span * (s / steps)
+            ft = f(t, rx, ry, rz)
+            below = ft <= 0
             hit = todo[below]
-            lo[hit], hi[hit] = prev[todo][below], t[below]
-            prev[todo] = t
-            todo = todo[~below]
-        idx = np.arange(n)
-        f_lo, f_hi = f(lo, idx), f(hi, idx)
+            lo[hit], hi[hit] = prev[below], t[below]
+            f_lo[hit], f_hi[hit] = f_prev[below], ft[below]
+            keep = ~below
+            todo, a, span, prev, f_prev = todo[keep], a[keep], span[keep], t[keep], ft[keep]
+            rx, ry, rz = rx[keep], ry[keep], rz[keep]
+        if len(todo):  # never below within the slab (numerically): take its bottom
+            f_lo[todo], f_hi[todo] = 1.0, 0.0
+            lo[todo] = hi[todo]
         for _ in range(bisections):
             mid = 0.5 * (lo + hi)
-            fm = f(mid, idx)
+            fm = f(mid)
             above = fm > 0
-            lo, f_lo = np.where(above, mid, lo), np.where(above, fm, f_lo)
-            hi, f_hi = np.where(above, hi, mid), np.where(above, f_hi, fm)
+            np.copyto(lo, mid, where=above)
+            np.copyto(f_lo, fm, where=above)
+            above = ~above
+            np.copyto(hi, mid, where=above)
+            np.copyto(f_hi, fm, where=above)
         span = f_lo - f_hi
         w = np.where(span > 0, f_lo / np.where(span > 0, span, 1.0), 0.5)
         return lo + np.clip(w, 0.0, 1.0) * (hi - lo)
 
-    def shadowed(self, points, lamp, samples: int = 16, clearance: float = 0.02) -> np.ndarray:
+    def shadowed(self, points, lamp, samples: int = 12, clearance: float = 0.02) -> np.ndarray:
         """Whether the straight path from each point (N, 3) to ``lamp`` (3,) passes under the terrain."""
         v = np.asarray(lamp, float) - points
-        length = np.linalg.norm(v, axis=1)
-        rise = np.maximum(v[:, 2], 1e-9)
-        s_max = np.clip((self.h_max - points[:, 2]) / rise, 0.0, 1.0)
-        s_min = np.minimum(clearance / np.maximum(length, 1e-9), s_max)
         blocked = np.zeros(len(points), bool)
+        # A path rising faster than the terrain can anywhere cannot pass under it.
+        run = np.hypot(v[:, 0], v[:, 1])
+        maybe = np.flatnonzero(v[:, 2] <= self.max_slope * run)
+        if not len(maybe):
+            return blocked
+        p, v = points[maybe], v[maybe]
+        length = _length(v)
+        rise = np.maximum(v[:, 2], 1e-9)
+        s_max = np.clip((self.h_max - p[:, 2]) / rise, 0.0, 1.0)
+        s_min = np.minimum(clearance / np.maximum(length, 1e-9), s_max)
+        hit = np.zeros(len(p), bool)
         for i in range(samples):
             s = s_min + (s_max - s_min) * ((i + 0.5) / samples)
-            q = points + s[:, None] * v
-            blocked |= self.height(q[:, 0], q[:, 1]) > q[:, 2] + 1e-4
+            q = p + s[:, None] * v
+            hit |= self.height(q[:, 0], q[:, 1]) > q[:, 2] + 1e-4
+        blocked[maybe] = hit
         return blocked
+
+
+def _length(v):
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
 def beam_exponent(beam_deg: float) -> float:
@@ -260,20 +302,21 @@ class Lighting:
     attenuation: np.ndarray
     backscatter: float = 0.0
 
-    def beam(self, k: int, vectors) -> np.ndarray:
-        """Lamp ``k``'s relative intensity toward points at ``vectors`` (lamp -> point, (N, 3))."""
-        r = np.linalg.norm(vectors, axis=-1)
+    def beam(self, k: int, vectors, r=None) -> np.ndarray:
+        """Lamp ``k``'s relative intensity toward points at ``vectors`` (lamp -> point, (N, 3), lengths ``r``)."""
+        if r is None:
+            r = _length(vectors)
         cos = np.clip((vectors @ self.axes[k]) / np.maximum(r, 1e-12), 0.0, 1.0)
         return cos ** self.exponent
 
-    def irradiance(self, points, normals, terrain: Terrain | None) -> tuple:
+    def irradiance(self, points, normals, terrain: Terrain | None) -> np.ndarray:
         """Per-band irradiance at seafloor points (N, bands), attenuated on the lamp -> point leg."""
         total = np.zeros((len(points), len(self.attenuation)))
         for k, lamp in enumerate(self.lamps):
             v = lamp - points  # point -> lamp
-            r = np.linalg.norm(v, axis=1)
+            r = _length(v)
             cos_inc = np.clip(np.einsum("ij,ij->i", normals, v) / r, 0.0, None)
-            e = self.power * self.beam(k, -v) * cos_inc / r ** 2
+            e = self.power * self.beam(k, -v, r) * cos_inc / (r * r)
             if terrain is not None:
                 lit = e > 0
                 shadow = np.zeros(len(points), bool)
@@ -299,8 +342,9 @@ class Lighting:
             p = camera_centre + s[:, None] * directions
             for k, lamp in enumerate(self.lamps):
                 v = p - lamp
-                r = np.maximum(np.linalg.norm(v, axis=1), min_range)
-                inten = self.power * self.beam(k, v) / r ** 2
+                length = _length(v)
+                r = np.maximum(length, min_range)
+                inten = self.power * self.beam(k, v, length) / (r * r)
                 out += (self.backscatter * inten * ds)[:, None] * np.exp(-np.outer(r + s, self.attenuation))
         return out
 

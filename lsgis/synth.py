@@ -165,10 +165,10 @@ def realistic_options(**overrides) -> SynthOptions:
     patches; north-south lines crossed by east-west ones at ~5 m altitude,
     384 x 256 frames.
     """
-    base = dict(frames=120, width=384, height=256, altitude=5.0, altitude_wobble=0.3, attitude_deg=2.0,
+    base = dict(frames=120, width=384, height=256, altitude=5.0, attitude_deg=2.0,
                 crab_deg=3.0, spacing=1.2, line_spacing=3.0, pattern="grid", colour=True,
                 lamps=((0.3, -0.4, 0.0), (0.3, 0.4, 0.0)), lamp_tilt_deg=10.0,
-                attenuation=(0.25, 0.06, 0.045), backscatter=0.004, vignetting=0.5, auto_exposure=True,
+                attenuation=(0.25, 0.06, 0.045), backscatter=0.001, vignetting=0.5, auto_exposure=True,
                 noise=2.0, jpeg_quality=85, seabed="basalt", sand=0.3)
     base.update(overrides)
     names = set(SynthOptions.__dataclass_fields__)
@@ -199,6 +199,21 @@ def make_texture(size: int, seed: int = 0, bands: int = 1, min_wavelength: float
         lo, hi = np.percentile(band, [0.5, 99.5])
         out.append(np.clip((band - lo) / (hi - lo), 0, 1).astype(np.float32))
     return out[0] if bands == 1 else np.stack(out, axis=-1)
+
+
+def fine_texture(size: int, seed: int = 0, min_wavelength: float = 3.0, max_wavelength: float = 16.0) -> np.ndarray:
+    """Periodic band-pass noise, float32 in [0, 1]: a flat spectrum between the two wavelengths (texels).
+
+    The fine, high-contrast structure of rock (cracks, vesicles, grain) that
+    feature detectors find in real frames; a 1/f texture alone has little of it.
+    """
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(size)
+    fr = np.hypot(f[:, None], f[None, :])
+    gain = np.exp(-((fr * min_wavelength) ** 4)) * (1.0 - np.exp(-((fr * max_wavelength) ** 2)))
+    band = np.fft.ifft2(np.fft.fft2(rng.standard_normal((size, size))) * gain).real
+    lo, hi = np.percentile(band, [0.5, 99.5])
+    return np.clip((band - lo) / (hi - lo), 0, 1).astype(np.float32)
 
 
 @dataclass
@@ -410,8 +425,8 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
     if opts.seabed == "basalt":
         # A second, finer and differently sized layer: sharper rock detail, and the
         # combination repeats far less often than the texture alone.
-        seabed.detail = Layer(make_texture(1024, opts.seed + 404, 1, min_wavelength=3.0), 0.77 * seafloor.cell,
-                              seafloor.origin)
+        size = max(256, min(1024, opts.texture_size // 2))
+        seabed.detail = Layer(fine_texture(size, opts.seed + 404), 2.07 * seafloor.cell, seafloor.origin)
     if opts.sand > 0:
         patches = make_texture(512, opts.seed + 202, 1, min_wavelength=12.0)
         seabed.patches = Layer(patches, 0.25, seafloor.origin)
@@ -423,7 +438,7 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
         raise OptionError(f"relief: {opts.relief} must not be negative")
     if opts.relief > 0:
         rseed = opts.seed if opts.relief_seed is None else opts.relief_seed
-        hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin, exact=True)
+        hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin)
         if terrain_params is None:
             x, y = survey_xy
             centre = (0.5 * (float(np.min(x)) + float(np.max(x))), 0.5 * (float(np.min(y)) + float(np.max(y))))
@@ -478,9 +493,11 @@ def frame_rays(opts: SynthOptions, camera: Camera, pose: dict, k: int, xn, yn):
     centre = ref + R @ np.asarray(camera.lever_arm, float)
     # Camera axes (right, down, looking) are body (starboard, aft, down).
     xn, yn = np.ravel(xn), np.ravel(yn)
-    body = np.column_stack([-yn, xn, np.ones_like(xn)])
-    rays = body @ R.T
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    # body (-yn, xn, 1) -> map; unit length.
+    rays = np.empty((len(xn), 3))
+    scale = 1.0 / np.sqrt(1.0 + xn * xn + yn * yn)
+    for i in range(3):
+        rays[:, i] = (R[i, 2] - R[i, 0] * yn + R[i, 1] * xn) * scale
     if np.any(rays[:, 2] >= -1e-6):
         raise OptionError(f"synth: frame {k} would see the horizon; lower attitude_deg")
     return centre, rays, R, ref
@@ -505,7 +522,12 @@ def frame_lighting(opts: SynthOptions, camera: Camera, bands: int, R, ref) -> Li
                     beam_exponent(opts.lamp_beam_deg) if len(lamps_b) else 1.0, att, opts.backscatter)
 
 
-def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None) -> np.ndarray:
+def pixel_rays(camera: Camera, ideal=None) -> tuple:
+    """Each pixel's normalised ray coordinates ``(xn, yn)``, for :func:`render_radiance` to reuse over frames."""
+    return _pixel_rays(camera, ideal)
+
+
+def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None, rays=None) -> np.ndarray:
     """Frame ``k``'s radiance at the lens, before exposure: float64 (rows, cols, bands).
 
     Every pixel's ray is cast onto the seafloor; the albedo there is lit by
@@ -514,10 +536,10 @@ def render_radiance(scene: Scene, camera: Camera, pose: dict, k: int, ideal=None
     smooth) added, and the result vignetted.
     """
     opts = scene.opts
-    xn, yn = _pixel_rays(camera, ideal)
-    centre, rays, R, ref = frame_rays(opts, camera, pose, k, xn, yn)
-    rng_ = scene.intersect(centre, rays)
-    points = centre + rng_[:, None] * rays
+    xn, yn = _pixel_rays(camera, ideal) if rays is None else rays
+    centre, dirs, R, ref = frame_rays(opts, camera, pose, k, xn, yn)
+    rng_ = scene.intersect(centre, dirs)
+    points = centre + rng_[:, None] * dirs
     albedo = scene.seabed.albedo(points[:, 0], points[:, 1])
     lighting = frame_lighting(opts, camera, scene.bands, R, ref)
     if len(lighting.lamps):
@@ -552,6 +574,29 @@ def expose(opts: SynthOptions, radiance: np.ndarray, k: int, scale: float, dtype
         dn = dn + rng.standard_normal(dn.shape) * np.sqrt(var)
     img = np.clip(np.rint(dn), 0, scale).astype(dtype)
     return (img[..., 0] if img.shape[-1] == 1 else img), gain
+
+
+def check_realistic(opts: SynthOptions) -> None:
+    """Refuse realistic options outside their meaning, naming the field."""
+    try:
+        lamps = np.asarray(opts.lamps, dtype=float)
+    except (TypeError, ValueError):
+        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions") from None
+    if lamps.size and (lamps.ndim != 2 or lamps.shape[1] != 3 or not np.isfinite(lamps).all()):
+        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions")
+    if not 0 < opts.lamp_beam_deg < 90:
+        raise OptionError(f"lamp_beam_deg: {opts.lamp_beam_deg} is not between 0 and 90 degrees")
+    if not 0 <= opts.lamp_tilt_deg < 90:
+        raise OptionError(f"lamp_tilt_deg: {opts.lamp_tilt_deg} is not between 0 and 90 degrees")
+    if len(opts.attenuation) != 3 or min(opts.attenuation) < 0:
+        raise OptionError(f"attenuation: {opts.attenuation!r} is not three coefficients >= 0 (R, G, B)")
+    for name in ("lamp_power", "backscatter", "vignetting", "noise", "exposure"):
+        if not getattr(opts, name) >= 0:
+            raise OptionError(f"{name}: {getattr(opts, name)} must not be negative")
+    if not 0 < opts.exposure_target <= 1:
+        raise OptionError(f"exposure_target: {opts.exposure_target} is not a fraction of full scale in (0, 1]")
+    if opts.albedo_cell is not None and not opts.albedo_cell > 0:
+        raise OptionError(f"albedo_cell: {opts.albedo_cell} must be positive")
 
 
 def _survey_bounds(opts: SynthOptions, pose: dict) -> tuple:
@@ -631,6 +676,8 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     if opts.bits not in (8, 16):
         raise OptionError("--bits: 8 or 16")
     realistic = is_realistic(opts)
+    if realistic:
+        check_realistic(opts)
     if opts.jpeg_quality is not None and not (1 <= opts.jpeg_quality <= 100 and opts.bits == 8):
         raise OptionError(f"jpeg_quality: {opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
     out = Path(out_dir)
@@ -658,10 +705,11 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     flags = [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality] if opts.jpeg_quality is not None \
         else IMAGE_FORMATS[opts.image_format]
     gains = np.ones(opts.frames)
+    rays = pixel_rays(camera, ideal) if realistic else None
 
     def render_one(k):
         if realistic:
-            img, gains[k] = expose(opts, render_radiance(scene, camera, pose, k, ideal), k, scale, dtype)
+            img, gains[k] = expose(opts, render_radiance(scene, camera, pose, k, ideal, rays), k, scale, dtype)
         else:
             img = _render(camera, seafloor, pose, k, ideal, scale, dtype)
         if img.ndim == 3:

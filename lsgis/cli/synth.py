@@ -9,26 +9,31 @@ from .options import progress_option, quiet_option, run
 
 @click.command(short_help="Render a synthetic survey (frames, navigation, camera, ground truth).")
 @click.argument("out_dir", type=click.Path(file_okay=False))
-@click.option("--frames", default=100, show_default=True, type=int)
-@click.option("--size", nargs=2, type=int, default=(576, 384), show_default=True, metavar="W H")
-@click.option("--fov", nargs=2, type=float, default=(45.0, 31.0), show_default=True, metavar="H V")
+@click.option("--frames", default=100, show_default=True, type=int, help="Number of frames.")
+@click.option("--size", nargs=2, type=int, default=(576, 384), show_default=True, metavar="W H",
+              help="Frame size, px.")
+@click.option("--fov", nargs=2, type=float, default=(45.0, 31.0), show_default=True, metavar="H V",
+              help="Horizontal and vertical field of view, deg.")
 @click.option("--K", "k", nargs=4, type=float, metavar="FX FY CX CY", help="Intrinsics instead of --fov.")
-@click.option("--distortion", nargs=5, type=float, metavar="K1 K2 P1 P2 K3")
-@click.option("--lever-arm", nargs=3, type=float, default=(0.0, 0.0, 0.0), show_default=True, metavar="F S D")
-@click.option("--altitude", default=8.0, show_default=True, type=float)
+@click.option("--distortion", nargs=5, type=float, metavar="K1 K2 P1 P2 K3", help="OpenCV lens distortion.")
+@click.option("--lever-arm", nargs=3, type=float, default=(0.0, 0.0, 0.0), show_default=True, metavar="F S D",
+              help="Camera position in body axes (forward, starboard, down), m.")
+@click.option("--altitude", default=8.0, show_default=True, type=float, help="Altitude above the seafloor, m.")
 @click.option("--attitude-deg", default=0.0, show_default=True, type=float, help="Pitch/roll amplitude.")
 @click.option("--crab-deg", default=0.0, show_default=True, type=float, help="Heading wander amplitude.")
 @click.option("--spacing", default=3.0, show_default=True, type=float, help="Along-track frame spacing, m.")
 @click.option("--line-spacing", default=5.0, show_default=True, type=float, help="Between lines, m.")
-@click.option("--frames-per-line", type=int)
-@click.option("--origin", nargs=2, type=float, default=(564300.0, 4127100.0), show_default=True, metavar="X Y")
-@click.option("--crs", default="EPSG:32625", show_default=True)
+@click.option("--frames-per-line", type=int, help="Frames per line (default: a square-ish survey).")
+@click.option("--origin", nargs=2, type=float, default=(564300.0, 4127100.0), show_default=True, metavar="X Y",
+              help="Map position of the first frame.")
+@click.option("--crs", default="EPSG:32625", show_default=True, help="CRS of the navigation's x, y.")
 @click.option("--colour", is_flag=True, help="RGB frames.")
-@click.option("--bits", type=click.Choice(["8", "16"]), default="8", show_default=True)
-@click.option("--format", "image_format", type=click.Choice(["png", "jpg", "tif"]), default="png", show_default=True)
+@click.option("--bits", type=click.Choice(["8", "16"]), default="8", show_default=True, help="Bits per sample.")
+@click.option("--format", "image_format", type=click.Choice(["png", "jpg", "tif"]), default="png", show_default=True,
+              help="Frame file format (--jpeg-quality overrides it).")
 @click.option("--degrees", is_flag=True, help="Write angles in degrees.")
-@click.option("--no-truth", is_flag=True, help="Do not write truth.tif.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--no-truth", is_flag=True, help="Do not write truth.tif (nor albedo.tif, dem.tif).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the texture and poses.")
 @click.option("--pattern", type=click.Choice(["lawnmower", "grid"]), default="lawnmower", show_default=True,
               help="grid: north-south lines, then east-west lines crossing them.")
 @click.option("--nav-drift", default=0.0, show_default=True, type=float,
@@ -43,7 +48,7 @@ from .options import progress_option, quiet_option, run
 @click.option("--realistic", is_flag=True,
               help="A typical lamp-lit colour survey (lamps, water, vignetting, auto-exposure, noise, JPEG q85, "
                    "basalt and sand, crossing lines, 5 m altitude, 384 x 256, 120 frames); options given "
-                   "explicitly override it.")
+                   "explicitly override it (--format: no JPEG unless --jpeg-quality).")
 @click.option("--lamps", multiple=True, nargs=3, type=float, metavar="F S D",
               help="A lamp at body position (forward, starboard, down), m; repeat for more lamps. None: uniform "
                    "light.")
@@ -68,6 +73,8 @@ from .options import progress_option, quiet_option, run
                    "navigation altitude = vertical range to the seafloor.  [default: 0]")
 @click.option("--relief-seed", type=int, help="Seed of the relief (default: --seed).")
 @click.option("--albedo-cell", type=float, help="Pixel size of albedo.tif, m (default: the nadir GSD).")
+@click.option("--texture-size", type=int, help="Side of the periodic seafloor texture, texels (smaller: faster, "
+                                               "repeats sooner).  [default: 2048]")
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
@@ -75,7 +82,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
           auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
-          quiet, progress_mode):
+          texture_size, quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
     Realistic frames (lamps, water, camera effects, seabed, relief): see
@@ -108,7 +115,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
         "exposure_target": {"exposure_target": exposure_target}, "noise": {"noise": noise},
         "jpeg_quality": {"jpeg_quality": jpeg_quality}, "seabed": {"seabed": seabed}, "sand": {"sand": sand},
         "relief": {"relief": relief}, "relief_seed": {"relief_seed": relief_seed},
-        "albedo_cell": {"albedo_cell": albedo_cell},
+        "albedo_cell": {"albedo_cell": albedo_cell}, "texture_size": {"texture_size": texture_size},
     }
     # Without --realistic every idealised option applies as before; the realistic
     # ones (and, with --realistic, every option) only when given.
@@ -120,8 +127,13 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
     for name, values in fields.items():
         if name in given or (not realistic and name in idealised):
             chosen.update(values)
+    if realistic and "image_format" in given and "jpeg_quality" not in given:
+        chosen["jpeg_quality"] = None  # an explicit --format replaces the preset's JPEG
     opts = realistic_options(**chosen) if realistic else SynthOptions(**chosen)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
     paths = run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode)
     click.echo(f"survey: {paths['navigation']} with {opts.frames} frames; camera {paths['camera']}")
+    truth = [str(paths[k]) for k in ("truth", "albedo", "dem") if k in paths]
+    if truth:
+        click.echo(f"truth:  {', '.join(truth)}")
