@@ -104,7 +104,8 @@ def test_default_is_seam_free_at_30_cm_relief(relief, capsys):
 
 
 def test_tile_borders_are_invisible(flat):
-    """Tiles share nothing: any tiling gives the same pixels, so tile borders are not seams."""
+    """Tiles share nothing: another tiling gives the same pixels (but for OpenCV's 1/32-pixel rounding of
+    warp coordinates, which depends on a window's offset), so tile borders are not seams."""
     survey = flat["survey"]
     grid = survey_grid(survey)
     illum = plan_correction(survey, "lamp", workers=2)
@@ -113,7 +114,8 @@ def test_tile_borders_are_invisible(flat):
     assert small.tiles_shape[0] > 2 and small.tiles_shape[1] > 2
     b, vb = composite(survey, small, "multiband", illum)
     assert np.array_equal(va, vb) and va.any()
-    assert np.array_equal(a, b)
+    differ = a != b
+    assert differ.mean() < 1e-3 and np.abs(a - b).max() <= 2, (differ.mean(), np.abs(a - b).max())
     # and measured as a seam: steps across the small tiles' borders are as small as across
     # lines that are no border at all (the same lattice shifted by half a tile): the measure's floor
     albedo = albedo_on_grid(flat["paths"]["albedo"], grid.transform, grid.width, grid.height)
