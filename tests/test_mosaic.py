@@ -28,18 +28,24 @@ def cog_cli(survey, out, *extra):
 
 def test_hard_survey_georeferencing_within_0_1_px(hard_survey, tmp_path):
     out = tmp_path / "mosaic.tif"
-    res = cog_cli(hard_survey, out)
+    # the nadir rule's geometry, each pixel from one frame
+    res = cog_cli(hard_survey, out, "--blend", "nadir", "--no-correction")
     assert res.exit_code == 0, res.output
     errors = georeferencing_error(out, load_seafloor(hard_survey["dir"]))
     assert len(errors) >= 30
     assert np.median(errors) <= 0.1  # the issue's target; measured ~0.01
     assert np.percentile(errors, 90) <= 0.05
+    # the default (multiband, lamp correction) keeps the target
+    res = cog_cli(hard_survey, tmp_path / "default.tif")
+    assert res.exit_code == 0, res.output
+    errors = georeferencing_error(tmp_path / "default.tif", load_seafloor(hard_survey["dir"]))
+    assert np.median(errors) <= 0.1 and np.percentile(errors, 90) <= 0.1
 
 
 def test_georeferencing_error_detects_a_shift(hard_survey, tmp_path):
     """The measurement itself can fail: a mosaic shifted by half a pixel reads as ~0.5 px."""
     out = tmp_path / "mosaic.tif"
-    assert cog_cli(hard_survey, out, "--compress", "NONE").exit_code == 0
+    assert cog_cli(hard_survey, out, "--compress", "NONE", "--blend", "nadir", "--no-correction").exit_code == 0
     with rasterio.open(out) as src:
         profile = src.profile
         data, mask = src.read(), src.read_masks(1)
@@ -127,7 +133,7 @@ def test_blend_rules_against_brute_force(tmp_path, rule):
     survey = _flat_survey(tmp_path)
     nav = _label_frames(survey)
     out = tmp_path / f"{rule}.tif"
-    assert cog_cli(survey, out, "--blend", rule, "--pixel-size", "0.01").exit_code == 0
+    assert cog_cli(survey, out, "--blend", rule, "--no-correction", "--pixel-size", "0.01").exit_code == 0
     with rasterio.open(out) as src:
         data, mask = src.read(1), src.read_masks(1) > 0
         from lsgis.grid import MosaicGrid
@@ -142,7 +148,7 @@ def test_blend_mean_is_mean_of_covering_frames(tmp_path):
     survey = _flat_survey(tmp_path)
     nav = _label_frames(survey)
     out = tmp_path / "mean.tif"
-    assert cog_cli(survey, out, "--blend", "mean", "--pixel-size", "0.01").exit_code == 0
+    assert cog_cli(survey, out, "--blend", "mean", "--no-correction", "--pixel-size", "0.01").exit_code == 0
     with rasterio.open(out) as src:
         data, mask = src.read(1).astype(float), src.read_masks(1) > 0
         t = src.transform
@@ -160,7 +166,7 @@ def test_blend_mean_is_mean_of_covering_frames(tmp_path):
 
 
 def test_blend_methods_are_data():
-    assert set(BLEND_METHODS) == {"nadir", "last", "first", "mean"}
+    assert set(BLEND_METHODS) == {"multiband", "nadir", "last", "first", "mean"}
     assert all(callable(f) for f in BLEND_METHODS.values())
 
 
@@ -190,7 +196,8 @@ def test_distorted_lens_is_undistorted(tmp_path):
     s = make_survey(tmp_path / "s", SynthOptions(frames=12, width=160, height=120, altitude=3.0, spacing=0.8,
                                                   line_spacing=1.2, distortion=(-0.12, 0.03, 0.001, -0.001, 0.0)))
     out = tmp_path / "m.tif"
-    assert cog_cli(s, out).exit_code == 0
+    # nadir on raw pixels: blending would soften the misplaced edges this test measures
+    assert cog_cli(s, out, "--blend", "nadir", "--no-correction").exit_code == 0
     errors = georeferencing_error(out, load_seafloor(s["dir"]), block=32)
     assert np.median(errors) <= 0.1
     # ignoring the distortion misplaces the frame edges by pixels
@@ -200,7 +207,7 @@ def test_distorted_lens_is_undistorted(tmp_path):
     spec = json.loads(text)
     spec.pop("distortion")
     cam.write_text(json.dumps(spec))
-    assert cog_cli(s, tmp_path / "nodist.tif").exit_code == 0
+    assert cog_cli(s, tmp_path / "nodist.tif", "--blend", "nadir", "--no-correction").exit_code == 0
     errors_nodist = georeferencing_error(tmp_path / "nodist.tif", load_seafloor(s["dir"]), block=32)
     assert np.percentile(errors_nodist, 90) > max(5 * np.percentile(errors, 90), 0.2)
 
