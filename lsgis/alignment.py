@@ -152,6 +152,115 @@ class Fiducials:
 
 
 @dataclass
+class Motion:
+    """Relative-motion constraints: the navigation's own increments between consecutive frames.
+
+    Dead reckoning drifts over minutes but is precise over seconds: the step
+    from frame ``i`` to frame ``j`` as the navigation recorded it is a
+    constraint on the two optimised poses, whatever the drift. A frame that
+    registers with no other frame then moves with its neighbours instead of
+    keeping its drifted position.
+
+    Attributes
+    ----------
+    pairs : ndarray of int, shape (M, 2)
+        Survey positions ``(i, j)`` of the constrained frames.
+    dx, dy : ndarray, shape (M,)
+        Recorded position increments ``nav_j - nav_i``, m.
+    dheading : ndarray, shape (M,)
+        Recorded heading increments, radians (wrapped).
+    sigma : ndarray, shape (M,)
+        Standard deviation of each position increment (per axis), m.
+    heading_sigma : ndarray, shape (M,), or None
+        Of each heading increment, radians; None: no heading increments.
+    """
+
+    pairs: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    dheading: np.ndarray
+    sigma: np.ndarray
+    heading_sigma: np.ndarray | None = None
+
+    def __len__(self):
+        return len(self.pairs)
+
+
+#: A step between consecutive frames longer (in time, or in distance) than
+#: this many times the survey's median step is a break: a line end, a gap in
+#: the record, a resurfacing. No relative-motion constraint spans it.
+MOTION_BREAK_FACTOR = 4.0
+
+
+def motion_constraints(priors: "Priors", sigma_m: float, heading_sigma: float | None = None, time=None,
+                       lines=None, break_factor: float = MOTION_BREAK_FACTOR) -> Motion:
+    """Relative-motion constraints between consecutive frames of a navigation.
+
+    Parameters
+    ----------
+    priors : Priors
+        The recorded navigation (frames in survey order).
+    sigma_m : float
+        Standard deviation of the position increment over the survey's median
+        step, m; a longer step's grows as the square root of its length (in
+        time where ``time`` is given, else in distance), as a random walk's does.
+    heading_sigma : float, optional
+        Of a heading increment over the median step, radians (grows likewise);
+        None: no heading increments.
+    time : array_like, shape (N,), optional
+        Frame times, s (breaks at time gaps).
+    lines : array_like, shape (N,), optional
+        Survey line of each frame; no constraint across a change of line.
+    break_factor : float
+        Steps longer than this many median steps are breaks.
+
+    Returns
+    -------
+    Motion
+
+    Raises
+    ------
+    OptionError
+        A sigma <= 0, or arrays of the wrong length.
+    """
+    for name, value in (("sigma_m", sigma_m), ("heading_sigma", heading_sigma), ("break_factor", break_factor)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise OptionError(f"{name}: must be a positive number, got {value!r}")
+    pose = priors.pose_array()
+    n = len(pose)
+    i = np.arange(max(n - 1, 0))
+    j = i + 1
+    dist = np.hypot(pose[j, 0] - pose[i, 0], pose[j, 1] - pose[i, 1])
+    keep = np.ones(len(i), bool)
+    length = dist
+    if time is not None:
+        t = np.asarray(time, dtype=float).ravel()
+        if len(t) != n:
+            raise OptionError(f"time: {len(t)} values for {n} frames")
+        dt = t[j] - t[i]
+        good = np.isfinite(dt) & (dt > 0)
+        if good.any():
+            length = np.where(good, dt, np.inf)
+        keep &= good | ~good.any()
+    finite = np.isfinite(length) & (length > 0)
+    unit = float(np.median(length[finite])) if finite.any() else 1.0
+    keep &= np.isfinite(length) & (length <= break_factor * unit)
+    # distance breaks too (a resurfacing with a continuous clock moves far)
+    dunit = float(np.median(dist)) if len(dist) else 1.0
+    keep &= dist <= break_factor * max(dunit, 1e-9)
+    if lines is not None:
+        lines = np.asarray(lines).ravel()
+        if len(lines) != n:
+            raise OptionError(f"lines: {len(lines)} values for {n} frames")
+        keep &= lines[j] == lines[i]
+    i, j = i[keep], j[keep]
+    grow = np.sqrt(np.maximum(np.where(np.isfinite(length[keep]), length[keep], unit) / max(unit, 1e-12), 1e-6))
+    return Motion(np.column_stack([i, j]).astype(np.int64), pose[j, 0] - pose[i, 0], pose[j, 1] - pose[i, 1],
+                  wrap_angle(pose[j, 3] - pose[i, 3]), sigma_m * grow,
+                  None if heading_sigma is None else heading_sigma * grow)
+
+
+@dataclass
 class Alignment:
     """The result of :func:`align_poses`.
 
@@ -165,7 +274,7 @@ class Alignment:
     terms_before, terms_after : dict of str -> float
         The same split by term: ``matches``, ``position`` (navigation x, y),
         ``heading``, ``attitude`` (pitch and roll), ``altitude``, ``fixes``,
-        ``fiducials``.
+        ``fiducials``, ``motion`` (relative-motion increments).
     pair_rms_before, pair_rms_after : ndarray, shape (P,)
         RMS over each pair's points of the seafloor distance between their two
         projections, m (NaN for a pair without points).
@@ -323,8 +432,13 @@ class _Problem:
     Parameters are frame-major: ``theta[6 i + j]`` is parameter j of frame i.
     """
 
-    def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point"):
+    def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point",
+                 motion=None):
         self.camera = camera
+        self.motion = motion if motion is not None and len(motion) else None
+        # Pairs with a block off the diagonal: the matches' pairs, then the motion's.
+        self.block_pairs = (matches.pairs if self.motion is None
+                            else np.concatenate([matches.pairs.reshape(-1, 2), self.motion.pairs]))
         self.robust_unit = robust_unit
         self.prior = priors.pose_array()
         self.n = len(self.prior)
@@ -365,6 +479,16 @@ class _Problem:
     def fix_residuals(self, poses):
         f = self.fixes
         return (poses[f.frame, :2] - np.column_stack([f.x, f.y])) / f.sigma[:, None]
+
+    def motion_residuals(self, poses):
+        """(M, 2) position and, with heading increments, (M,) heading residuals of the motion, sigma units."""
+        m = self.motion
+        a, b = m.pairs[:, 0], m.pairs[:, 1]
+        r = np.column_stack([poses[b, 0] - poses[a, 0] - m.dx, poses[b, 1] - poses[a, 1] - m.dy]) / m.sigma[:, None]
+        h = None
+        if m.heading_sigma is not None:
+            h = wrap_angle(poses[b, 3] - poses[a, 3] - m.dheading) / m.heading_sigma
+        return r, h
 
     def fiducial_residuals(self, poses, jacobian=False):
         f = self.fiducials
@@ -440,6 +564,10 @@ class _Problem:
         out["fixes"] = 0.5 * float(np.sum(self.fix_residuals(poses) ** 2)) if self.fixes is not None else 0.0
         out["fiducials"] = (0.5 * float(np.sum(self.fiducial_residuals(poses) ** 2))
                             if self.fiducials is not None else 0.0)
+        out["motion"] = 0.0
+        if self.motion is not None:
+            r, h = self.motion_residuals(poses)
+            out["motion"] = 0.5 * float(np.sum(r ** 2) + (np.sum(h ** 2) if h is not None else 0.0))
         return out
 
     # -- the stacked residual vector and its Jacobian (for checks and for scipy)
@@ -454,6 +582,11 @@ class _Problem:
             parts.append(self.fix_residuals(poses).ravel())
         if self.fiducials is not None:
             parts.append(self.fiducial_residuals(poses).ravel())
+        if self.motion is not None:
+            r, h = self.motion_residuals(poses)
+            parts.append(r.ravel())
+            if h is not None:
+                parts.append(h)
         return np.concatenate(parts)
 
     def jacobian(self, theta):
@@ -494,6 +627,23 @@ class _Problem:
             c = np.broadcast_to(NP * f.frame[:, None, None] + np.arange(NP)[None, None, :], (nm, 2, NP))
             rows.append(r), cols.append(c), vals.append(J)
             row0 += 2 * nm
+        if self.motion is not None:
+            m = self.motion
+            nm = len(m)
+            a, b = m.pairs[:, 0], m.pairs[:, 1]
+            s = 1.0 / m.sigma
+            for axis in range(2):
+                r = row0 + 2 * np.arange(nm) + axis
+                rows += [r, r]
+                cols += [NP * b + axis, NP * a + axis]
+                vals += [s, -s]
+            row0 += 2 * nm
+            if m.heading_sigma is not None:
+                r = row0 + np.arange(nm)
+                rows += [r, r]
+                cols += [NP * b + 3, NP * a + 3]
+                vals += [1.0 / m.heading_sigma, -1.0 / m.heading_sigma]
+                row0 += nm
         rows = np.concatenate([np.ravel(a) for a in rows])
         cols = np.concatenate([np.ravel(a) for a in cols])
         vals = np.concatenate([np.ravel(a) for a in vals])
@@ -565,12 +715,30 @@ class _Problem:
             wr = r * weight[:, None]
             grad += sum_a @ np.matmul(JaT, wr[:, :, None])[:, :, 0] + sum_b @ np.matmul(JbT, wr[:, :, None])[:, :, 0]
             off = (sum_pair @ np.matmul(JaT, WJb).reshape(k, -1)).reshape(-1, NP, NP)
+        if self.motion is not None:
+            # Each increment residual is (p_b - p_a - d) / s on one parameter:
+            # +1/s^2 on both diagonals, -1/s^2 off it, gradient -+ r/s.
+            m = self.motion
+            a, b = m.pairs[:, 0], m.pairs[:, 1]
+            r, h = self.motion_residuals(poses)
+            moff = np.zeros((len(m), NP, NP))
+            params = [(0, r[:, 0], m.sigma), (1, r[:, 1], m.sigma)]
+            if h is not None:
+                params.append((3, h, m.heading_sigma))
+            for col, res, sig in params:
+                w = 1.0 / sig ** 2
+                np.add.at(diag[:, col, col], a, w)
+                np.add.at(diag[:, col, col], b, w)
+                moff[:, col, col] = -w
+                np.add.at(grad[:, col], a, -res / sig)
+                np.add.at(grad[:, col], b, res / sig)
+            off = np.concatenate([off, moff])
         return diag, off, grad.ravel()
 
     def normal_equations(self, poses, weight):
         """``(A, g)``: the normal matrix (CSC) and gradient of :meth:`normal_blocks`."""
         diag, off, grad = self.normal_blocks(poses, weight)
-        return _Pattern(self.n, self.matches.pairs).matrix(diag, off), grad
+        return _Pattern(self.n, self.block_pairs).matrix(diag, off), grad
 
 
 class _Pattern:
@@ -624,7 +792,8 @@ _SUPERLU_PANEL = 10
 
 
 def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes | None = None,
-                fiducials: Fiducials | None = None, *, match_sigma_px: float = 1.0, loss: str = "cauchy",
+                fiducials: Fiducials | None = None, motion: Motion | None = None, *, match_sigma_px: float = 1.0,
+                loss: str = "cauchy",
                 loss_scale: float = 3.0, robust_unit: str = "point", max_iterations: int = 50,
                 tolerance: float = 1e-6, progress=None) -> Alignment:
     """Globally align frame poses (seed section 3.2.3).
@@ -659,6 +828,10 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         Absolute positions of some frames.
     fiducials : Fiducials, optional
         Landmarks of known map coordinates seen in frames.
+    motion : Motion, optional
+        Relative-motion constraints between consecutive frames
+        (:func:`motion_constraints`): (f) each increment against the
+        navigation's own, over its sigma.
     match_sigma_px : float
         Sigma of a correspondence, pixels.
     loss : {"cauchy", "huber", "soft_l1", "linear"}
@@ -695,7 +868,8 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     rho = LOSSES[loss]
     if robust_unit not in ("point", "pair"):
         raise OptionError(f"robust_unit: must be 'point' or 'pair', got {robust_unit!r}")
-    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit)
+    motion = _checked_motion(motion, len(priors.x))
+    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit, motion)
     poses = problem.prior.copy()
     final = float(loss_scale)
 
@@ -732,7 +906,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     report(0.0, "alignment: starting")
     if max_iterations == 0:
         message = "max_iterations is 0"
-    pattern = _Pattern(problem.n, matches.pairs)
+    pattern = _Pattern(problem.n, problem.block_pairs)
     for it in range(max_iterations):
         iterations = it + 1
         weight = rho(problem.loss_z(z) / scale ** 2)[1]
@@ -884,6 +1058,30 @@ def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scal
     if fixes is not None and not len(fixes.frame):
         fixes = None
     return priors, matches, fixes, fiducials
+
+
+def _checked_motion(motion, n):
+    """``motion`` with its arrays checked, or None."""
+    if motion is None:
+        return None
+    if not isinstance(motion, Motion):
+        raise OptionError("motion: must be a Motion")
+    pairs = np.asarray(motion.pairs, dtype=np.int64).reshape(-1, 2)
+    if not len(pairs):
+        return None
+    if pairs.min() < 0 or pairs.max() >= n or np.any(pairs[:, 0] == pairs[:, 1]):
+        raise OptionError(f"motion.pairs: frames must be two different positions in 0..{n - 1}")
+    out = [pairs]
+    for name in ("dx", "dy", "dheading", "sigma", "heading_sigma"):
+        value = getattr(motion, name)
+        if value is None and name == "heading_sigma":
+            out.append(None)
+            continue
+        a = np.broadcast_to(np.asarray(value, dtype=float), (len(pairs),)).copy()
+        if not np.all(np.isfinite(a)) or (name.endswith("sigma") and np.any(a <= 0)):
+            raise OptionError(f"motion.{name}: must be finite" + (" and > 0" if name.endswith("sigma") else ""))
+        out.append(a)
+    return Motion(*out)
 
 
 def _checked(obj, what, names, n):

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .alignment import PARAMETERS, Alignment, Fiducials, Fixes, Priors, align_poses, ground_points
+from .alignment import (PARAMETERS, Alignment, Fiducials, Fixes, Priors, align_poses, ground_points,
+                        motion_constraints)
 from .camera import Camera
 from .errors import LsgisWarning, OptimizeError, OptionError
 from .matches import Matches
@@ -46,6 +47,15 @@ NEAR_FRAMES = 10
 
 #: A pair is tried when its (grown) footprints share this fraction of a frame.
 MIN_PREDICTED_OVERLAP = 0.1
+
+#: Prior defaults at the noise of the sensors a survey vehicle carries (see
+#: docs/optimize.md): pressure/DVL altitude to ~5 cm, an AHRS's pitch and roll
+#: to ~0.5 degrees. Looser priors let relief pass for a wrong altitude and tilt.
+ALTITUDE_SIGMA_M = 0.05
+ATTITUDE_SIGMA_DEG = 0.5
+
+#: Dead reckoning's error over one step between consecutive frames, m.
+MOTION_SIGMA_M = 0.1
 
 
 class OptimizeWarning(LsgisWarning):
@@ -78,6 +88,10 @@ class OptimizeResult:
         Per round: ``tried``, ``accepted``, ``cost``.
     fixes, fiducials : dict or None
         The constraints with ``error_before`` / ``error_after`` (m).
+    priors : Priors
+        What the solve started from and was held to.
+    motion : lsgis.alignment.Motion or None
+        The relative-motion constraints used.
     """
 
     survey: Survey
@@ -93,6 +107,8 @@ class OptimizeResult:
     fiducials: dict | None = None
     registration_seconds: float = 0.0
     alignment_seconds: float = 0.0
+    priors: Priors | None = None
+    motion: object = None
 
     @property
     def pairs_per_second(self) -> float:
@@ -111,17 +127,86 @@ class OptimizeResult:
         linked[self.links["pairs"].ravel()] = True
         return np.flatnonzero(~linked)
 
+    def frame_links(self) -> dict:
+        """Per frame: ``links`` (accepted registrations), ``link_methods`` (how they were made,
+        e.g. ``"sift:3,ecc:1"``), ``nav_only`` (True where no registration reaches the frame:
+        its pose follows the navigation, carried by its neighbours' relative motion)."""
+        n = len(self.survey)
+        degree = np.zeros(n, np.int64)
+        pairs = self.links["pairs"]
+        np.add.at(degree, pairs.ravel(), 1)
+        method = np.asarray(self.links.get("method", np.full(len(pairs), "", object)), dtype=object)
+        per_frame = [dict() for _ in range(n)]
+        for (a, b), m in zip(pairs.tolist(), method.tolist()):   # one dict update per link end
+            for f in (a, b):
+                per_frame[f][m] = per_frame[f].get(m, 0) + 1
+        text = np.array([",".join(f"{m}:{c}" for m, c in sorted(d.items())) for d in per_frame], dtype=object)
+        return {"links": degree, "link_methods": text, "nav_only": degree == 0}
+
     def footprint_attributes(self) -> dict:
-        """Fields of the report's ``footprints`` layer: the optimised pose and the shift."""
+        """Fields of the report's ``footprints`` layer: the optimised pose, the shift, the links."""
         from .mosaic import footprint_attributes
 
         attrs = footprint_attributes(self.optimised)
         heading_change = np.degrees((self.optimised.nav.heading - self.survey.nav.heading + math.pi)
                                     % (2 * math.pi) - math.pi)
-        degree = np.zeros(len(self.survey), np.int64)
-        np.add.at(degree, self.links["pairs"].ravel(), 1)
-        attrs.update({"shift_m": self.shift, "heading_change_deg": heading_change, "links": degree})
+        attrs.update({"shift_m": self.shift, "heading_change_deg": heading_change, **self.frame_links()})
         return attrs
+
+    def consistency(self) -> dict:
+        """Whether the solution agrees with what it was given, beyond the pair residuals.
+
+        Returns
+        -------
+        dict
+            ``fix_ratio_max`` and ``fixes_over_3sigma`` (each fix's distance
+            after over its sigma); ``link_outliers`` (links the robust loss
+            discounted, weight < 0.5); ``altitude_ratio``, ``attitude_ratio``
+            (per frame, how far the solve moved it from its reading, in prior
+            sigmas); ``nonplanar`` (frames moved beyond
+            :data:`NONPLANAR_SIGMAS` in altitude or attitude: where relief or
+            a wrong altitude reading bends the flat-seafloor model);
+            ``warnings`` (lines for a person).
+        """
+        out, warn = {}, []
+        images = self.survey.nav.images
+        if self.fixes is not None and len(self.fixes["frame"]):
+            ratio = np.asarray(self.fixes["error_after"]) / np.asarray(self.fixes["sigma"])
+            over = np.flatnonzero(ratio > 3.0)
+            out.update(fix_ratio_max=float(ratio.max()), fixes_over_3sigma=int(len(over)))
+            if len(over):
+                worst = over[np.argsort(-ratio[over])][:MAX_LISTED]
+                warn.append(f"{len(over)} of {len(ratio)} fix(es) end more than 3 sigma from the solution "
+                            f"(max {ratio.max():.1f} sigma: " + ", ".join(
+                                f"{images[self.fixes['frame'][k]]} {ratio[k]:.1f}" for k in worst) + ")")
+        else:
+            out.update(fix_ratio_max=None, fixes_over_3sigma=0)
+        weight = np.asarray(self.links["weight"], dtype=float)
+        outliers = np.flatnonzero(np.nan_to_num(weight, nan=1.0) < 0.5)
+        out["link_outliers"] = int(len(outliers))
+        if len(outliers):
+            pairs = self.links["pairs"][outliers[:MAX_LISTED]]
+            warn.append(f"{len(outliers)} link(s) disagree with the solution (robust weight < 0.5): "
+                        + ", ".join(f"{images[a]}-{images[b]}" for a, b in pairs)
+                        + (" ..." if len(outliers) > MAX_LISTED else ""))
+        priors, start, poses = self.priors, self.survey.nav, self.optimised.nav
+        nonplanar = np.zeros(len(self.survey), bool)
+        if priors is not None:
+            alt = np.abs(poses.altitude - start.altitude) / priors.altitude_sigma
+            att = np.maximum(np.abs(poses.pitch - start.pitch), np.abs(poses.roll - start.roll)) \
+                / priors.attitude_sigma
+            out["altitude_ratio"], out["attitude_ratio"] = alt, att
+            nonplanar = (alt > NONPLANAR_SIGMAS) | (att > NONPLANAR_SIGMAS)
+            if nonplanar.any():
+                runs = _runs(np.flatnonzero(nonplanar))
+                warn.append(f"the flat-seafloor model does not fit {int(nonplanar.sum())} frame(s): the solve "
+                            f"moved their altitude or attitude beyond {NONPLANAR_SIGMAS:g} sigma of the readings "
+                            f"(relief, or a wrong altitude), at " + ", ".join(
+                                images[a] if a == b else f"{images[a]}..{images[b]}" for a, b in runs[:MAX_LISTED])
+                            + (" ..." if len(runs) > MAX_LISTED else ""))
+        out["nonplanar"] = np.flatnonzero(nonplanar)
+        out["warnings"] = warn
+        return out
 
     @property
     def report_layers(self) -> list:
@@ -141,10 +226,17 @@ class OptimizeResult:
             value = _rms(v)
             return value if math.isfinite(value) else None
 
+        check = self.consistency()
+        frames = self.frame_links()
+        method = np.asarray(self.links.get("method", []), dtype=object)
         return {"tried": int(self.tried), "accepted": int(self.accepted), "rms_before": rms(before),
                 "rms_after": rms(after), "median_before": median(before), "median_after": median(after),
                 "cost_before": float(self.alignment.cost_before), "cost_after": float(self.alignment.cost_after),
-                "shift_median": float(np.median(shift)), "shift_max": float(shift.max())}
+                "shift_median": float(np.median(shift)), "shift_max": float(shift.max()),
+                "links_by_method": {str(m): int(np.sum(method == m)) for m in sorted(set(method.tolist()))},
+                "nav_only": int(frames["nav_only"].sum()), "fix_ratio_max": check["fix_ratio_max"],
+                "fixes_over_3sigma": check["fixes_over_3sigma"], "link_outliers": check["link_outliers"],
+                "nonplanar_frames": int(len(check["nonplanar"])), "warnings": list(check["warnings"])}
 
     def summary(self) -> list:
         """Lines for a person: pairs, residuals before and after, how far frames moved."""
@@ -172,9 +264,42 @@ class OptimizeResult:
             if table is not None:
                 lines.append(f"{name}: error median {np.median(table['error_before']):.3f} m before, "
                              f"{np.median(table['error_after']):.3f} m after")
-        if len(self.unlinked):
-            lines.append(f"{len(self.unlinked)} frame(s) matched no other frame: they keep their navigation")
+        method = np.asarray(links.get("method", []), dtype=object)
+        if len(method):
+            lines.append("links by method: " + ", ".join(f"{m} {int(np.sum(method == m))}"
+                                                         for m in sorted(set(method.tolist()))))
+        unlinked = self.unlinked
+        if len(unlinked):
+            names = ", ".join(self.survey.nav.images[k] for k in unlinked[:MAX_LISTED])
+            more = " ..." if len(unlinked) > MAX_LISTED else ""
+            how = ("they move with their neighbours by the navigation's relative motion"
+                   if self.motion is not None and len(self.motion) else "they keep their navigation")
+            lines.append(f"{len(unlinked)} frame(s) matched no other frame ({names}{more}): {how}")
+        check = self.consistency()
+        if check["fix_ratio_max"] is not None:
+            lines.append(f"fixes: max {check['fix_ratio_max']:.1f} sigma from the solution, "
+                         f"{check['fixes_over_3sigma']} over 3 sigma")
+        lines += [f"warning: {w}" for w in check["warnings"]]
         return lines
+
+
+#: Frames (or runs of frames) named in a summary line, at most.
+MAX_LISTED = 8
+
+#: A frame whose solved altitude or attitude moved this many prior sigmas
+#: from its reading is one the flat-seafloor model does not fit.
+NONPLANAR_SIGMAS = 3.0
+
+
+def _runs(frames) -> list:
+    """``(first, last)`` of each run of consecutive survey positions."""
+    frames = np.asarray(frames, dtype=np.int64)
+    if not len(frames):
+        return []
+    cut = np.flatnonzero(np.diff(frames) > 1)
+    starts = np.concatenate([[0], cut + 1])
+    ends = np.concatenate([cut, [len(frames) - 1]])
+    return [(int(frames[a]), int(frames[b])) for a, b in zip(starts, ends)]
 
 
 def _rms(values) -> float:
@@ -226,8 +351,10 @@ def _poses_to_navigation(nav: Navigation, poses) -> Navigation:
 
 
 def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = None, fiducials: dict | None = None,
-                        *, nav_sigma: float = 2.0, heading_sigma: float | None = 5.0, attitude_sigma: float = 1.0,
-                        altitude_sigma: float = 0.3, detector: str = "sift", max_rounds: int = 4,
+                        *, nav_sigma: float = 2.0, heading_sigma: float | None = 5.0,
+                        attitude_sigma: float = ATTITUDE_SIGMA_DEG, altitude_sigma: float = ALTITUDE_SIGMA_M,
+                        motion_sigma: float | None = MOTION_SIGMA_M, motion_heading_sigma: float | None = None,
+                        detector: str = "sift", fallback: bool = True, ecc: bool = True, max_rounds: int = 4,
                         workers: int | None = None, skip_bad_frames: bool = False, force: bool = False,
                         progress=None) -> OptimizeResult:
     """Register overlapping frames and globally align the survey (seed section 3.2).
@@ -246,8 +373,19 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         Pitch/roll sigma, degrees.
     altitude_sigma : float
         Altitude sigma, m.
+    motion_sigma : float or None
+        Sigma of the navigation's position increment between consecutive
+        frames (over the median step; longer steps' grow as its square root),
+        m; None: no relative-motion constraints.
+    motion_heading_sigma : float or None
+        Sigma of its heading increment, degrees; None: none (a compass's
+        white noise makes increments no better than the readings).
     detector : str
         A key of :data:`lsgis.registration.DETECTORS`.
+    fallback : bool
+        Try a pair the detector cannot register with the other detector.
+    ecc : bool
+        Then try it by intensity alignment (ECC) from the predicted poses.
     max_rounds : int
         Rounds of overlap prediction, registration and solving at most.
     workers : int, optional
@@ -269,17 +407,21 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     from .registration import RegistrationOptions, register_pairs
 
     for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
-                        ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma)):
+                        ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma),
+                        ("motion_sigma", motion_sigma), ("motion_heading_sigma", motion_heading_sigma)):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise OptionError(f"{name}: must be a positive number, got {value}")
     if max_rounds < 1:
         raise OptionError(f"--rounds: must be at least 1, got {max_rounds}")
     stages = Stages(progress, {"registering": 8, "aligning": 2})
     survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
-    options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma).check()
+    options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma, fallback=fallback, ecc=ecc).check()
     priors = Priors.from_navigation(survey.nav, nav_sigma=nav_sigma,
                                     heading_sigma=None if heading_sigma is None else math.radians(heading_sigma),
                                     attitude_sigma=math.radians(attitude_sigma), altitude_sigma=altitude_sigma)
+    motion = None if motion_sigma is None else motion_constraints(
+        priors, motion_sigma, None if motion_heading_sigma is None else math.radians(motion_heading_sigma),
+        time=survey.nav.time)
     fix_table = _constraint_positions(fixes, survey, "fixes") if fixes is not None else None
     fid_table = _constraint_positions(fiducials, survey, "fiducials") if fiducials is not None else None
     fix_arg = None if fix_table is None or not len(fix_table["frame"]) else \
@@ -291,7 +433,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     poses = priors.pose_array()
     tried = np.zeros((0, 2), np.int64)
     parts, reasons, rounds = [], {}, []
-    inliers = []
+    inliers, methods = [], []
     alignment, seconds, solving = None, 0.0, 0.0
     for round_no in range(max_rounds):
         H = frame_homography(camera, *poses.T)
@@ -316,12 +458,13 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         if new:
             parts.append(matches)
             inliers.append(report.inliers[report.accepted])
+            methods.append(report.method[report.accepted])
         if not parts:
             break
         if not new and alignment is not None:
             break
         started = time.perf_counter()
-        alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg,
+        alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg, motion,
                                 progress=lambda f, m: stages.report("aligning", f, m))
         solving += time.perf_counter() - started
         rounds[-1]["cost"] = alignment.cost_after
@@ -341,6 +484,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     links = {"pairs": pairs,
              "kind": np.where(np.abs(pairs[:, 1] - pairs[:, 0]) == 1, "consecutive", "overlap").astype(object),
              "inliers": np.concatenate(inliers), "points": matches.counts,
+             "method": np.concatenate(methods).astype(object),
              "residual_before": alignment.pair_rms_before, "residual_after": alignment.pair_rms_after,
              "weight": alignment.pair_weight}
     optimised = survey.moved(_poses_to_navigation(survey.nav, poses))
@@ -365,7 +509,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                            ground_points(camera, poses, fid_table["frame"], uv))
     stages.report("aligning", 1.0, "optimised")
     return OptimizeResult(survey, optimised, full, alignment, links, len(tried), len(pairs), reasons, rounds,
-                          fix_table, fid_table, seconds, solving)
+                          fix_table, fid_table, seconds, solving, priors=priors, motion=motion)
 
 
 def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,

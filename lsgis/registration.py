@@ -112,6 +112,51 @@ DETECTORS = {
     "akaze": Detector(_akaze, cv2.NORM_HAMMING),
 }
 
+#: The detector a pair falls back to when its own finds too few matches or
+#: inliers (different detectors fail on different textures: AKAZE's
+#: nonlinear scale space keeps the faint grain of sand that SIFT's
+#: difference of Gaussians loses, SIFT the fine rock texture AKAZE blurs).
+FALLBACK_DETECTORS = {"sift": "akaze", "akaze": "sift", "orb": "sift"}
+
+
+def _no_contrast(grey):
+    return grey
+
+
+def _clahe(grey):
+    # Tiles of about 48 px: local enough to lift a dim corner of a vignetted
+    # frame, large enough not to amplify JPEG blocks into features.
+    tiles = (max(1, grey.shape[1] // 48), max(1, grey.shape[0] // 48))
+    return cv2.createCLAHE(clipLimit=3.0, tileGridSize=tiles).apply(grey)
+
+
+def local_normalise(grey: np.ndarray, sigma_px: float = 12.0) -> np.ndarray:
+    """Local mean / standard deviation normalisation, float32 (what ECC compares).
+
+    Subtracting a Gaussian-blurred copy and dividing by the local standard
+    deviation removes the lamps' and the vignetting's slow pattern, which is
+    fixed in the image and so differs between two views of the same seafloor.
+    """
+    g = grey.astype(np.float32)
+    mean = cv2.GaussianBlur(g, (0, 0), sigma_px)
+    d = g - mean
+    std = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma_px))
+    return d / (std + max(1.0, 0.05 * float(np.median(std))))
+
+
+def _local(grey):
+    return cv2.normalize(local_normalise(grey), None, 0, 255, cv2.NORM_MINMAX, cv2.CV_8U)
+
+
+#: Contrast normalisations applied to the copy of a frame that features are
+#: detected on (strategies as data). ``clahe``: contrast-limited adaptive
+#: histogram equalisation; ``local``: local mean / std; ``none``.
+CONTRAST = {"none": _no_contrast, "clahe": _clahe, "local": _local}
+
+#: How an accepted link was made: each detector's name, or ``ecc`` (intensity
+#: alignment from the navigation's prediction).
+LINK_METHODS = tuple(DETECTORS) + ("ecc",)
+
 #: Robust homography estimators of ``cv2.findHomography`` by name.
 ROBUST_METHODS = {
     "ransac": cv2.RANSAC,
@@ -163,6 +208,21 @@ class RegistrationOptions:
     cache_frames : int
         Frames whose features are kept in memory at once (1000 SIFT
         descriptors are 0.5 MB: 256 frames about 130 MB).
+    contrast : str
+        A key of :data:`CONTRAST`: how the copy features are detected on is
+        normalised (the frame itself is untouched).
+    fallback : bool
+        A pair the detector cannot register (too few features, matches or
+        inliers, or a failed check) is tried again with
+        :data:`FALLBACK_DETECTORS`' choice.
+    ecc : bool
+        A pair still without enough features, with a navigation prediction,
+        is aligned by intensity (``cv2.findTransformECC``, a homography,
+        coarse to fine from the prediction), on locally normalised copies.
+    ecc_min_correlation : float
+        ECC's correlation coefficient must reach this.
+    ecc_min_overlap : float
+        ECC is tried only where the prediction shares this fraction of a frame.
     """
 
     detector: str = "sift"
@@ -179,12 +239,26 @@ class RegistrationOptions:
     nav_sigma_m: float = 2.0
     search_sigmas: float = 3.0
     cache_frames: int = 256
+    contrast: str = "clahe"
+    fallback: bool = True
+    ecc: bool = True
+    ecc_min_correlation: float = 0.6
+    ecc_min_overlap: float = 0.3
+
+    @property
+    def fallback_detector(self) -> str | None:
+        """The detector of the second attempt, or None."""
+        return FALLBACK_DETECTORS.get(self.detector) if self.fallback else None
 
     def check(self) -> "RegistrationOptions":
         """Raise :class:`~lsgis.errors.OptionError` on a bad value; returns self."""
         if self.detector not in DETECTORS:
             raise OptionError(f"--detector: {self.detector!r} is not one of {', '.join(DETECTORS)}")
         DETECTORS[self.detector].create(1)  # an unavailable detector fails here, before any work
+        if self.contrast not in CONTRAST:
+            raise OptionError(f"contrast: {self.contrast!r} is not one of {', '.join(CONTRAST)}")
+        if not 0 < self.ecc_min_correlation <= 1:
+            raise OptionError(f"ecc_min_correlation: must be in (0, 1], got {self.ecc_min_correlation!r}")
         if self.robust not in ROBUST_METHODS:
             raise OptionError(f"--robust: {self.robust!r} is not one of {', '.join(ROBUST_METHODS)}")
         if not 0 < self.ratio <= 1:
@@ -239,6 +313,7 @@ class PairResult:
     H: np.ndarray | None = None
     points_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     points_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    method: str = ""
 
 
 @dataclass
@@ -264,6 +339,9 @@ class RegistrationReport:
         Frames whose features were computed (more than the frames involved
         when the cache was too small for the pair order).
     seconds : float
+    method : ndarray (P,) of str
+        How each accepted pair was registered (a key of :data:`DETECTORS`, or
+        ``ecc``); ``""`` where rejected.
     """
 
     pairs: np.ndarray
@@ -276,6 +354,7 @@ class RegistrationReport:
     H: np.ndarray
     features_computed: int = 0
     seconds: float = 0.0
+    method: np.ndarray | None = None
 
     def __len__(self):
         return len(self.pairs)
@@ -307,7 +386,7 @@ def to_grey8(image: np.ndarray) -> np.ndarray:
 
 
 def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOptions | None = None,
-                    detector=None) -> Features:
+                    detector=None, detector_name: str | None = None) -> Features:
     """Keypoints and descriptors of one frame.
 
     Parameters
@@ -318,6 +397,8 @@ def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOpti
     options : RegistrationOptions, optional
     detector : cv2.Feature2D, optional
         Reused when given (one per thread); else made from ``options``.
+    detector_name : str, optional
+        A key of :data:`DETECTORS` in place of ``options.detector``.
 
     Returns
     -------
@@ -326,15 +407,16 @@ def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOpti
         all for a uniform frame.
     """
     options = options or RegistrationOptions()
+    name = options.detector if detector_name is None else detector_name
     if detector is None:
-        detector = DETECTORS[options.detector].create(options.max_features)
-    grey = to_grey8(image)
+        detector = DETECTORS[name].create(options.max_features)
+    grey = CONTRAST[options.contrast](to_grey8(image))
     keypoints, descriptors = detector.detectAndCompute(grey, None)
     if descriptors is None or not keypoints:
         return Features(np.zeros((0, 2)), None)
     response = np.array([k.response for k in keypoints])
     keep = np.argsort(-response, kind="stable")[: options.max_features]
-    pts = DETECTORS[options.detector].positions([keypoints[i] for i in keep], grey.shape)
+    pts = DETECTORS[name].positions([keypoints[i] for i in keep], grey.shape)
     # Ideal pinhole positions, then OpenCV pixel coordinates -> raster (pixel centres at +0.5).
     return Features(undistort_points(camera, pts) + 0.5, descriptors[keep])
 
@@ -425,7 +507,8 @@ def spread_subset(points: np.ndarray, k: int | None) -> np.ndarray:
 
 
 def register_pair(fa: Features, fb: Features, camera: Camera, options: RegistrationOptions | None = None,
-                  predicted_H: np.ndarray | None = None, radius_px: float | None = None) -> PairResult:
+                  predicted_H: np.ndarray | None = None, radius_px: float | None = None,
+                  detector_name: str | None = None) -> PairResult:
     """Register frame ``a`` to frame ``b`` from their features.
 
     Parameters
@@ -439,6 +522,8 @@ def register_pair(fa: Features, fb: Features, camera: Camera, options: Registrat
         of its predicted position (guided search).
     radius_px : float, optional
         Required with ``predicted_H``.
+    detector_name : str, optional
+        The detector of the features, if not ``options.detector``.
 
     Returns
     -------
@@ -446,6 +531,7 @@ def register_pair(fa: Features, fb: Features, camera: Camera, options: Registrat
         Rejections are results with ``accepted=False`` and a reason, never exceptions.
     """
     options = options or RegistrationOptions()
+    name = options.detector if detector_name is None else detector_name
     need = options.min_inliers
     if len(fa) < need or len(fb) < need:
         return PairResult(False, f"too few features ({len(fa)} and {len(fb)}, need {need})")
@@ -459,7 +545,7 @@ def register_pair(fa: Features, fb: Features, camera: Camera, options: Registrat
         dx = expected[:, None, 0] - b[None, :, 0]
         dy = expected[:, None, 1] - b[None, :, 1]
         mask = (dx * dx + dy * dy <= np.float32(radius_px) ** 2).astype(np.uint8)
-    ia, ib = _ratio_matches(fa, fb, DETECTORS[options.detector].norm, options.ratio, mask)
+    ia, ib = _ratio_matches(fa, fb, DETECTORS[name].norm, options.ratio, mask)
     n = len(ia)
     where = f" within {radius_px:.0f} px of the navigation's prediction" if mask is not None else ""
     if n < need:
@@ -483,7 +569,126 @@ def register_pair(fa: Features, fb: Features, camera: Camera, options: Registrat
     # single SIFT keypoints up to 1.7 px off on the ground under true poses,
     # the fit within 0.12 px over the overlap).
     kept_a = pa[inlier][spread_subset(pa[inlier], options.keep_points)]
-    return PairResult(True, "", n, k, overlap, rms, H, kept_a, apply_homography(H[None], kept_a)[0])
+    return PairResult(True, "", n, k, overlap, rms, H, kept_a, apply_homography(H[None], kept_a)[0], name)
+
+
+#: Rejections that say the features were too few (rather than a false fit):
+#: these pairs are tried by intensity alignment.
+_FEATURELESS = ("too few features", "too few matches", "too few inliers", "no homography")
+
+
+def _raster_to_cv(H):
+    """A raster-pixel homography (centres at +0.5) as OpenCV pixels (centres on integers)."""
+    T = np.array([[1.0, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
+    Ti = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])
+    return Ti @ H @ T
+
+
+def _cv_to_raster(H):
+    T = np.array([[1.0, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
+    Ti = np.array([[1.0, 0, -0.5], [0, 1, -0.5], [0, 0, 1]])
+    return T @ H @ Ti
+
+
+def ecc_image(image: np.ndarray, camera: Camera) -> np.ndarray:
+    """A frame as ECC compares it: grey, undistorted to the pinhole camera, locally normalised."""
+    grey = to_grey8(image)
+    if camera.distortion is not None:
+        grey = cv2.undistort(grey, camera.K_opencv, np.array(camera.distortion, dtype=np.float64))
+    return local_normalise(grey)
+
+
+#: Pyramid levels of the ECC refinement (halvings): the coarsest absorbs a
+#: prediction some 20 px off, the finest gives the accuracy.
+ECC_LEVELS = 3
+
+
+def register_pair_ecc(ia: np.ndarray, ib: np.ndarray, camera: Camera, predicted_H: np.ndarray,
+                      radius_px: float, options: RegistrationOptions | None = None) -> PairResult:
+    """Register frame ``a`` to ``b`` by intensity: ECC from the navigation's prediction.
+
+    Parameters
+    ----------
+    ia, ib : ndarray
+        The two frames as :func:`ecc_image` makes them.
+    camera : Camera
+    predicted_H : ndarray (3, 3)
+        The navigation's ``a -> b`` homography, raster pixels (the start).
+    radius_px : float
+        How far the result may move a point of the overlap from the
+        prediction (the navigation's uncertainty), pixels.
+    options : RegistrationOptions, optional
+
+    Returns
+    -------
+    PairResult
+        ``method="ecc"``; rejected when ECC does not converge, its
+        correlation is below ``options.ecc_min_correlation``, it moves the
+        overlap's centre further than ``radius_px`` from the prediction, or it
+        fails :func:`check_homography`.
+    """
+    options = options or RegistrationOptions()
+    Hp = np.asarray(predicted_H, dtype=float)
+    Hp = Hp / Hp[2, 2]
+    corners = image_corners(camera)
+    frame = shapely.Polygon(corners)
+    inv = np.linalg.inv(Hp)
+    back = shapely.Polygon(apply_homography(inv[None], corners)[0])   # b's frame in a's pixels
+    shared = shapely.intersection(frame, back) if back.is_valid else shapely.Polygon()
+    if shared.is_empty or shared.area < options.ecc_min_overlap * frame.area:
+        return PairResult(False, "too little predicted overlap for intensity alignment", method="ecc")
+    rows, cols = ia.shape
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    # the template's mask: a's pixels predicted inside b (shrunk by the search radius)
+    pb = apply_homography(Hp[None], np.column_stack([xx.ravel() + 0.5, yy.ravel() + 0.5]))[0]
+    margin = min(radius_px, 0.2 * min(rows, cols))
+    inside = ((pb[:, 0] > margin) & (pb[:, 0] < cols - margin) & (pb[:, 1] > margin)
+              & (pb[:, 1] < rows - margin)).reshape(rows, cols)
+    if inside.sum() < options.ecc_min_overlap * 0.5 * rows * cols:
+        return PairResult(False, "too little predicted overlap for intensity alignment", method="ecc")
+    W = _raster_to_cv(Hp).astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5)
+    rho = float("nan")
+    try:
+        for level in range(ECC_LEVELS - 1, -1, -1):
+            f = 2.0 ** -level
+            c = 0.5 * f - 0.5     # cv pixel x of the full frame is (x + 0.5) f - 0.5 at this level
+            S = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+            if level:
+                ta = cv2.resize(ia, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+                tb = cv2.resize(ib, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+                mask = cv2.resize(inside.astype(np.uint8), (ta.shape[1], ta.shape[0]),
+                                  interpolation=cv2.INTER_NEAREST)
+            else:
+                ta, tb, mask = ia, ib, inside.astype(np.uint8)
+            Wl = (S @ W @ np.linalg.inv(S)).astype(np.float32)
+            rho, Wl = cv2.findTransformECC(ta, tb, Wl, cv2.MOTION_HOMOGRAPHY, criteria, mask, 1 if level else 3)
+            W = (np.linalg.inv(S) @ Wl @ S).astype(np.float32)
+    except cv2.error:
+        return PairResult(False, "intensity alignment did not converge", method="ecc")
+    H = _cv_to_raster(W.astype(np.float64))
+    H = H / H[2, 2]
+    if not np.all(np.isfinite(H)) or not rho >= options.ecc_min_correlation:
+        return PairResult(False, f"intensity alignment correlation too low ({rho:.2f}, need "
+                                 f"{options.ecc_min_correlation:g})", H=H, method="ecc")
+    centre = np.array(shared.centroid.coords[0])[None]
+    moved = float(np.linalg.norm(apply_homography(H[None], centre)[0] - apply_homography(Hp[None], centre)[0]))
+    if moved > radius_px:
+        return PairResult(False, f"intensity alignment far from the navigation ({moved:.0f} px, limit "
+                                 f"{radius_px:.0f} px)", H=H, method="ecc")
+    reason, overlap = check_homography(H, camera, options)
+    if reason:
+        return PairResult(False, reason, overlap=overlap, H=H, method="ecc")
+    # points: a grid over the overlap under the fit, spread as a feature pair's inliers are
+    gy, gx = np.mgrid[0.05:0.96:0.1, 0.05:0.96:0.1]
+    grid = np.column_stack([gx.ravel() * cols, gy.ravel() * rows])
+    gb = apply_homography(H[None], grid)[0]
+    ok = (gb[:, 0] > 0) & (gb[:, 0] < cols) & (gb[:, 1] > 0) & (gb[:, 1] < rows)
+    grid = grid[ok]
+    if len(grid) < 4:
+        return PairResult(False, "too little overlap for intensity alignment", H=H, method="ecc")
+    kept = grid[spread_subset(grid, options.keep_points)]
+    return PairResult(True, "", 0, 0, overlap, float("nan"), H, kept, apply_homography(H[None], kept)[0], "ecc")
 
 
 # --- many pairs ----------------------------------------------------------------------------------
@@ -588,23 +793,55 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         gsd = ground_sampling_distance(camera, predicted.altitude[pairs[:, 1]])
         radius = options.search_sigmas * sigma / gsd
 
-    spec = DETECTORS[options.detector]
     local = threading.local()
 
-    def compute(i):
-        if not hasattr(local, "detector"):
-            local.detector = spec.create(options.max_features)
+    def frame(i):
         where = nav.location(i, "image") if nav is not None else None
-        return detect_features(read_frame(paths[i], camera, where), camera, options, local.detector)
+        return read_frame(paths[i], camera, where)
 
-    cache = FeatureCache(compute, options.cache_frames)
+    def computer(name):
+        def compute(i):
+            made = getattr(local, "detectors", None)
+            if made is None:
+                made = local.detectors = {}
+            if name not in made:
+                made[name] = DETECTORS[name].create(options.max_features)
+            return detect_features(frame(i), camera, options, made[name], name)
+        return compute
+
+    cache = FeatureCache(computer(options.detector), options.cache_frames)
+    second = options.fallback_detector
+    # The second detector and the intensity copies are made only for the
+    # frames of pairs that need them; their caches stay small.
+    fallback_cache = FeatureCache(computer(second), options.cache_frames) if second else None
+    ecc_cache = FeatureCache(lambda i: ecc_image(frame(i), camera), min(options.cache_frames, 64))
+
+    def attempt(p, features, name):
+        a, b = pairs[p]
+        fa, fb = features.get(int(a)), features.get(int(b))
+        if Hp is None:
+            return register_pair(fa, fb, camera, options, detector_name=name)
+        return register_pair(fa, fb, camera, options, Hp[p], float(radius[p]), detector_name=name)
 
     def one(p):
-        a, b = pairs[p]
-        fa, fb = cache.get(int(a)), cache.get(int(b))
-        if Hp is None:
-            return register_pair(fa, fb, camera, options)
-        return register_pair(fa, fb, camera, options, Hp[p], float(radius[p]))
+        result = attempt(p, cache, options.detector)
+        if result.accepted:
+            return result
+        if fallback_cache is not None:
+            retry = attempt(p, fallback_cache, second)
+            if retry.accepted:
+                return retry
+            # the reason that says the most: the check a fit failed, over "too few"
+            if retry.reason.startswith(_FEATURELESS) and not result.reason.startswith(_FEATURELESS):
+                retry = result
+            result = retry
+        if options.ecc and Hp is not None and result.reason.startswith(_FEATURELESS):
+            a, b = pairs[p]
+            by_ecc = register_pair_ecc(ecc_cache.get(int(a)), ecc_cache.get(int(b)), camera, Hp[p],
+                                       float(radius[p]), options)
+            if by_ecc.accepted:
+                return by_ecc
+        return result
 
     # Pairs sorted by their frames keep the cache hot: consecutive pairs walk
     # the survey, and a crossover's frames recur for its neighbouring pairs.
@@ -651,7 +888,7 @@ def _collect(pairs, results, computed, seconds):
         pairs, accepted, np.array([r.reason for r in results], dtype=object),
         np.array([r.matches for r in results], dtype=np.int64), np.array([r.inliers for r in results], dtype=np.int64),
         np.array([r.overlap for r in results], dtype=float), np.array([r.rms for r in results], dtype=float),
-        H, computed, seconds)
+        H, computed, seconds, np.array([r.method if r.accepted else "" for r in results], dtype=object))
     kept = [results[p] for p in np.flatnonzero(accepted)]
     counts = np.array([len(r.points_a) for r in kept], dtype=np.int64)
     matches = Matches(pairs[accepted], np.repeat(np.arange(len(kept)), counts),

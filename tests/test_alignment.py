@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from lsgis.alignment import (LOSSES, Fiducials, Fixes, Priors, _Pattern, _Problem, align_poses, ground_points,
-                             synthetic_problem, wrap_angle)
+from lsgis.alignment import (LOSSES, Fiducials, Fixes, Motion, Priors, _Pattern, _Problem, align_poses,
+                             ground_points, motion_constraints, synthetic_problem, wrap_angle)
 from lsgis.camera import Camera
 from lsgis.errors import OptionError
 from lsgis.geometry import apply_homography, frame_homography
@@ -62,8 +62,9 @@ def test_ground_points_are_the_inverse_homography():
     np.testing.assert_allclose(got, want, atol=1e-7)
 
 
-@pytest.mark.parametrize("heading_sigma", [math.radians(5), None])
-def test_jacobian_matches_finite_differences(heading_sigma):
+@pytest.mark.parametrize("heading_sigma, with_motion", [(math.radians(5), False), (None, False),
+                                                        (math.radians(5), True), (None, True)])
+def test_jacobian_matches_finite_differences(heading_sigma, with_motion):
     p = synthetic_problem(16, 4, lever_arm=(0.3, -0.2, 0.4), n_fiducials=4, n_outliers=1, fix_every=5,
                           heading_sigma=heading_sigma, seed=2)
     # Local coordinates keep central differences precise (UTM values cost 10 digits).
@@ -73,7 +74,11 @@ def test_jacobian_matches_finite_differences(heading_sigma):
     fixes = Fixes(p.fixes.frame, p.fixes.x - x0, p.fixes.y - y0, p.fixes.sigma)
     f = p.fiducials
     fiducials = Fiducials(f.frame, f.u, f.v, f.x - x0, f.y - y0, f.sigma)
-    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0)
+    motion = None
+    if with_motion:   # heading increments only where there is a heading prior: both kinds covered
+        motion = motion_constraints(priors, 0.05, math.radians(1.0) if heading_sigma else None)
+        motion.sigma = motion.sigma * np.linspace(0.5, 2.0, len(motion))
+    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0, motion=motion)
     theta = priors.pose_array().ravel() + np.random.default_rng(3).normal(0, 0.02, 6 * 16)
     J = prob.jacobian(theta).toarray()
     numeric = np.empty_like(J)
@@ -85,19 +90,55 @@ def test_jacobian_matches_finite_differences(heading_sigma):
     np.testing.assert_allclose(J, numeric, atol=1e-4 * np.abs(J).max())
 
 
-def test_normal_equations_are_jt_w_j():
+@pytest.mark.parametrize("with_motion", [False, True])
+def test_normal_equations_are_jt_w_j(with_motion):
     p = synthetic_problem(20, 5, n_fiducials=3, seed=4)
-    prob = _Problem(p.camera, p.priors, p.matches, p.fixes, p.fiducials, 1.0)
-    poses = p.priors.pose_array()
+    motion = motion_constraints(p.priors, 0.05, math.radians(1.0)) if with_motion else None
+    prob = _Problem(p.camera, p.priors, p.matches, p.fixes, p.fiducials, 1.0, motion=motion)
+    poses = p.priors.pose_array() + np.random.default_rng(6).normal(0, 0.01, (20, 6))
     w = np.random.default_rng(5).uniform(0.1, 1.0, prob.n_points)
     diag, off, g = prob.normal_blocks(poses, w)
-    A = _Pattern(prob.n, p.matches.pairs).matrix(diag, off).toarray()
+    A = _Pattern(prob.n, prob.block_pairs).matrix(diag, off).toarray()
     J = prob.jacobian(poses.ravel()).toarray()
     r = prob.residuals(poses.ravel())
     W = np.ones(len(r))
     W[:2 * prob.n_points] = np.repeat(w, 2)
     np.testing.assert_allclose(A, J.T @ (W[:, None] * J), rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(g, J.T @ (W * r), rtol=1e-9, atol=1e-6)
+
+
+def test_motion_constraints_carry_an_unlinked_frame_with_its_neighbours():
+    """A frame without any match keeps its drifted navigation; with the navigation's
+    own increments to its neighbours it moves with them (truth: the synthetic poses)."""
+    p = synthetic_problem(60, 6, drift=1.0, position_noise=0.0, fix_every=10, seed=7)
+    step = np.std(np.diff(p.priors.pose_array()[:, :2] - p.truth[:, :2], axis=0))   # the walk's step, ~0.1 m
+    lost = 33
+    matches = p.matches.select(np.flatnonzero(~np.any(p.matches.pairs == lost, axis=1)))
+    alone = align_poses(p.camera, p.priors, matches, p.fixes)
+    carried = align_poses(p.camera, p.priors, matches, p.fixes, motion=motion_constraints(p.priors, step))
+
+    def off_neighbours(a):   # the lost frame's error relative to its neighbours' (what a seam shows)
+        e = a.pose_array()[:, :2] - p.truth[:, :2]
+        return float(np.hypot(*(e[lost] - 0.5 * (e[lost - 1] + e[lost + 1]))))
+
+    print(f"\n  step {step:.3f} m; frame {lost} off its neighbours: alone {off_neighbours(alone):.3f} m, "
+          f"carried {off_neighbours(carried):.3f} m")
+    assert off_neighbours(alone) > 3 * step, "baseline: the unlinked frame keeps its drift"
+    assert off_neighbours(carried) < 1.5 * step
+    assert np.median(position_error(carried.pose_array(), p.truth)) <= \
+        1.05 * np.median(position_error(alone.pose_array(), p.truth))
+
+
+def test_motion_constraints_break_at_gaps():
+    x = np.concatenate([np.arange(5.0), 20 + np.arange(5.0)])
+    priors = Priors(x, np.zeros(10), np.full(10, 5.0), np.zeros(10), np.zeros(10), np.zeros(10))
+    m = motion_constraints(priors, 0.1)
+    assert m.pairs.tolist() == [[i, i + 1] for i in range(9) if i != 4]
+    timed = motion_constraints(priors, 0.1, time=np.r_[np.arange(5.0), 5.0, 6, 9, 10, 11])
+    assert [4, 5] not in timed.pairs.tolist()   # the distance jump breaks it even though the clock ran on
+    np.testing.assert_allclose(timed.sigma[timed.pairs[:, 0] == 6], 0.1 * math.sqrt(3))
+    with pytest.raises(OptionError, match="sigma_m"):
+        motion_constraints(priors, 0.0)
 
 
 def test_synthetic_correspondences_are_exact_at_the_truth(problem):
