@@ -82,7 +82,10 @@ class HeadingOptions:
         Frames without a set are interpolated between recovered frames at
         most this many frames apart...
     max_turn_deg : float
-        ...whose headings differ by at most this (not across a turn).
+        ...whose headings differ by at most this (not across a turn). The
+        others within ``max_gap`` frames of a recovered frame (at the ends of
+        the survey, in turns) take its heading turned as the track turns
+        (:func:`carry_along_track`); they are ``"interpolated"`` too.
     keep_unrecovered : bool
         Frames neither recovered nor interpolated keep their recorded heading
         (listed); else they are an error.
@@ -313,6 +316,58 @@ def interpolate_gaps(heading: np.ndarray, known: np.ndarray, max_gap: int, max_t
     return filled
 
 
+def track_direction(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Direction of travel at each frame, radians clockwise from north (central differences)."""
+    n = len(x)
+    if n < 2:
+        return np.zeros(n)
+    dx, dy = np.gradient(np.asarray(x, float)), np.gradient(np.asarray(y, float))
+    return np.arctan2(dx, dy) % (2 * np.pi)
+
+
+def carry_along_track(heading: np.ndarray, known: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      max_gap: int) -> np.ndarray:
+    """Headings of unknown frames from the nearest known frame, turned as the track turns.
+
+    For the frames :func:`interpolate_gaps` cannot fill: at the ends of the
+    survey (a known frame on one side only) and across turns. A frame ``f``
+    at most ``max_gap`` frames from a known frame ``r`` gets ``heading[r]``
+    plus the turn from the track's direction at ``r`` to the direction of
+    travel between ``r`` and ``f``: its neighbour's crab, kept.
+
+    Returns
+    -------
+    ndarray (N,) bool
+        Frames filled in (``heading`` is updated in place for them).
+
+    Examples
+    --------
+    >>> h = np.array([0.0, 0.1, 0.1, 0.1, 0.0])
+    >>> x, y = np.array([0.0, 0, 0, 0, 1]), np.array([0.0, 1, 2, 3, 3])
+    >>> carry_along_track(h, np.array([0, 1, 1, 1, 0], bool), x, y, 1).tolist()
+    [True, False, False, False, True]
+    >>> np.round(h, 3).tolist()
+    [0.1, 0.1, 0.1, 0.1, 0.885]
+    """
+    good = np.flatnonzero(known)
+    todo = np.flatnonzero(~known)
+    filled = np.zeros(len(heading), bool)
+    if not len(good) or not len(todo):
+        return filled
+    j = np.searchsorted(good, todo)
+    before = good[np.maximum(j - 1, 0)]
+    after = good[np.minimum(j, len(good) - 1)]
+    nearest = np.where(np.abs(todo - before) <= np.abs(after - todo), before, after)
+    ok = np.abs(nearest - todo) <= max_gap
+    todo, nearest = todo[ok], nearest[ok]
+    lo, hi = np.minimum(todo, nearest), np.maximum(todo, nearest)
+    between = np.arctan2(x[hi] - x[lo], y[hi] - y[lo])
+    track = track_direction(x, y)[nearest]
+    heading[todo] = (heading[nearest] + _wrap(between - track)) % (2 * np.pi)
+    filled[todo] = True
+    return filled
+
+
 def _describe(nav: Navigation, frames, limit=5) -> str:
     names = [f"{nav.images[i]} (line {nav.lines[i]})" for i in frames[:limit]]
     more = f" and {len(frames) - limit} more" if len(frames) > limit else ""
@@ -404,6 +459,9 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDO
     recovered = np.bincount(frame, minlength=n) > 0
     heading = np.where(recovered, np.arctan2(S, C), 0.0) % (2 * np.pi)
     filled = interpolate_gaps(heading, recovered, options.max_gap, math.radians(options.max_turn_deg))
+    # A featureless frame at the survey's ends or in a turn: carried from its
+    # nearest recovered neighbour along the track rather than failing.
+    filled |= carry_along_track(heading, recovered | filled, nav.x, nav.y, options.max_gap)
     status = np.where(recovered, "recovered", np.where(filled, "interpolated", "unrecovered")).astype(object)
     missing = np.flatnonzero(status == "unrecovered")
     if len(missing):

@@ -189,3 +189,27 @@ def test_frame_sets_and_options():
         recover_heading(nav, cam, window=1)
     with pytest.raises(OptionError, match="fit"):
         recover_heading(nav, cam, options=HeadingOptions(fit="compass"))
+
+
+def test_featureless_frames_at_the_start_and_in_a_turn_are_carried_along_the_track(tmp_path, monkeypatch):
+    """A 28-frame survey: a blank frame next to the first one, and one at a line end. Interpolation
+    between recovered neighbours cannot fill them (one side only; across the turn); they take their
+    nearest recovered neighbour's heading turned with the track, and are listed, instead of failing."""
+    s = make_survey(tmp_path / "s", SynthOptions(frames=28, **CAMERA, crab_deg=6.0, spacing=1.0, line_spacing=1.6,
+                                                 frames_per_line=14, nav_drift=0.1, truth=False, seed=4))
+    nav, cam, true = read_navigation(s["navigation"]), read_camera(s["camera"]), read_navigation(s["navigation_true"])
+    for k in (1, 13):   # frame 0 is then alone; frame 13 ends the first line
+        cv2.imwrite(str(nav.paths[k]), np.full((128, 192), 128, np.uint8))
+    result = recover_heading(garble(nav), cam, window=10, options=FAST)
+    assert set(result.frames("interpolated").tolist()) >= {0, 1, 13}
+    assert not len(result.frames("unrecovered"))
+    error = angle_error_deg(result.heading, true.heading)
+    assert error.max() < 5.0, error
+    out = CliRunner().invoke(cli, ["heading", str(s["navigation"]), "--camera", str(s["camera"]), "-o",
+                                   str(tmp_path / "h.txt")])
+    assert out.exit_code == 0, out.output
+    assert "interpolated from neighbours" in out.output and "frame_00013" in out.output
+    # baseline: interpolation between recovered frames alone stops on frame 0
+    monkeypatch.setattr("lsgis.heading.carry_along_track", lambda heading, *a: np.zeros(len(heading), bool))
+    with pytest.raises(FrameError, match="frame_00000"):
+        recover_heading(garble(nav), cam, window=10, options=FAST, consecutive=result.registration)
