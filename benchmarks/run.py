@@ -1040,7 +1040,8 @@ def section_optimize(frames: int) -> tuple[str, list]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "all"], default="all",
+    ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "optimize-realistic", "all"],
+                    default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -1081,6 +1082,9 @@ def main(argv=None) -> int:
             text, cmds = section_align(align_frames, args.align_baseline_frames)
         elif section == "optimize":
             text, cmds = section_optimize(optimize_frames)
+        elif section == "optimize-realistic":
+            from optimize_realistic import section as section_optimize_realistic
+            text, cmds = section_optimize_realistic(args.frames)
         else:
             text, cmds = section_scale()
         print(text, flush=True)

@@ -92,6 +92,10 @@ class OptimizeResult:
         What the solve started from and was held to.
     motion : lsgis.alignment.Motion or None
         The relative-motion constraints used.
+    matches : Matches
+        The accepted pairs' correspondences (``links`` order).
+    fix_constraints : Fixes or None
+        The fixes as the solve used them (survey positions).
     """
 
     survey: Survey
@@ -109,6 +113,8 @@ class OptimizeResult:
     alignment_seconds: float = 0.0
     priors: Priors | None = None
     motion: object = None
+    matches: Matches | None = None
+    fix_constraints: Fixes | None = None
 
     @property
     def pairs_per_second(self) -> float:
@@ -509,7 +515,8 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                            ground_points(camera, poses, fid_table["frame"], uv))
     stages.report("aligning", 1.0, "optimised")
     return OptimizeResult(survey, optimised, full, alignment, links, len(tried), len(pairs), reasons, rounds,
-                          fix_table, fid_table, seconds, solving, priors=priors, motion=motion)
+                          fix_table, fid_table, seconds, solving, priors=priors, motion=motion,
+                          matches=matches, fix_constraints=fix_arg)
 
 
 def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,

@@ -4,10 +4,13 @@ Layers:
 
 - ``links``: one line a matched frame pair, between the two frames'
   principal points on the seafloor (optimised poses), with the inlier count
-  and the pair's residual before and after, in metres;
+  and the pair's residual before and after, in metres, and how it was
+  registered (``method``: the detector, or ``ecc``);
 - ``fixes``: one point a fix, with its error before and after;
 - ``fiducials``: one point a landmark sighting, likewise;
-- ``footprints``: the optimised footprints, with how far each frame moved.
+- ``footprints``: the optimised footprints, with how far each frame moved,
+  how many links it has and how they were made (``links``, ``link_methods``),
+  and ``nav_only`` where no registration reaches it.
 """
 
 from __future__ import annotations
@@ -60,7 +63,8 @@ def write_report(path, crs, result) -> None:
                    "image_a": images[a], "image_b": images[b], "kind": np.asarray(links["kind"], dtype=object),
                    "inliers": links["inliers"].astype(np.int64), "points": links["points"].astype(np.int64),
                    "residual_before_m": links["residual_before"], "residual_after_m": links["residual_after"],
-                   "weight": links["weight"]}
+                   "weight": links["weight"],
+                   "method": np.asarray(links.get("method", np.full(len(a), "", object)), dtype=object)}
         _write_layer(path, srs, lines, columns, "links", "LineString",
                      "Matched frame pairs: residuals before and after optimisation, m")
 

@@ -415,18 +415,21 @@ class Backend:
         return {"navigation": str(output), **found}
 
     def optimize(self, navigation, output, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
-                 fixes=None, fiducials=None, report=None, nav_sigma=2.0, heading_sigma=5.0, attitude_sigma=1.0,
-                 altitude_sigma=0.3, detector="sift", rounds=4, workers=None, force=False, progress=None,
-                 cancelled=None) -> dict:
+                 fixes=None, fiducials=None, report=None, nav_sigma=2.0, heading_sigma=5.0, attitude_sigma=0.5,
+                 altitude_sigma=0.05, motion_sigma=0.1, detector="sift", rounds=4, workers=None, force=False,
+                 progress=None, cancelled=None) -> dict:
         """``lsgis optimize``: the navigation globally aligned from registered frame pairs.
 
         ``fixes`` and ``fiducials`` are the optional constraint files, ``report``
         the optional report GeoPackage; ``heading_sigma`` None trusts the
-        compass not at all (``--no-heading-prior``); ``workers`` None: all cores.
+        compass not at all (``--no-heading-prior``); ``motion_sigma`` None: no
+        relative-motion constraints (``--no-motion``); ``workers`` None: all cores.
         Returns ``{"navigation": output, "report": path or None, "report_layers":
         [names], "tried", "accepted", "rms_before", "rms_after", "median_before",
         "median_after" (pair residuals, m), "cost_before", "cost_after",
-        "shift_median", "shift_max" (m), "summary": [lines lsgis prints]}``
+        "shift_median", "shift_max" (m), "nav_only" (frames no registration
+        reaches), "fix_ratio_max" (the worst fix's distance after, in sigmas),
+        "warnings" (the consistency check's lines), "summary": [lines lsgis prints]}``
         (numbers the executable did not print are None).
         """
         outputs = [Path(output)] + ([Path(report)] if report else [])
@@ -440,6 +443,7 @@ class Backend:
                                         nav_sigma=float(nav_sigma),
                                         heading_sigma=None if heading_sigma is None else float(heading_sigma),
                                         attitude_sigma=float(attitude_sigma), altitude_sigma=float(altitude_sigma),
+                                        motion_sigma=None if motion_sigma is None else float(motion_sigma),
                                         detector=detector, max_rounds=int(rounds),
                                         workers=int(workers) if workers else None, force=force)
 
@@ -452,6 +456,7 @@ class Backend:
                     "--attitude-sigma", repr(float(attitude_sigma)), "--altitude-sigma", repr(float(altitude_sigma)),
                     "--detector", detector, "--rounds", str(int(rounds))]
             args += ["--no-heading-prior"] if heading_sigma is None else ["--heading-sigma", repr(float(heading_sigma))]
+            args += ["--no-motion"] if motion_sigma is None else ["--motion-sigma", repr(float(motion_sigma))]
             for flag, path in (("--fixes", fixes), ("--fiducials", fiducials), ("--report", report)):
                 if path:
                     args += [flag, str(path)]
@@ -760,6 +765,11 @@ def _optimize_from_output(stdout) -> dict:
         m = re.search(pattern, stdout, re.M)
         for k, key in enumerate(keys):
             found[key] = None if m is None else (int if key in ("tried", "accepted") else float)(m.group(k + 1))
+    m = re.search(rf"^fixes: max {n} sigma from the solution", stdout, re.M)
+    found["fix_ratio_max"] = float(m.group(1)) if m else None
+    m = re.search(r"^(\d+) frame\(s\) matched no other frame", stdout, re.M)
+    found["nav_only"] = int(m.group(1)) if m else 0
+    found["warnings"] = [line[len("warning: "):] for line in stdout.splitlines() if line.startswith("warning: ")]
     m = re.search(r"^report: .*\(layers ([a-z, ]+)\)$", stdout, re.M)
     if m:
         found["report_layers"] = [name.strip() for name in m.group(1).split(",")]

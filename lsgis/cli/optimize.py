@@ -21,10 +21,18 @@ from .options import progress_option, quiet_option, run, survey_options
 @click.option("--nav-sigma", default=2.0, show_default=True, type=float, help="Navigation x/y sigma, m.")
 @click.option("--heading-sigma", default=5.0, show_default=True, type=float, help="Heading sigma, degrees.")
 @click.option("--no-heading-prior", is_flag=True, help="Do not trust the compass at all (its sigma is infinite).")
-@click.option("--attitude-sigma", default=1.0, show_default=True, type=float, help="Pitch/roll sigma, degrees.")
-@click.option("--altitude-sigma", default=0.3, show_default=True, type=float, help="Altitude sigma, m.")
+@click.option("--attitude-sigma", default=0.5, show_default=True, type=float, help="Pitch/roll sigma, degrees.")
+@click.option("--altitude-sigma", default=0.05, show_default=True, type=float, help="Altitude sigma, m.")
+@click.option("--motion-sigma", default=0.1, show_default=True, type=float,
+              help="Sigma of the navigation's position step between consecutive frames, m (dead reckoning).")
+@click.option("--motion-heading-sigma", type=float,
+              help="Sigma of its heading step, degrees [not used: a compass's steps are no better than it].")
+@click.option("--no-motion", is_flag=True, help="No relative-motion constraints between consecutive frames.")
 @click.option("--detector", default="sift", show_default=True, type=click.Choice(["sift", "orb", "akaze"]),
               help="Features for registration.")
+@click.option("--no-fallback", is_flag=True,
+              help="Do not retry a pair the detector cannot register with the other detector (SIFT <-> AKAZE).")
+@click.option("--no-ecc", is_flag=True, help="Do not align featureless pairs by intensity (ECC).")
 @click.option("--rounds", default=4, show_default=True, type=int,
               help="At most this many rounds of overlap prediction, registration and solving.")
 @click.option("--workers", type=int, help="Registration threads [all cores].")
@@ -33,7 +41,8 @@ from .options import progress_option, quiet_option, run, survey_options
 @progress_option
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
-             altitude_sigma, detector, rounds, workers, force, quiet, progress_mode):
+             altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, detector, no_fallback, no_ecc, rounds,
+             workers, force, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
@@ -49,8 +58,9 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             degrees=degrees, fixes_path=fixes_path, fiducials_path=fiducials_path, report_path=report_path,
             skip_bad_frames=skip_bad_frames, nav_sigma=nav_sigma,
             heading_sigma=None if no_heading_prior else heading_sigma, attitude_sigma=attitude_sigma,
-            altitude_sigma=altitude_sigma, detector=detector, max_rounds=rounds, workers=workers, force=force,
-            progress=progress)
+            altitude_sigma=altitude_sigma, motion_sigma=None if no_motion else motion_sigma,
+            motion_heading_sigma=motion_heading_sigma, detector=detector, fallback=not no_fallback, ecc=not no_ecc,
+            max_rounds=rounds, workers=workers, force=force, progress=progress)
 
     result = run(task, quiet, progress_mode)
     for line in result.summary():

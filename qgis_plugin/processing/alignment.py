@@ -63,7 +63,8 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
 
     FIXES, FIDUCIALS, FORCE, ROUNDS = "FIXES", "FIDUCIALS", "FORCE", "ROUNDS"
     NAV_SIGMA, HEADING_SIGMA = "NAV_SIGMA", "HEADING_SIGMA"
-    ATTITUDE_SIGMA, ALTITUDE_SIGMA = "ATTITUDE_SIGMA", "ALTITUDE_SIGMA"
+    ATTITUDE_SIGMA, ALTITUDE_SIGMA, MOTION_SIGMA = "ATTITUDE_SIGMA", "ALTITUDE_SIGMA", "MOTION_SIGMA"
+    NAV_ONLY, FIX_RATIO_MAX = "NAV_ONLY", "FIX_RATIO_MAX"
     OUTPUT_REPORT = "OUTPUT_REPORT"
     TRIED, ACCEPTED, RMS_BEFORE, RMS_AFTER = "TRIED", "ACCEPTED", "RMS_BEFORE", "RMS_AFTER"
     #: The report's layers: their outputs, labels and geometry.
@@ -87,8 +88,11 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
                        "new pair is found. Writes the optimised navigation in the input's layout: build the "
                        "aligned mosaic from it with Build navigation mosaic. The optional report GeoPackage "
                        "(matched pairs with their residuals before and after, the optimised footprints with how "
-                       "far each frame moved, the fixes) is added to the project. Heading sigma 0: the compass "
-                       "is not trusted at all.")
+                       "far each frame moved and how it was linked, the fixes) is added to the project. Heading "
+                       "sigma 0: the compass is not trusted at all. Consecutive frames are held to the "
+                       "navigation's own step between them (its sigma 0: not at all), so a frame that registers "
+                       "with nothing moves with its neighbours. The log ends with the consistency check: fixes "
+                       "far from the solution, links it discounts, frames where a flat seafloor does not fit.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.add_survey_parameters(coverage=False)
@@ -102,8 +106,10 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
         for name, label, default, minimum in (
                 (self.NAV_SIGMA, "Navigation x/y sigma, m", 2.0, 0.001),
                 (self.HEADING_SIGMA, "Heading sigma, degrees (0: do not trust the compass)", 5.0, 0.0),
-                (self.ATTITUDE_SIGMA, "Pitch/roll sigma, degrees", 1.0, 0.001),
-                (self.ALTITUDE_SIGMA, "Altitude sigma, m", 0.3, 0.001)):
+                (self.ATTITUDE_SIGMA, "Pitch/roll sigma, degrees", 0.5, 0.001),
+                (self.ALTITUDE_SIGMA, "Altitude sigma, m", 0.05, 0.001),
+                (self.MOTION_SIGMA, "Navigation step sigma between consecutive frames, m (0: no relative-motion "
+                                    "constraints)", 0.1, 0.0)):
             self.addParameter(advanced(QgsProcessingParameterNumber(name, self.tr(label), double,
                                                                     defaultValue=default, minValue=minimum)))
         self.addParameter(advanced(QgsProcessingParameterNumber(
@@ -118,7 +124,9 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
             optional=True, createByDefault=False))
         for name, label in ((self.TRIED, "Frame pairs registered"), (self.ACCEPTED, "Frame pairs accepted"),
                             (self.RMS_BEFORE, "Pair residual RMS before, m"),
-                            (self.RMS_AFTER, "Pair residual RMS after, m")):
+                            (self.RMS_AFTER, "Pair residual RMS after, m"),
+                            (self.NAV_ONLY, "Frames no registration reaches (navigation only)"),
+                            (self.FIX_RATIO_MAX, "Worst fix after, in sigmas")):
             self.addOutput(QgsProcessingOutputNumber(name, self.tr(label)))
         for name, label, kind in self.REPORT_OUTPUTS.values():
             self.addOutput(QgsProcessingOutputVectorLayer(name, self.tr(label), kind))
@@ -138,6 +146,7 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
             heading_sigma=heading_sigma or None,
             attitude_sigma=self.parameterAsDouble(parameters, self.ATTITUDE_SIGMA, context),
             altitude_sigma=self.parameterAsDouble(parameters, self.ALTITUDE_SIGMA, context),
+            motion_sigma=self.parameterAsDouble(parameters, self.MOTION_SIGMA, context) or None,
             rounds=self.parameterAsInt(parameters, self.ROUNDS, context),
             force=self.parameterAsBoolean(parameters, self.FORCE, context),
             **self.registration_inputs(parameters, context), progress=feedback_progress(feedback),
@@ -147,7 +156,8 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
         feedback.pushInfo(self.tr("navigation: {}").format(output))
         outputs = {self.OUTPUT: output, self.OUTPUT_REPORT: report, self.TRIED: result["tried"],
                    self.ACCEPTED: result["accepted"], self.RMS_BEFORE: result["rms_before"],
-                   self.RMS_AFTER: result["rms_after"], **{o[0]: None for o in self.REPORT_OUTPUTS.values()}}
+                   self.RMS_AFTER: result["rms_after"], self.NAV_ONLY: result.get("nav_only"),
+                   self.FIX_RATIO_MAX: result.get("fix_ratio_max"), **{o[0]: None for o in self.REPORT_OUTPUTS.values()}}
         # The optimised footprints know their survey (the optimised navigation): the map tool finds frames in them.
         tagged = dict(survey, navigation=output, pixel_size=None)
         for layer in result["report_layers"]:

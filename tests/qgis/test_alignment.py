@@ -72,12 +72,14 @@ def test_alignment_algorithms_registered(plugin):
     assert {"NAV", "CAMERA", "HFOV", "VFOV", "CRS", "FIXES", "FIDUCIALS", "DETECTOR", "OUTPUT",
             "OUTPUT_REPORT"} <= set(params)
     advanced = QgsProcessingParameterDefinition.Flag.FlagAdvanced
-    for name in ("NAV_SIGMA", "HEADING_SIGMA", "ATTITUDE_SIGMA", "ALTITUDE_SIGMA", "ROUNDS", "WORKERS", "FORCE"):
+    for name in ("NAV_SIGMA", "HEADING_SIGMA", "ATTITUDE_SIGMA", "ALTITUDE_SIGMA", "MOTION_SIGMA", "ROUNDS", "WORKERS",
+                 "FORCE"):
         assert params[name].flags() & advanced, name
     assert params["DETECTOR"].options() == ["sift", "orb", "akaze"]
     assert "COVERAGE_CELL" not in params
     outputs = {o.name() for o in optimize.outputDefinitions()}
-    assert {"TRIED", "ACCEPTED", "RMS_BEFORE", "RMS_AFTER", "LINKS", "OPTIMISED_FOOTPRINTS", "FIX_POINTS"} <= outputs
+    assert {"TRIED", "ACCEPTED", "RMS_BEFORE", "RMS_AFTER", "NAV_ONLY", "FIX_RATIO_MAX", "LINKS",
+            "OPTIMISED_FOOTPRINTS", "FIX_POINTS"} <= outputs
     params = {p.name() for p in heading.parameterDefinitions()}
     assert {"NAV", "CAMERA", "HFOV", "VFOV", "WINDOW", "DETECTOR", "STEP", "FIT", "MAX_GAP", "KEEP_UNRECOVERED",
             "OUTPUT"} <= params
@@ -121,7 +123,8 @@ def test_optimize_brings_the_navigation_to_the_truth(mode, drifting, tmp_path):
     # The optimised footprints remember their navigation: Identify source frames works on them.
     footprints = layers["report footprints"]
     assert survey_of(footprints)["navigation"] == str(out)
-    assert "shift_m" in footprints.fields().names()
+    assert {"shift_m", "links", "link_methods", "nav_only"} <= set(footprints.fields().names())
+    assert result["NAV_ONLY"] == sum(bool(f["nav_only"]) for f in footprints.getFeatures())
     assert footprints.labelsEnabled()  # styled as they loaded
     centre = next(footprints.getFeatures()).geometry().centroid().asWkt()
     found = Backend("library").find_frames(str(report), centre, base_dir=str(drifting["dir"]))

@@ -1,0 +1,108 @@
+"""``lsgis optimize`` on realistic renders (lamps, water, vignetting, auto-exposure, noise,
+JPEG, basalt with sand patches; :func:`lsgis.synth.realistic_options`) with a drifting
+navigation: no frame falls out, relief is named, the report says how each frame was linked.
+
+Misalignment and position error are measured against the true poses
+(:func:`lsgis.synth.pair_misalignment` over every truly overlapping pair,
+:func:`lsgis.synth.position_error`), never against the solver's own residuals.
+"""
+
+import numpy as np
+import pyogrio
+import pytest
+
+from lsgis.alignment import align_poses
+from lsgis.camera import read_camera
+from lsgis.navigation import read_navigation
+from lsgis.optimize import optimize_from_files
+from lsgis.synth import make_survey, overlapping_pairs, pair_misalignment, position_error, realistic_options
+
+pytestmark = pytest.mark.slow
+
+#: 90 frames of 288 x 192 at 5 m on a crossing grid; seed 6 puts three frames wholly on sand
+#: (11, 12, 32). Drift: a random walk of 0.09 m a frame (as a DVL-aided navigation's), heading
+#: noise 3 degrees, a fix every 25th frame.
+SURVEY = dict(frames=90, width=288, height=192, nav_drift=0.09 * 90 ** 0.5, heading_noise_deg=3.0, fix_every=25,
+              fix_sigma=0.1, seed=6)
+
+
+def run(survey, out, **options):
+    return optimize_from_files(survey["navigation"], out / "nav_opt.txt", "EPSG:32625", camera_path=survey["camera"],
+                               fixes_path=survey["fixes"], report_path=out / "report.gpkg", nav_sigma=1.5,
+                               **options)
+
+
+@pytest.fixture(scope="module")
+def flat(tmp_path_factory):
+    survey = make_survey(tmp_path_factory.mktemp("flat"), realistic_options(**SURVEY))
+    out = tmp_path_factory.mktemp("flat_opt")
+    return survey, run(survey, out), out
+
+
+@pytest.fixture(scope="module")
+def relief(tmp_path_factory):
+    survey = make_survey(tmp_path_factory.mktemp("relief"), realistic_options(**SURVEY, relief=1.0))
+    out = tmp_path_factory.mktemp("relief_opt")
+    return survey, run(survey, out), out
+
+
+def errors(survey, nav):
+    camera = read_camera(survey["camera"])
+    truth = read_navigation(survey["navigation_true"])
+    pairs = overlapping_pairs(camera, truth)
+    return pair_misalignment(camera, nav, truth, pairs), position_error(camera, nav, truth), pairs
+
+
+def test_no_frame_falls_out_on_a_flat_realistic_survey(flat):
+    survey, result, out = flat
+    mis, err, pairs = errors(survey, read_navigation(out / "nav_opt.txt"))
+    # Baseline, same links, without the relative-motion constraints: unlinked frames keep their drift.
+    alone = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints)
+    nav_alone = result.survey.nav.subset(np.arange(len(result.survey)))
+    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
+        setattr(nav_alone, name, getattr(alone, name))
+    mis_alone, _, _ = errors(survey, nav_alone)
+    print(f"\n  {len(pairs)} overlapping pairs; misalignment median {1e3 * np.median(mis):.1f} mm, "
+          f"p95 {1e3 * np.percentile(mis, 95):.1f} mm, max {1e3 * mis.max():.0f} mm (without relative motion: "
+          f"p95 {1e3 * np.percentile(mis_alone, 95):.0f} mm, max {1e3 * mis_alone.max():.0f} mm); "
+          f"position error median {1e3 * np.median(err):.0f} mm, max {1e3 * err.max():.0f} mm; "
+          f"links {result.numbers()['links_by_method']}, navigation only {result.numbers()['nav_only']}")
+    assert np.percentile(mis, 95) <= 0.010
+    assert mis.max() <= 0.10, "a frame fell out"
+    assert err.max() <= 0.30
+    if result.numbers()["nav_only"]:
+        assert mis_alone.max() > 2 * mis.max(), "baseline: an unlinked frame keeps its drift"
+
+
+def test_report_says_how_each_frame_was_linked(flat):
+    survey, result, out = flat
+    fp = pyogrio.read_dataframe(out / "report.gpkg", layer="footprints")
+    links = pyogrio.read_dataframe(out / "report.gpkg", layer="links")
+    assert {"links", "link_methods", "nav_only"} <= set(fp.columns)
+    assert set(links["method"]) <= {"sift", "akaze", "orb", "ecc"}
+    degree = np.bincount(np.concatenate([links["index_a"], links["index_b"]]), minlength=len(fp))
+    np.testing.assert_array_equal(fp["links"].to_numpy(), degree[fp["index"].to_numpy()])
+    assert (fp["nav_only"].astype(bool) == (fp["links"] == 0)).all()
+    counts = [sum(int(p.split(":")[1]) for p in m.split(",") if p) for m in fp["link_methods"]]
+    np.testing.assert_array_equal(counts, fp["links"].to_numpy())
+    numbers = result.numbers()
+    assert sum(numbers["links_by_method"].values()) == result.accepted
+    assert numbers["nav_only"] == int(fp["nav_only"].astype(bool).sum())
+
+
+def test_flat_survey_gives_no_planar_warning(flat):
+    survey, result, out = flat
+    numbers = result.numbers()
+    assert numbers["nonplanar_frames"] == 0
+    assert not any("flat-seafloor" in w for w in numbers["warnings"])
+    assert numbers["fix_ratio_max"] is not None
+
+
+def test_relief_is_named_in_the_summary(relief, flat):
+    survey, result, out = relief
+    numbers = result.numbers()
+    mis, err, _ = errors(survey, read_navigation(out / "nav_opt.txt"))
+    print(f"\n  relief 1 m: position error median {1e3 * np.median(err):.0f} mm; "
+          f"{numbers['nonplanar_frames']} frames flagged; warnings {numbers['warnings']}")
+    assert any("flat-seafloor" in w for w in numbers["warnings"])
+    assert any(line.startswith("warning: the flat-seafloor model") for line in result.summary())
