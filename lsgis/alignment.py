@@ -80,6 +80,9 @@ class Priors:
     heading_sigma : float or None
         Of the heading, radians; None when the compass is not to be trusted at
         all (the heading is then set by the matches and the positions alone).
+    position_sigma : ndarray, shape (N,), or None
+        Per frame, in place of ``nav_sigma`` for x and y (``inf``: no
+        absolute pull); None: ``nav_sigma`` everywhere.
     attitude_sigma : float
         Of pitch and roll, radians.
     altitude_sigma : float
@@ -96,6 +99,7 @@ class Priors:
     heading_sigma: float | None = math.radians(5.0)
     attitude_sigma: float = math.radians(1.0)
     altitude_sigma: float = 0.3
+    position_sigma: np.ndarray | None = None
 
     @classmethod
     def from_navigation(cls, nav, **sigmas) -> "Priors":
@@ -184,6 +188,13 @@ class Motion:
 
     def __len__(self):
         return len(self.pairs)
+
+    def segments(self, n: int) -> np.ndarray:
+        """Per frame of ``n``, the number of frames in its chain of constrained steps (1 if none)."""
+        cut = np.ones(n, bool)                 # a chain starts at each frame no step reaches
+        cut[self.pairs[:, 1]] = False
+        label = np.cumsum(cut) - 1
+        return np.bincount(label, minlength=label.max() + 1)[label] if n else np.zeros(0, np.int64)
 
 
 #: A step between consecutive frames longer (in time, or in distance) than
@@ -453,7 +464,10 @@ class _Problem:
         prior_sig = [priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
                      priors.heading_sigma if priors.heading_sigma is not None else np.inf,
                      priors.attitude_sigma, priors.attitude_sigma]
-        self.prior_weight = 1.0 / np.asarray(prior_sig, dtype=float)   # 0 for no heading prior
+        weight = np.tile(1.0 / np.asarray(prior_sig, dtype=float), (self.n, 1))   # 0 for no heading prior
+        if priors.position_sigma is not None:
+            weight[:, :2] = (1.0 / np.asarray(priors.position_sigma, dtype=float))[:, None]
+        self.prior_weight = weight    # (N, 6)
         self.fixes = fixes
         self.fiducials = fiducials
         self.n_points = len(self.pa)
@@ -607,10 +621,10 @@ class _Problem:
         # position: (N, 2) frame-major, then one block of N per other parameter
         idx = np.arange(n)
         rows.append(row0 + 2 * idx[:, None] + np.arange(2)), cols.append(NP * idx[:, None] + np.arange(2))
-        vals.append(np.broadcast_to(self.prior_weight[:2], (n, 2)))
+        vals.append(self.prior_weight[:, :2])
         row0 += 2 * n
         for p in order[2:]:
-            rows.append(row0 + idx), cols.append(NP * idx + p), vals.append(np.full(n, self.prior_weight[p]))
+            rows.append(row0 + idx), cols.append(NP * idx + p), vals.append(self.prior_weight[:, p])
             row0 += n
         if self.fixes is not None:
             f = self.fixes
@@ -1029,9 +1043,15 @@ def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scal
         if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
             raise OptionError(f"priors.{name}: must be a positive number"
                               + (" or None" if name == "heading_sigma" else "") + f", got {value!r}")
+    position_sigma = priors.position_sigma
+    if position_sigma is not None:
+        position_sigma = np.broadcast_to(np.asarray(position_sigma, dtype=float), (n,)).copy()
+        if np.any(np.isnan(position_sigma)) or np.any(position_sigma <= 0):
+            raise OptionError("priors.position_sigma: must be > 0 (inf: no absolute pull)")
     priors = Priors(**arrays, nav_sigma=float(priors.nav_sigma),
                     heading_sigma=None if priors.heading_sigma is None else float(priors.heading_sigma),
-                    attitude_sigma=float(priors.attitude_sigma), altitude_sigma=float(priors.altitude_sigma))
+                    attitude_sigma=float(priors.attitude_sigma), altitude_sigma=float(priors.altitude_sigma),
+                    position_sigma=position_sigma)
     if matches is None:
         matches = Matches.empty()
     if not isinstance(matches, Matches):

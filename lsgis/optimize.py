@@ -428,6 +428,13 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     motion = None if motion_sigma is None else motion_constraints(
         priors, motion_sigma, None if motion_heading_sigma is None else math.radians(motion_heading_sigma),
         time=survey.nav.time)
+    if motion is not None and len(motion):
+        # A drifting navigation's errors are one random walk along each chain of steps, not
+        # independent per frame: the chain as a whole is known to nav_sigma, so each of its L
+        # frames pulls with sigma nav_sigma * sqrt(L). Independent pulls would drag the whole
+        # survey toward the drift's mean, away from the fixes (measured: 0.18 m of a 1.8 m
+        # mean drift over 267 frames with 11 fixes).
+        priors.position_sigma = nav_sigma * np.sqrt(motion.segments(len(survey)))
     fix_table = _constraint_positions(fixes, survey, "fixes") if fixes is not None else None
     fid_table = _constraint_positions(fiducials, survey, "fiducials") if fiducials is not None else None
     fix_arg = None if fix_table is None or not len(fix_table["frame"]) else \

@@ -214,7 +214,14 @@ class RegistrationOptions:
     fallback : bool
         A pair the detector cannot register (too few features, matches or
         inliers, or a failed check) is tried again with
-        :data:`FALLBACK_DETECTORS`' choice.
+        :data:`FALLBACK_DETECTORS`' choice, on copies normalised by
+        ``fallback_contrast``.
+    fallback_contrast : str
+        A key of :data:`CONTRAST`. ``local`` (default): on a frame of sand
+        with a faint grain, measured on nine pairs of a realistic render,
+        AKAZE on the local mean/std copy registered all nine (0.4-1.2 px
+        from the truth at the centre), AKAZE and SIFT on CLAHE none (8-17
+        keypoints a frame), SIFT on ``local`` one.
     ecc : bool
         A pair still without enough features, with a navigation prediction,
         is aligned by intensity (``cv2.findTransformECC``, a homography,
@@ -241,8 +248,9 @@ class RegistrationOptions:
     cache_frames: int = 256
     contrast: str = "clahe"
     fallback: bool = True
+    fallback_contrast: str = "local"
     ecc: bool = True
-    ecc_min_correlation: float = 0.6
+    ecc_min_correlation: float = 0.45
     ecc_min_overlap: float = 0.3
 
     @property
@@ -255,8 +263,9 @@ class RegistrationOptions:
         if self.detector not in DETECTORS:
             raise OptionError(f"--detector: {self.detector!r} is not one of {', '.join(DETECTORS)}")
         DETECTORS[self.detector].create(1)  # an unavailable detector fails here, before any work
-        if self.contrast not in CONTRAST:
-            raise OptionError(f"contrast: {self.contrast!r} is not one of {', '.join(CONTRAST)}")
+        for name in ("contrast", "fallback_contrast"):
+            if getattr(self, name) not in CONTRAST:
+                raise OptionError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(CONTRAST)}")
         if not 0 < self.ecc_min_correlation <= 1:
             raise OptionError(f"ecc_min_correlation: must be in (0, 1], got {self.ecc_min_correlation!r}")
         if self.robust not in ROBUST_METHODS:
@@ -386,7 +395,7 @@ def to_grey8(image: np.ndarray) -> np.ndarray:
 
 
 def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOptions | None = None,
-                    detector=None, detector_name: str | None = None) -> Features:
+                    detector=None, detector_name: str | None = None, contrast: str | None = None) -> Features:
     """Keypoints and descriptors of one frame.
 
     Parameters
@@ -399,6 +408,8 @@ def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOpti
         Reused when given (one per thread); else made from ``options``.
     detector_name : str, optional
         A key of :data:`DETECTORS` in place of ``options.detector``.
+    contrast : str, optional
+        A key of :data:`CONTRAST` in place of ``options.contrast``.
 
     Returns
     -------
@@ -410,7 +421,7 @@ def detect_features(image: np.ndarray, camera: Camera, options: RegistrationOpti
     name = options.detector if detector_name is None else detector_name
     if detector is None:
         detector = DETECTORS[name].create(options.max_features)
-    grey = CONTRAST[options.contrast](to_grey8(image))
+    grey = CONTRAST[options.contrast if contrast is None else contrast](to_grey8(image))
     keypoints, descriptors = detector.detectAndCompute(grey, None)
     if descriptors is None or not keypoints:
         return Features(np.zeros((0, 2)), None)
@@ -639,11 +650,12 @@ def register_pair_ecc(ia: np.ndarray, ib: np.ndarray, camera: Camera, predicted_
         return PairResult(False, "too little predicted overlap for intensity alignment", method="ecc")
     rows, cols = ia.shape
     yy, xx = np.mgrid[0:rows, 0:cols]
-    # the template's mask: a's pixels predicted inside b (shrunk by the search radius)
-    pb = apply_homography(Hp[None], np.column_stack([xx.ravel() + 0.5, yy.ravel() + 0.5]))[0]
+    # OpenCV's mask is the input image's (b): b's pixels predicted inside a, shrunk by the
+    # search radius so that the true overlap holds them whatever the navigation's error.
+    pa = apply_homography(inv[None], np.column_stack([xx.ravel() + 0.5, yy.ravel() + 0.5]))[0]
     margin = min(radius_px, 0.2 * min(rows, cols))
-    inside = ((pb[:, 0] > margin) & (pb[:, 0] < cols - margin) & (pb[:, 1] > margin)
-              & (pb[:, 1] < rows - margin)).reshape(rows, cols)
+    inside = ((pa[:, 0] > margin) & (pa[:, 0] < cols - margin) & (pa[:, 1] > margin)
+              & (pa[:, 1] < rows - margin)).reshape(rows, cols)
     if inside.sum() < options.ecc_min_overlap * 0.5 * rows * cols:
         return PairResult(False, "too little predicted overlap for intensity alignment", method="ecc")
     W = _raster_to_cv(Hp).astype(np.float32)
@@ -799,21 +811,21 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         where = nav.location(i, "image") if nav is not None else None
         return read_frame(paths[i], camera, where)
 
-    def computer(name):
+    def computer(name, contrast):
         def compute(i):
             made = getattr(local, "detectors", None)
             if made is None:
                 made = local.detectors = {}
             if name not in made:
                 made[name] = DETECTORS[name].create(options.max_features)
-            return detect_features(frame(i), camera, options, made[name], name)
+            return detect_features(frame(i), camera, options, made[name], name, contrast)
         return compute
 
-    cache = FeatureCache(computer(options.detector), options.cache_frames)
+    cache = FeatureCache(computer(options.detector, options.contrast), options.cache_frames)
     second = options.fallback_detector
     # The second detector and the intensity copies are made only for the
     # frames of pairs that need them; their caches stay small.
-    fallback_cache = FeatureCache(computer(second), options.cache_frames) if second else None
+    fallback_cache = FeatureCache(computer(second, options.fallback_contrast), options.cache_frames) if second else None
     ecc_cache = FeatureCache(lambda i: ecc_image(frame(i), camera), min(options.cache_frames, 64))
 
     def attempt(p, features, name):

@@ -174,7 +174,8 @@ def test_solution_against_the_truth(problem, solved):
     assert np.degrees(np.abs(wrap_angle(r.heading - truth[:, 3]))).max() < 1.5
     assert np.all((r.heading >= 0) & (r.heading < 2 * np.pi))
     assert np.all(r.pair_weight > 0.8)
-    assert set(r.terms_after) == {"matches", "position", "heading", "attitude", "altitude", "fixes", "fiducials"}
+    assert set(r.terms_after) == {"matches", "position", "heading", "attitude", "altitude", "fixes", "fiducials",
+                                  "motion"}
     assert sum(r.terms_after.values()) == pytest.approx(r.cost_after)
 
 
