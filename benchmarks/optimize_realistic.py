@@ -77,7 +77,7 @@ def run_optimize(tree: Path, survey: Path, out: Path) -> dict:
 
 
 def measure(survey: Path, out: Path) -> dict:
-    import pyogrio
+    import pyogrio.raw
 
     from lsgis.camera import read_camera
     from lsgis.navigation import read_navigation
@@ -89,8 +89,9 @@ def measure(survey: Path, out: Path) -> dict:
     pairs = overlapping_pairs(camera, truth)
     mis = pair_misalignment(camera, nav, truth, pairs) * 1000
     err = position_error(camera, nav, truth) * 1000
-    links = pyogrio.read_dataframe(out / "report.gpkg", layer="links", read_geometry=False)
-    method = links["method"] if "method" in links.columns else np.full(len(links), "sift", object)
+    meta, _, _, columns = pyogrio.raw.read(out / "report.gpkg", layer="links", read_geometry=False)
+    links = dict(zip(meta["fields"], columns))
+    method = links["method"] if "method" in links else np.full(len(links["index_a"]), "sift", object)
     linked = np.unique(np.concatenate([links["index_a"], links["index_b"]]))
     by_method = {m: int(np.sum(method == m)) for m in sorted(set(method))}
     return {"mis_median": float(np.median(mis)), "mis_p95": float(np.percentile(mis, 95)),

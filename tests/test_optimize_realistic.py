@@ -7,8 +7,10 @@ Misalignment and position error are measured against the true poses
 :func:`lsgis.synth.position_error`), never against the solver's own residuals.
 """
 
+import dataclasses
+
 import numpy as np
-import pyogrio
+import pyogrio.raw
 import pytest
 
 from lsgis.alignment import align_poses
@@ -46,6 +48,11 @@ def relief(tmp_path_factory):
     return survey, run(survey, out), out
 
 
+def read_layer(path, layer) -> dict:
+    meta, _, _, columns = pyogrio.raw.read(path, layer=layer, read_geometry=False)
+    return dict(zip(meta["fields"], columns))
+
+
 def errors(survey, nav):
     camera = read_camera(survey["camera"])
     truth = read_navigation(survey["navigation_true"])
@@ -56,8 +63,11 @@ def errors(survey, nav):
 def test_no_frame_falls_out_on_a_flat_realistic_survey(flat):
     survey, result, out = flat
     mis, err, pairs = errors(survey, read_navigation(out / "nav_opt.txt"))
-    # Baseline, same links, without the relative-motion constraints: unlinked frames keep their drift.
-    alone = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints)
+    # Baseline, the former pipeline on the same registrations: SIFT links only (no detector
+    # fallback), no relative-motion constraints, independent navigation priors.
+    sift = np.asarray(result.links["method"]) == "sift"
+    alone = align_poses(result.survey.camera, dataclasses.replace(result.priors, position_sigma=None),
+                        result.matches.select(sift), result.fix_constraints)
     nav_alone = result.survey.nav.subset(np.arange(len(result.survey)))
     for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
         setattr(nav_alone, name, getattr(alone, name))
@@ -70,21 +80,21 @@ def test_no_frame_falls_out_on_a_flat_realistic_survey(flat):
     assert np.percentile(mis, 95) <= 0.010
     assert mis.max() <= 0.10, "a frame fell out"
     assert err.max() <= 0.30
-    if result.numbers()["nav_only"]:
-        assert mis_alone.max() > 2 * mis.max(), "baseline: an unlinked frame keeps its drift"
+    assert (~sift).any(), "the survey must have pairs only the fallback registers"
+    assert mis_alone.max() > 5 * mis.max(), "baseline: frames SIFT cannot link keep their drift"
 
 
 def test_report_says_how_each_frame_was_linked(flat):
     survey, result, out = flat
-    fp = pyogrio.read_dataframe(out / "report.gpkg", layer="footprints")
-    links = pyogrio.read_dataframe(out / "report.gpkg", layer="links")
-    assert {"links", "link_methods", "nav_only"} <= set(fp.columns)
+    fp = read_layer(out / "report.gpkg", "footprints")
+    links = read_layer(out / "report.gpkg", "links")
+    assert {"links", "link_methods", "nav_only"} <= set(fp)
     assert set(links["method"]) <= {"sift", "akaze", "orb", "ecc"}
     degree = np.bincount(np.concatenate([links["index_a"], links["index_b"]]), minlength=len(fp))
-    np.testing.assert_array_equal(fp["links"].to_numpy(), degree[fp["index"].to_numpy()])
+    np.testing.assert_array_equal(fp["links"], degree[fp["index"]])
     assert (fp["nav_only"].astype(bool) == (fp["links"] == 0)).all()
     counts = [sum(int(p.split(":")[1]) for p in m.split(",") if p) for m in fp["link_methods"]]
-    np.testing.assert_array_equal(counts, fp["links"].to_numpy())
+    np.testing.assert_array_equal(counts, fp["links"])
     numbers = result.numbers()
     assert sum(numbers["links_by_method"].values()) == result.accepted
     assert numbers["nav_only"] == int(fp["nav_only"].astype(bool).sum())
