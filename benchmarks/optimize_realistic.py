@@ -67,7 +67,8 @@ def run_optimize(tree: Path, survey: Path, out: Path) -> dict:
            "--nav-sigma", "1.5", "-o", str(out / "nav_opt.txt"), "--report", str(out / "report.gpkg"), "--quiet"]
     env = dict(os.environ, PYTHONPATH=str(tree))
     started = time.perf_counter()
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    # run from the tree itself: ``-m`` puts the working directory first on sys.path
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(tree))
     seconds = time.perf_counter() - started
     if done.returncode:
         raise SystemExit(f"optimize failed ({tree}):\n{done.stdout}\n{done.stderr}")

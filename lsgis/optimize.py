@@ -444,6 +444,8 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                   fid_table["sigma"])
 
     poses = priors.pose_array()
+    corners = survey.footprints - np.stack([survey.nav.x, survey.nav.y], axis=1)[:, None, :]
+    footprint_radius = float(np.median(np.max(np.hypot(corners[..., 0], corners[..., 1]), axis=1)))
     tried = np.zeros((0, 2), np.int64)
     parts, reasons, rounds = [], {}, []
     inliers, methods = [], []
@@ -459,11 +461,20 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         current = _poses_to_navigation(survey.nav, poses)
         # The guided search allows the navigation's whole relative error, whatever the growth.
         search = math.sqrt(2) * (nav_sigma if round_no == 0 else SOLVED_MARGIN_M)
+        if round_no == 0 and motion is not None:
+            # Frames close in time are placed by dead reckoning, to the motion sigma a step
+            # and the heading's turn of the footprint: a far tighter search, which is what
+            # keeps a low-texture pair (sand) from agreeing on noise.
+            steps = np.abs(candidates[:, 1] - candidates[:, 0]).astype(float)
+            turn = math.radians(heading_sigma if heading_sigma is not None else 180.0) * footprint_radius
+            near = np.sqrt(2.0 * turn ** 2 + steps * motion_sigma ** 2)
+            search = np.where(steps <= NEAR_FRAMES, np.minimum(near, search), search)
         matches, report = register_pairs(survey.nav, camera, candidates, predicted=current, sigma_m=search,
                                          options=options, workers=workers or os.cpu_count() or 1,
                                          progress=report_round)
         seconds += report.seconds
-        tried = np.concatenate([tried, report.pairs])
+        # Pairs whose fallback waited for a tighter search may be predicted again.
+        tried = np.concatenate([tried, report.pairs[~report.deferred]])
         for reason, n in report.reasons().items():
             reasons[reason] = reasons.get(reason, 0) + n
         new = int(np.sum(report.accepted))
@@ -521,7 +532,8 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         fid_table = errors(fid_table, ground_points(camera, start, fid_table["frame"], uv),
                            ground_points(camera, poses, fid_table["frame"], uv))
     stages.report("aligning", 1.0, "optimised")
-    return OptimizeResult(survey, optimised, full, alignment, links, len(tried), len(pairs), reasons, rounds,
+    registered = sum(r["tried"] for r in rounds)   # a deferred pair retried counts twice
+    return OptimizeResult(survey, optimised, full, alignment, links, registered, len(pairs), reasons, rounds,
                           fix_table, fid_table, seconds, solving, priors=priors, motion=motion,
                           matches=matches, fix_constraints=fix_arg)
 

@@ -230,6 +230,12 @@ class RegistrationOptions:
         ECC's correlation coefficient must reach this.
     ecc_min_overlap : float
         ECC is tried only where the prediction shares this fraction of a frame.
+    fallback_max_radius_px : float
+        The fallback and ECC are tried only where the guided search radius is
+        at most this: on low texture, a wide search lets noise agree (measured:
+        sand frames pulled 1.4-3.9 m by false AKAZE links found within 460 px).
+        Such pairs are marked ``deferred`` in the report, for a later round
+        with better predictions.
     """
 
     detector: str = "sift"
@@ -252,6 +258,7 @@ class RegistrationOptions:
     ecc: bool = True
     ecc_min_correlation: float = 0.45
     ecc_min_overlap: float = 0.3
+    fallback_max_radius_px: float = 100.0
 
     @property
     def fallback_detector(self) -> str | None:
@@ -323,6 +330,7 @@ class PairResult:
     points_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     points_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     method: str = ""
+    deferred: bool = False
 
 
 @dataclass
@@ -351,6 +359,9 @@ class RegistrationReport:
     method : ndarray (P,) of str
         How each accepted pair was registered (a key of :data:`DETECTORS`, or
         ``ecc``); ``""`` where rejected.
+    deferred : ndarray (P,) bool
+        Rejected pairs whose fallback was not tried because the search
+        radius was too wide (``RegistrationOptions.fallback_max_radius_px``).
     """
 
     pairs: np.ndarray
@@ -364,6 +375,7 @@ class RegistrationReport:
     features_computed: int = 0
     seconds: float = 0.0
     method: np.ndarray | None = None
+    deferred: np.ndarray | None = None
 
     def __len__(self):
         return len(self.pairs)
@@ -839,6 +851,9 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         result = attempt(p, cache, options.detector)
         if result.accepted:
             return result
+        if radius is not None and radius[p] > options.fallback_max_radius_px:
+            result.deferred = (second is not None or options.ecc) and result.reason.startswith(_FEATURELESS)
+            return result
         if fallback_cache is not None:
             retry = attempt(p, fallback_cache, second)
             if retry.accepted:
@@ -900,7 +915,8 @@ def _collect(pairs, results, computed, seconds):
         pairs, accepted, np.array([r.reason for r in results], dtype=object),
         np.array([r.matches for r in results], dtype=np.int64), np.array([r.inliers for r in results], dtype=np.int64),
         np.array([r.overlap for r in results], dtype=float), np.array([r.rms for r in results], dtype=float),
-        H, computed, seconds, np.array([r.method if r.accepted else "" for r in results], dtype=object))
+        H, computed, seconds, np.array([r.method if r.accepted else "" for r in results], dtype=object),
+        np.array([r.deferred for r in results], dtype=bool))
     kept = [results[p] for p in np.flatnonzero(accepted)]
     counts = np.array([len(r.points_a) for r in kept], dtype=np.int64)
     matches = Matches(pairs[accepted], np.repeat(np.arange(len(kept)), counts),
