@@ -43,7 +43,9 @@ def flat(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def relief(tmp_path_factory):
-    survey = make_survey(tmp_path_factory.mktemp("relief"), realistic_options(**SURVEY, relief=1.0))
+    # smaller: ray casting onto relief is the slow part of rendering
+    survey = make_survey(tmp_path_factory.mktemp("relief"),
+                         realistic_options(**dict(SURVEY, frames=60, width=240, height=160), relief=1.0))
     out = tmp_path_factory.mktemp("relief_opt")
     return survey, run(survey, out), out
 
