@@ -456,7 +456,11 @@ class Backend:
                     "--attitude-sigma", repr(float(attitude_sigma)), "--altitude-sigma", repr(float(altitude_sigma)),
                     "--detector", detector, "--rounds", str(int(rounds))]
             args += ["--no-heading-prior"] if heading_sigma is None else ["--heading-sigma", repr(float(heading_sigma))]
-            args += ["--no-motion"] if motion_sigma is None else ["--motion-sigma", repr(float(motion_sigma))]
+            # only when not the default: an older lsgis executable knows neither option
+            if motion_sigma is None:
+                args.append("--no-motion")
+            elif float(motion_sigma) != 0.1:
+                args += ["--motion-sigma", repr(float(motion_sigma))]
             for flag, path in (("--fixes", fixes), ("--fiducials", fiducials), ("--report", report)):
                 if path:
                     args += [flag, str(path)]
