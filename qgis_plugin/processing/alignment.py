@@ -157,7 +157,8 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
         outputs = {self.OUTPUT: output, self.OUTPUT_REPORT: report, self.TRIED: result["tried"],
                    self.ACCEPTED: result["accepted"], self.RMS_BEFORE: result["rms_before"],
                    self.RMS_AFTER: result["rms_after"], self.NAV_ONLY: result.get("nav_only"),
-                   self.FIX_RATIO_MAX: result.get("fix_ratio_max"), **{o[0]: None for o in self.REPORT_OUTPUTS.values()}}
+                   self.FIX_RATIO_MAX: result.get("fix_ratio_max"),
+                   **{o[0]: None for o in self.REPORT_OUTPUTS.values()}}
         # The optimised footprints know their survey (the optimised navigation): the map tool finds frames in them.
         tagged = dict(survey, navigation=output, pixel_size=None)
         for layer in result["report_layers"]:
