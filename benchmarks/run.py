@@ -1128,7 +1128,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--section", choices=["gdal", "lustre", "scale", "align", "optimize", "seamlines", "imagery",
-                                          "all"], default="all",
+                                          "optimize-realistic", "all"], default="all",
                     help="gdal: 400 frames, lsgis vs the GDAL route; lustre: 20,823 frames, lsgis alone [all]")
     ap.add_argument("--frames", type=int, help="Override the selected section(s)' frame count "
                     "(default 400 for gdal, 20823 for lustre).")
@@ -1179,6 +1179,9 @@ def main(argv=None) -> int:
             from blend import section_imagery
 
             text, cmds = section_imagery()
+        elif section == "optimize-realistic":
+            from optimize_realistic import section as section_optimize_realistic
+            text, cmds = section_optimize_realistic(args.frames)
         else:
             text, cmds = section_scale()
         print(text, flush=True)
