@@ -84,18 +84,10 @@ def load_survey(d: Path):
 def lsgis_mosaic(survey, grid, blend, correction, legacy, workers=2):
     """(data float64 (bands, rows, cols), valid) through the Compositor, with the illumination planned."""
     from lsgis.illumination import plan_correction
-    from lsgis.mosaic import Compositor
+    from lsgis.quality import composite
 
     illum = plan_correction(survey, correction, workers=workers, **legacy)
-    out, valid = None, np.zeros((grid.height, grid.width), bool)
-    for window, data, mask, _ in Compositor(survey, grid, blend, workers=workers, illumination=illum).tiles():
-        if out is None:
-            out = np.zeros((data.shape[0], grid.height, grid.width))
-        sl = (slice(window.row_off, window.row_off + window.height),
-              slice(window.col_off, window.col_off + window.width))
-        out[(slice(None),) + sl] = data
-        valid[sl] = mask > 0
-    return out, valid
+    return composite(survey, grid, blend, illum, workers)[:2]
 
 
 def warped_frames(survey, grid, correction):

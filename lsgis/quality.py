@@ -178,16 +178,34 @@ def seam_excess(mosaic, valid, albedo, labels, min_pairs: int = 20) -> float:
     return float(np.mean(excess))
 
 
-def mosaic_labels(survey, grid, blend: str = "nadir") -> np.ndarray:
-    """int32 (rows, cols): the survey position of the frame each mosaic pixel is taken from, -1 where none.
+def composite(survey, grid, blend: str = "nadir", illumination=None, workers=None) -> tuple:
+    """The survey composited in memory: ``(data, valid, labels)`` on the whole grid.
 
-    Composites the survey with :class:`lsgis.mosaic.Compositor` (``blend``
-    one of its methods) and keeps only the labels of its tiles.
+    ``data`` float64 (bands, rows, cols), ``valid`` bool (rows, cols),
+    ``labels`` int32 (rows, cols), the survey position of the frame each pixel
+    is taken from (-1 where none). Runs :class:`lsgis.mosaic.Compositor`
+    (``blend`` one of its methods, ``illumination`` as it takes it), for
+    measuring small surveys: memory is the whole mosaic.
     """
     from .mosaic import Compositor
 
+    data, valid = None, np.zeros((grid.height, grid.width), bool)
     labels = np.full((grid.height, grid.width), -1, dtype=np.int32)
-    for window, _, _, tile_labels in Compositor(survey, grid, blend).tiles():
-        labels[window.row_off:window.row_off + window.height,
-               window.col_off:window.col_off + window.width] = tile_labels
-    return labels
+    for window, tile, mask, tile_labels in Compositor(survey, grid, blend, workers=workers,
+                                                       illumination=illumination).tiles():
+        if data is None:
+            data = np.zeros((tile.shape[0], grid.height, grid.width))
+        sl = (slice(window.row_off, window.row_off + window.height),
+              slice(window.col_off, window.col_off + window.width))
+        data[(slice(None),) + sl] = tile
+        valid[sl] = mask > 0
+        labels[sl] = tile_labels
+    return data, valid, labels
+
+
+def mosaic_labels(survey, grid, blend: str = "nadir") -> np.ndarray:
+    """int32 (rows, cols): the survey position of the frame each mosaic pixel is taken from, -1 where none.
+
+    The labels of :func:`composite` (``blend`` one of the compositor's methods).
+    """
+    return composite(survey, grid, blend)[2]

@@ -18,9 +18,10 @@ from lsgis.camera import read_camera
 from lsgis.cli.main import cli
 from lsgis.engine import Job, job_fingerprint
 from lsgis.illumination import plan_correction
-from lsgis.mosaic import Compositor, survey_grid
+from lsgis.mosaic import survey_grid
 from lsgis.navigation import read_navigation
 from lsgis.quality import albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
+from lsgis.quality import composite as quality_composite
 from lsgis.survey import prepare_survey
 from lsgis.synth import make_survey, realistic_options
 
@@ -46,15 +47,7 @@ def relief(tmp_path_factory):
 
 def composite(survey, grid, blend, illumination, workers=2):
     """The mosaic as float64 (bands, rows, cols) and its valid mask, through the Compositor."""
-    out, valid = None, np.zeros((grid.height, grid.width), bool)
-    for window, data, mask, _ in Compositor(survey, grid, blend, workers=workers, illumination=illumination).tiles():
-        if out is None:
-            out = np.zeros((data.shape[0], grid.height, grid.width))
-        sl = (slice(window.row_off, window.row_off + window.height),
-              slice(window.col_off, window.col_off + window.width))
-        out[(slice(None),) + sl] = data
-        valid[sl] = mask > 0
-    return out, valid
+    return quality_composite(survey, grid, blend, illumination, workers)[:2]
 
 
 def measures(s, settings):
