@@ -29,7 +29,7 @@ CRS = "EPSG:32625"
 
 
 def _survey(root, **overrides):
-    opts = realistic_options(frames=60, width=192, height=128, seed=11, **overrides)
+    opts = realistic_options(**{"frames": 60, "width": 192, "height": 128, "seed": 11, **overrides})
     paths = make_survey(root, opts)
     survey = prepare_survey(read_navigation(paths["navigation"]), read_camera(paths["camera"]))
     return {"dir": root, "paths": paths, "survey": survey}
@@ -178,3 +178,16 @@ def test_cli_default_is_multiband_with_lamp_correction(flat, tmp_path):
     (new, valid_new, _), (old, valid_old, _) = data["default"], data["old"]
     assert seam_excess(new, valid_new, albedo, labels) <= 0.5 < seam_excess(old, valid_old, albedo, labels)
     assert albedo_rms(new, valid_new, albedo) <= 8.0 < albedo_rms(old, valid_old, albedo)
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: the lamp flat field is the survey's median frame, so on "
+                   "24 evenly lit frames it takes a sand patch for fall-off (RMS 1.1 % raw -> 7.8 %); estimating "
+                   "the flat field from overlaps would tell them apart")
+def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
+    """Few, evenly lit frames: the median frame is texture, not a fall-off, and must not be divided out."""
+    s = _survey(tmp_path, frames=24, seed=0, texture_size=1024, lamps=(), attenuation=(0.0, 0.0, 0.0), backscatter=0.0, vignetting=0.0,
+                auto_exposure=False, noise=0.0, jpeg_quality=None)
+    result = measures(s, [("raw", "nadir", "none"), ("lamp", "nadir", "lamp")])
+    report(capsys, "uniform", result)
+    # Measured: 1.1 % raw, 7.8 % with the lamp correction.
+    assert result["lamp"][1] <= result["raw"][1] + 0.5, result

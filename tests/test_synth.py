@@ -267,7 +267,7 @@ def test_sand_patches_have_less_texture_than_basalt(tmp_path):
 def _cog(survey_dir, out):
     res = CliRunner().invoke(cli, ["cog", str(survey_dir / "navigation.txt"), "--camera",
                                    str(survey_dir / "camera.json"), "--crs", "EPSG:32625", "-o", str(out),
-                                   "--blend", "nadir", "-q"])
+                                   "--blend", "nadir", "--no-correction", "-q"])
     assert res.exit_code == 0, res.output
     return out
 
