@@ -29,11 +29,12 @@ demo: $(STAMP)
 	  --crs EPSG:32625 -o $(DEMO)/mosaic.tif --gpkg $(DEMO)/mosaic.gpkg --frames-dir $(DEMO)/frames
 	@echo
 	@echo "Outputs in $(DEMO)/:"
-	@echo "  mosaic.tif   Cloud-Optimized GeoTIFF (EPSG:32625, internal mask and overviews)"
-	@echo "  mosaic.gpkg  layers footprints, track and coverage"
+	@echo "  mosaic.tif   Cloud-Optimized GeoTIFF (EPSG:32625, internal mask and overviews): lamp-corrected,"
+	@echo "               seams blended away (--blend multiband; --no-correction for raw pixels)"
+	@echo "  mosaic.gpkg  layers footprints, seamlines (the pixels taken from each frame), track and coverage"
 	@echo "  frames/      each frame as its own GeoTIFF"
 	@echo "Open them in QGIS: Layer > Add Layer > Add Raster Layer... for mosaic.tif, and"
-	@echo "drag mosaic.gpkg onto the map for the footprints, track and coverage (or: qgis $(DEMO)/mosaic.tif $(DEMO)/mosaic.gpkg)."
+	@echo "drag mosaic.gpkg onto the map for its layers (or: qgis $(DEMO)/mosaic.tif $(DEMO)/mosaic.gpkg)."
 
 # Every suite: the library and CLI here, then the QGIS plugin in a real QGIS (mk/qgis.mk).
 test: $(STAMP)
