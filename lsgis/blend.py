@@ -120,8 +120,9 @@ class BandSplit:
 
     # Measured on a 60-frame lamp-lit survey of 384 x 256 frames (seam excess against the true albedo):
     # (3, 12) px with seams of (24, 160) px: 0.52 DN; a sharper high band (1 px) whose next band is
-    # blended over 8 px, then (48, 240): 0.44 DN, for the same RMS and time. OpenCV's multi-band: 0.36.
-    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(1, 2, 4)):
+    # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size,
+    # which composites 600 LUSTRE-layout frames in 36 s against 48 s (the nadir rule: 20 s).
+    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4)):
         self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
 
     def __repr__(self):
