@@ -76,7 +76,9 @@ def log(msg: str) -> None:
 
 
 def fmt_cmd(cmd) -> str:
-    return " ".join(shlex.quote(str(c)) for c in cmd)
+    """A command as a shell line, with paths inside the checkout relative to it (reports name no machine)."""
+    root = f"{ROOT}{os.sep}"
+    return " ".join(shlex.quote(str(c)[len(root):] if str(c).startswith(root) else str(c)) for c in cmd)
 
 
 # ---------------------------------------------------------------- measuring

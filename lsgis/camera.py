@@ -169,7 +169,7 @@ def _is_number(value) -> bool:
 
 
 def camera_from_dict(spec: dict, source=None) -> Camera:
-    """Build a :class:`Camera` from the spec's JSON mapping.
+    """Build a :class:`Camera` from the camera file's JSON mapping (docs/geometry.md).
 
     Raises
     ------
@@ -293,7 +293,7 @@ def read_camera(path) -> Camera:
 
 
 def camera_to_dict(camera: Camera) -> dict:
-    """The spec's JSON mapping for ``camera`` (inverse of :func:`camera_from_dict`)."""
+    """The camera file's JSON mapping (docs/geometry.md) for ``camera`` (inverse of :func:`camera_from_dict`)."""
     out = {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
            "cx": camera.cx, "cy": camera.cy, "lever_arm_m": list(camera.lever_arm)}
     if camera.distortion is not None:

@@ -1,6 +1,6 @@
 """Frame geometry: attitude, lever arm, the map -> image homography, footprints.
 
-Everything follows ``shared/spec/geometry.md`` and is vectorised over frames:
+Everything follows the geometry contract (``docs/geometry.md``) and is vectorised over frames:
 angles are arrays of shape (N,), results carry a leading frame axis.
 """
 

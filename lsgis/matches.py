@@ -1,7 +1,7 @@
 """Point correspondences between pairs of frames: what registration produces
 and global alignment consumes (seed sections 3.2.2-3.2.3).
 
-Points are in raster pixel coordinates as in the spec: the image's top-left
+Points are in raster pixel coordinates as in docs/geometry.md: the image's top-left
 corner is (0, 0), so the centre of pixel (col, row) is (col + 0.5, row + 0.5).
 OpenCV's keypoint coordinates put pixel centres on integers: add 0.5.
 """

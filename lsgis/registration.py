@@ -7,7 +7,7 @@ robust homography, and the seed's checks (enough inliers, a proper rotation,
 a minimum overlap). A pair that fails a check is *data*, not an exception:
 every pair gets ``accepted`` and a ``reason``.
 
-Coordinates are the spec's raster pixels (pixel centres at +0.5) of the
+Coordinates are docs/geometry.md's raster pixels (pixel centres at +0.5) of the
 *ideal pinhole* camera: keypoints of a camera with lens distortion are
 undistorted first, because the global alignment uses the pinhole homography
 of :func:`lsgis.geometry.frame_homography`.

@@ -1,6 +1,6 @@
 """Warping frames onto the mosaic grid with OpenCV.
 
-OpenCV puts pixel centres at integers, the spec at half-integers: the
+OpenCV puts pixel centres at integers, docs/geometry.md at half-integers: the
 matrices here convert at both ends so that a mosaic pixel takes the value of
 the frame at exactly ``H`` applied to the pixel's centre.
 """
@@ -28,7 +28,7 @@ class FrameWarper:
     """Warps frames of one camera onto windows of one mosaic grid.
 
     Lens distortion, when the camera has it, is removed first with maps built
-    once for the camera (the spec: frames are undistorted before the plane
+    once for the camera (docs/geometry.md: frames are undistorted before the plane
     projection); pixels that come from outside the sensor are invalid.
     """
 

@@ -1,4 +1,4 @@
-"""Geometry against independent numbers: the spec's worked vectors and hand trigonometry."""
+"""Geometry against independent numbers: the worked vectors of docs/geometry.md and hand trigonometry."""
 
 import json
 import math
@@ -12,18 +12,8 @@ from lsgis.geometry import (apply_homography, camera_centres, frame_footprints, 
                             horizon_frames, polygon_areas, principal_points_on_seafloor,
                             rotation_body_to_ned)
 
-SPEC = Path(__file__).resolve().parents[2] / "shared" / "spec" / "geometry-vectors.json"
-
-
-def _vectors():
-    candidates = [SPEC, Path(__file__).resolve().parent / "data" / "geometry-vectors.json"]
-    for path in candidates:
-        if path.exists():
-            return json.loads(path.read_text())["cases"]
-    raise FileNotFoundError(f"spec vectors not found in {candidates}")
-
-
-CASES = _vectors()
+VECTORS = Path(__file__).resolve().parent / "data" / "geometry-vectors.json"
+CASES = json.loads(VECTORS.read_text())["cases"]
 
 
 def _homography(case):
