@@ -472,12 +472,8 @@ class Backend:
                 args += ["--workers", str(int(workers))]
             if force:
                 args.append("--force")
-            found = _optimize_from_output(self._process(args, outputs, progress, cancelled))
-            if not report:
-                found["report_layers"] = []
-            elif found["report_layers"] is None:  # not printed: the layers the inputs imply
-                found["report_layers"] = ["links", "footprints"] + (["fixes"] if fixes else []) + \
-                    (["fiducials"] if fiducials else [])
+            args.append("--json")
+            found = json.loads(self._process(args, outputs, progress, cancelled))
         return {"navigation": str(output), "report": str(report) if report else None, **found}
 
     def heading(self, navigation, output, camera=None, fov=None, crs=None, degrees=False, skip_bad_frames=False,
@@ -757,31 +753,6 @@ def _compare_from_output(stdout) -> dict:
 
 #: ``lsgis heading``'s frame states, as :meth:`Backend.heading` counts them.
 _HEADING_STATUS = ("recovered", "interpolated", "unrecovered")
-
-
-def _optimize_from_output(stdout) -> dict:
-    """The numbers ``lsgis optimize`` prints, and its summary lines (:meth:`lsgis.optimize.OptimizeResult.summary`)."""
-    n = _NUMBER
-    found = {"summary": [line for line in stdout.strip().splitlines()
-                         if not line.startswith(("navigation: ", "report: "))], "report_layers": None}
-    for keys, pattern in (
-            (("tried", "accepted"), r"^pairs: (\d+) tried, (\d+) accepted"),
-            (("rms_before", "median_before", "rms_after", "median_after"),
-             rf"^pair residual RMS: before {n} m \(median {n}\), after {n} m \(median {n}\)"),
-            (("shift_median", "shift_max"), rf"^position change: median {n} m, p90 [^,]+, max {n} m"),
-            (("cost_before", "cost_after"), rf"^cost: {n} before, {n} after")):
-        m = re.search(pattern, stdout, re.M)
-        for k, key in enumerate(keys):
-            found[key] = None if m is None else (int if key in ("tried", "accepted") else float)(m.group(k + 1))
-    m = re.search(rf"^fixes: max {n} sigma from the solution", stdout, re.M)
-    found["fix_ratio_max"] = float(m.group(1)) if m else None
-    m = re.search(r"^(\d+) frame\(s\) matched no other frame", stdout, re.M)
-    found["nav_only"] = int(m.group(1)) if m else 0
-    found["warnings"] = [line[len("warning: "):] for line in stdout.splitlines() if line.startswith("warning: ")]
-    m = re.search(r"^report: .*\(layers ([a-z, ]+)\)$", stdout, re.M)
-    if m:
-        found["report_layers"] = [name.strip() for name in m.group(1).split(",")]
-    return found
 
 
 def _heading_from_output(stdout) -> dict:

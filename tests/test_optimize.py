@@ -268,3 +268,20 @@ def test_bad_sigma_and_missing_crs(small, tmp_path):
 
 def test_library_raises_optimize_error_type():
     assert issubclass(OptimizeError, RuntimeError)
+
+
+def test_json_output_is_the_result_numbers(small, tmp_path):
+    """``--json``: one object a program reads (the QGIS plugin does), with the outputs and the summary's numbers."""
+    import json
+
+    out = tmp_path / "o.txt"
+    r = CliRunner().invoke(cli, ["optimize", str(small["navigation"]), "--camera", str(small["camera"]),
+                                 "--crs", "EPSG:32625", "-o", str(out), "--report", str(tmp_path / "r.gpkg"),
+                                 "--json", "-q"])
+    assert r.exit_code == 0, r.output
+    found = json.loads(r.stdout)
+    assert found["navigation"] == str(out) and out.exists()
+    assert found["report_layers"][:2] == ["links", "footprints"]
+    assert 0 < found["accepted"] <= found["tried"]
+    assert found["rms_after"] < found["rms_before"]
+    assert isinstance(found["warnings"], list) and found["summary"][0].startswith("pairs: ")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import click
 
 from .options import progress_option, quiet_option, run, survey_options
@@ -37,12 +39,14 @@ from .options import progress_option, quiet_option, run, survey_options
               help="At most this many rounds of overlap prediction, registration and solving.")
 @click.option("--workers", type=int, help="Registration threads [all cores].")
 @click.option("--force", is_flag=True, help="Write the result even if it fits worse than the navigation.")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print one JSON object (the summary's numbers, warnings and lines, the outputs) instead of text.")
 @quiet_option
 @progress_option
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
              altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, detector, no_fallback, no_ecc, rounds,
-             workers, force, quiet, progress_mode):
+             workers, force, as_json, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
@@ -63,6 +67,11 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             max_rounds=rounds, workers=workers, force=force, progress=progress)
 
     result = run(task, quiet, progress_mode)
+    if as_json:
+        click.echo(json.dumps({"navigation": str(output), "report": str(report_path) if report_path else None,
+                               "report_layers": list(result.report_layers) if report_path else [],
+                               **result.numbers(), "summary": list(result.summary())}))
+        return
     for line in result.summary():
         click.echo(line)
     click.echo(f"navigation: {output}")
