@@ -146,8 +146,18 @@ def _remove(path: Path):
             sidecar.unlink()
 
 
+#: Files GDAL keeps beside a dataset and prefers to what is inside it: a client's statistics
+#: (QGIS writes ``<file>.aux.xml`` when it first renders an output), external overviews, masks.
+#: Left from an earlier output at the same path they describe the old data (a coverage legend
+#: of the old maximum), so committing an output removes them unless they are part of the set.
+STALE_SIDECARS = (".aux.xml", ".ovr", ".msk")
+
+
 class OutputSet:
     """Several outputs committed together: all move into place, or none do.
+
+    Sidecars of an earlier output at a final path (:data:`STALE_SIDECARS`)
+    are removed when the new one moves into place.
 
     Examples
     --------
@@ -191,6 +201,13 @@ class OutputSet:
         except OSError as exc:
             self.discard()
             raise OutputError(f"cannot move output into place: {exc}") from None
+        finals = {final for _, final in self._pairs}
+        for _, final in self._pairs:
+            for suffix in STALE_SIDECARS:
+                sidecar = final.with_name(final.name + suffix)
+                if sidecar not in finals:
+                    with contextlib.suppress(OSError):
+                        sidecar.unlink()
         return False
 
     def discard(self):

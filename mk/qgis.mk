@@ -1,7 +1,8 @@
-# The QGIS plugin: its test suite in a real QGIS 3.22 (Debian 12's) and its zip.
+# The QGIS plugin: its test suite in Debian's real QGIS (3.22 on Debian 12, 3.40 on Debian 13) and its zip.
 # Included by the main Makefile; also runs alone: make -f mk/qgis.mk test-qgis
 #
 #   test-qgis        install QGIS if missing (root on Debian), make .venv-qgis, run tests/qgis
+#   test-qgis-matrix the same on Debian 12 and 13: this machine's release, and the other in a chroot
 #   plugin           dist/lsgis-qgis-plugin-<version>.zip (Plugin Manager > Install from ZIP)
 #   qgis-screenshot  re-render docs/img/qgis-dialog.png from the dialog (offscreen)
 
@@ -11,20 +12,30 @@ QGIS_PY := $(QGIS_VENV)/bin/python
 QGIS_STAMP := $(QGIS_VENV)/.installed
 # Debian's python3, whose dist-packages hold the qgis bindings (not a pyenv or conda python).
 QGIS_SYSTEM_PYTHON := /usr/bin/python3
-QGIS_APT_PACKAGES := qgis python3-qgis qgis-providers
-# Seen on Debian 12: osgeo.gdal_array is built against Debian's numpy 1.24 ABI (numpy 2 breaks it, and
-# opencv-python-headless >= 4.12 requires numpy 2); affine 3 needs attrs >= 23.1 (Debian ships 22.2).
-QGIS_PIP_PACKAGES := pytest 'pytest-qgis>=5,<6' 'numpy<2' 'opencv-python-headless<4.12' 'attrs>=23.1'
+# proj-bin: in a venv, Debian's pyproj (Debian 13's satisfies lsgis, so pip keeps it) finds PROJ's
+# data through the `proj` executable only; without it every CRS lookup fails.
+QGIS_APT_PACKAGES := qgis python3-qgis qgis-providers proj-bin
+# Pins chosen for the QGIS found (evaluated when the venv is made, after QGIS is installed).
+# osgeo.gdal_array is built against Debian's numpy ABI, so pip's numpy keeps Debian's major:
+# Debian 12 (QGIS 3.22, Python 3.11) has numpy 1.24, where numpy 2 breaks gdal_array and
+# opencv-python-headless >= 4.12 requires numpy 2; Debian 13 (QGIS 3.40, Python 3.13) has numpy 2.2,
+# where a numpy<2 pin has no wheel and pip compiles numpy from source. affine 3 needs attrs >= 23.1
+# (Debian 12 ships 22.2; Debian 13 25.x).
+QGIS_NUMPY_MAJOR = $(shell $(QGIS_SYSTEM_PYTHON) -c 'import numpy; print(numpy.__version__.split(".")[0])' 2>/dev/null)
+QGIS_NUMPY_NEXT = $(shell echo $$(( $(QGIS_NUMPY_MAJOR) + 1 )))
+comma := ,
+QGIS_PINS = $(if $(filter 1,$(QGIS_NUMPY_MAJOR)),'numpy<2' 'opencv-python-headless<4.12',$(if $(QGIS_NUMPY_MAJOR),'numpy>=$(QGIS_NUMPY_MAJOR)$(comma)<$(QGIS_NUMPY_NEXT)'))
+QGIS_PIP_PACKAGES = pytest 'pytest-qgis>=5,<6' $(QGIS_PINS) 'attrs>=23.1'
 QGIS_TEST_ENV := LSGIS_QGIS_SUITE=1 QT_QPA_PLATFORM=offscreen
 PLUGIN_NAME := lsgis_qgis
 PLUGIN_VERSION = $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' pyproject.toml | head -n 1)
 PLUGIN_ZIP = dist/lsgis-qgis-plugin-$(PLUGIN_VERSION).zip
 
-.PHONY: test-qgis qgis-system plugin qgis-screenshot
+.PHONY: test-qgis test-qgis-matrix qgis-system plugin qgis-screenshot
 
 # QGIS itself: apt when we may, otherwise say what to install (never a skip).
 qgis-system:
-	@if ! $(QGIS_SYSTEM_PYTHON) -c 'import qgis.core' 2>/dev/null \
+	@if ! $(QGIS_SYSTEM_PYTHON) -c 'import qgis.core' 2>/dev/null || ! command -v proj >/dev/null \
 	    || ! $(QGIS_SYSTEM_PYTHON) -c 'import venv, ensurepip' 2>/dev/null; then \
 	  if [ "$$(id -u)" = 0 ] && [ -f /etc/debian_version ] && command -v apt-get >/dev/null; then \
 	    echo "lsgis: installing QGIS ($(QGIS_APT_PACKAGES)), a few minutes and ~1.4 GB"; \
@@ -45,6 +56,10 @@ $(QGIS_STAMP): pyproject.toml mk/qgis.mk | qgis-system
 
 test-qgis: qgis-system $(QGIS_STAMP)
 	$(QGIS_TEST_ENV) $(QGIS_PY) -m pytest tests/qgis -q
+
+# Root: debootstrap and chroot (mk/qgis-matrix.sh; chroots cached in .cache/, git-ignored).
+test-qgis-matrix:
+	mk/qgis-matrix.sh
 
 qgis-screenshot: qgis-system $(QGIS_STAMP)
 	$(QGIS_TEST_ENV) LSGIS_SCREENSHOT_DIR=docs/img $(QGIS_PY) -m pytest tests/qgis/test_dialog.py -q -k screenshot

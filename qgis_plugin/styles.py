@@ -5,6 +5,8 @@ Only ``qgis.core``: used by the Processing algorithms (headless too) and the dia
 
 from __future__ import annotations
 
+import contextlib
+import sqlite3
 from pathlib import Path
 
 from qgis.core import (QgsColorRampShader, QgsFillSymbol, QgsLineSymbol, QgsMarkerSymbol, QgsPalLayerSettings,
@@ -81,11 +83,37 @@ def style_track(layer: QgsVectorLayer):
     layer.triggerRepaint()
 
 
+def coverage_maximum(layer: QgsRasterLayer) -> float | None:
+    """The largest frame count of a GeoPackage coverage, from the file's own per-tile statistics.
+
+    The GeoPackage gridded-coverage extension keeps each tile's min/max in
+    ``gpkg_2d_gridded_tile_ancillary``; reading them needs no pass over the
+    pixels and, unlike GDAL's statistics (which QGIS's GDAL 3.10 saves to a
+    ``.gpkg.aux.xml`` beside the output when the file is opened read-only),
+    leaves nothing behind. None when the layer is not such a coverage.
+    """
+    source = layer.source()
+    if not source.upper().startswith("GPKG:"):
+        return None
+    path, _, table = source[len("GPKG:"):].rpartition(":")
+    if not path or not Path(path).is_file():
+        return None
+    try:
+        with contextlib.closing(sqlite3.connect(f"{Path(path).resolve().as_uri()}?mode=ro", uri=True)) as db:
+            row = db.execute('SELECT MAX("max") FROM gpkg_2d_gridded_tile_ancillary WHERE tpudt_name = ?',
+                             (table,)).fetchone()
+    except sqlite3.Error:
+        return None
+    return None if row is None or row[0] is None else float(row[0])
+
+
 def style_coverage(layer: QgsRasterLayer):
     """Graduated palette, one class per frame count (0 transparent), with its legend."""
     provider = layer.dataProvider()
-    stats = provider.bandStatistics(1, QgsRasterBandStats.Stats.Max)
-    top = max(1, min(int(stats.maximumValue), MAX_COVERAGE_CLASSES))
+    maximum = coverage_maximum(layer)
+    if maximum is None:  # not an lsgis GeoPackage coverage: GDAL's statistics
+        maximum = provider.bandStatistics(1, QgsRasterBandStats.Stats.Max).maximumValue
+    top = max(1, min(int(maximum), MAX_COVERAGE_CLASSES))
     ramp = QgsStyle.defaultStyle().colorRamp("Viridis")
     items = []
     for k in range(1, top + 1):

@@ -27,7 +27,7 @@ import pytest
 import rasterio
 import rasterio.errors
 
-from lsgis.output import remove_stale_temporaries, temporary_name
+from lsgis.output import OutputSet, remove_stale_temporaries, temporary_name
 from lsgis.synth import SynthOptions, make_survey
 
 from .reliability import (CRS, LSGIS, Workspace, assert_clean_failure, can_unshare, in_namespace, invoke, leftovers,
@@ -172,6 +172,34 @@ def test_stale_temporaries_of_live_processes_are_kept(tmp_path):
     other.write_bytes(b"")
     assert remove_stale_temporaries(tmp_path) == [dead]
     assert mine.exists() and other.exists() and not dead.exists()
+
+
+def test_replacing_an_output_removes_the_old_outputs_sidecars(tmp_path):
+    """A client's statistics of the old file (QGIS writes m.tif.aux.xml) must not describe the new one."""
+    final, kept = tmp_path / "m.tif", tmp_path / "m.png.aux.xml"
+    final.write_bytes(b"old")
+    for suffix in (".aux.xml", ".ovr", ".msk"):
+        final.with_name(final.name + suffix).write_text("old statistics")
+    kept.write_text("another output's")
+    png, png_aux = tmp_path / "e.png", tmp_path / "e.png.aux.xml"
+    with OutputSet() as out:
+        out.add(final).write_bytes(b"new")
+        out.add(png).write_bytes(b"png")
+        out.add(png_aux).write_text("<PAMDataset/>")  # a sidecar that is part of the output set stays
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.png", "e.png.aux.xml", "m.png.aux.xml", "m.tif"]
+    assert final.read_bytes() == b"new" and png_aux.read_text() == "<PAMDataset/>"
+
+
+def test_a_failed_output_leaves_the_old_outputs_sidecars(tmp_path):
+    final = tmp_path / "m.tif"
+    final.write_bytes(b"old")
+    aux = final.with_name("m.tif.aux.xml")
+    aux.write_text("old statistics")
+    with pytest.raises(RuntimeError):
+        with OutputSet() as out:
+            out.add(final).write_bytes(b"half")
+            raise RuntimeError("disk full")
+    assert final.read_bytes() == b"old" and aux.read_text() == "old statistics"
 
 
 # ----------------------------------------------------------------------------- full disk

@@ -124,11 +124,58 @@ def test_run_and_load_results_adds_styled_layers(plugin, survey, tmp_path):
 def test_footprints_writes_no_mosaic(mode, survey, tmp_path):
     result = processing.run("lsgis:footprints", {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]),
                                                  "CRS": "EPSG:32625", "OUTPUT_GPKG": str(tmp_path / "fp.gpkg")})
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fp.gpkg"]
+    # lsgis writes the GeoPackage alone; QGIS 3.40's GDAL may add its statistics (fp.gpkg.aux.xml).
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".aux.xml")) == ["fp.gpkg"]
     layer = QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr")
     assert layer.isValid() and layer.featureCount() == 30
     assert QgsRasterLayer(result["COVERAGE"], "c", "gdal").isValid()
     assert "SEAMLINES" not in result  # no mosaic, no seamlines
+
+
+def qgis_statistics_maximum(path):
+    """STATISTICS_MAXIMUM of band 1 in the ``.aux.xml`` QGIS's GDAL left beside ``path``, or None."""
+    from lxml import etree
+
+    aux = path.with_name(path.name + ".aux.xml")
+    if not aux.exists():
+        return None
+    found = etree.parse(str(aux)).xpath('//PAMRasterBand[@band="1"]/Metadata/MDI[@key="STATISTICS_MAXIMUM"]/text()')
+    return float(found[0]) if found else None
+
+
+def test_coverage_legend_and_statistics_follow_a_rerun(mode, survey, tmp_path):
+    """A re-run with other data: QGIS's legend and statistics show the new counts, not the old run's.
+
+    QGIS 3.40's GDAL saves the statistics it computes when it opens the
+    coverage to ``fp.gpkg.aux.xml`` (3.22's does not); replacing the output
+    must remove that file, or QGIS shows the old maximum.
+    """
+    import rasterio
+
+    from qgis_plugin.styles import coverage_maximum, style_coverage
+
+    gpkg = tmp_path / "fp.gpkg"
+    lines = survey["navigation"].read_text().splitlines()
+    few = tmp_path / "few.txt"  # three frames of the first line: at most 3 see a cell
+    folder = survey["navigation"].parent
+    few.write_text("\n".join([lines[0]] + [f"{folder / r.split()[0]} {' '.join(r.split()[1:])}" for r in lines[1:4]])
+                   + "\n")
+    seen = []
+    for nav in (survey["navigation"], few):
+        processing.run("lsgis:footprints", {"NAV": str(nav), "CAMERA": str(survey["camera"]),
+                                            "CRS": "EPSG:32625", "OUTPUT_GPKG": str(gpkg)})
+        with rasterio.open(f"GPKG:{gpkg}:coverage") as src:
+            truth = int(src.read(1).max())
+        layer = QgsRasterLayer(f"GPKG:{gpkg}:coverage", "c", "gdal")
+        assert coverage_maximum(layer) == truth
+        style_coverage(layer)
+        classes = len(layer.renderer().shader().rasterShaderFunction().colorRampItemList()) - 1  # minus "0"
+        assert classes == min(truth, 10)
+        del layer
+        statistics = qgis_statistics_maximum(gpkg)
+        assert statistics in (None, truth)  # None: QGIS 3.22 keeps none
+        seen.append(truth)
+    assert seen[1] < seen[0]  # the re-run really changed the data
 
 
 def test_footprints_previews_20k_frames_quickly(plugin, tmp_path):
@@ -359,8 +406,11 @@ def test_graphical_modeler_chain(mode, survey):
     model.addChildAlgorithm(find)
     model.updateDestinationParameters()
     assert model.validate()[0], model.validate()[1]
-    result = processing.run(model, {"nav": str(survey["navigation"]), "ff:frames": "TEMPORARY_OUTPUT"})
-    rows = table_rows(result["ff:frames"])
+    # The names QGIS gives the model's output: "ff:frames" on 3.22, "frames" on 3.40.
+    destination = next(d.name() for d in model.destinationParameterDefinitions() if d.name().endswith("frames"))
+    output_name = next(o.name() for o in model.outputDefinitions() if o.name().endswith("frames"))
+    result = processing.run(model, {"nav": str(survey["navigation"]), destination: "TEMPORARY_OUTPUT"})
+    rows = table_rows(result[output_name])
     assert rows and rows[0]["frame_index"] == 0 and os.path.isfile(rows[0]["path"])
 
 
