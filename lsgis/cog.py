@@ -13,10 +13,11 @@ import os
 import rasterio
 import rasterio.shutil
 
+from ._env import gdal_config, gdal_threads
 from .errors import OptionError, OutputError
 
-_COMMON = {"blocksize": 512, "bigtiff": "IF_SAFER", "overview_resampling": "AVERAGE",
-           "num_threads": "ALL_CPUS"}
+# NUM_THREADS is not here: write_cog sets it from its ``threads`` (lsgis._env.gdal_threads).
+_COMMON = {"blocksize": 512, "bigtiff": "IF_SAFER", "overview_resampling": "AVERAGE"}
 
 # DEFLATE level 1: on 412 Mpx of the benchmark survey, 14% less COG time than
 # GDAL's default level 6 for 0.4% more bytes (docs/benchmarks.md).
@@ -53,8 +54,11 @@ def cog_profile(name: str = "DEFLATE", **overrides) -> dict:
     return profile
 
 
-def write_cog(src_path, dst_path, profile: dict) -> None:
+def write_cog(src_path, dst_path, profile: dict, threads=None) -> None:
     """Copy a raster with a per-dataset mask to a COG with internal mask and overviews.
+
+    ``threads``: GDAL threads compressing the tiles (default: a thread per
+    core this process may use, :func:`lsgis._env.gdal_threads`).
 
     When the source already has overviews (the mosaic's VRT, see
     :mod:`lsgis.pyramid`) they are used as they are; otherwise the COG driver
@@ -77,9 +81,11 @@ def write_cog(src_path, dst_path, profile: dict) -> None:
     if profile.get("compress", "").upper() in COLOUR_ONLY and bands != 3:
         raise OptionError(f"--compress: {profile['compress']} takes colour (RGB) frames only, these have "
                           f"{bands} band; use DEFLATE, LZW, ZSTD or JPEG")
+    threads = gdal_threads() if threads is None else max(1, int(threads))
+    profile = {"num_threads": threads, **profile}
     try:
         # A bounded block cache: the copy streams, and GDAL's default (5% of RAM) only grows RSS.
-        with rasterio.Env(GDAL_NUM_THREADS="ALL_CPUS", GDAL_TIFF_INTERNAL_MASK=True, GDAL_CACHEMAX=256):
+        with gdal_config(threads=threads, GDAL_TIFF_INTERNAL_MASK=True):
             rasterio.shutil.copy(src_path, dst_path, driver="COG", **profile)
     except rasterio.errors.RasterioError as exc:
         if os.path.exists(dst_path):

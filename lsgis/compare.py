@@ -34,6 +34,7 @@ from rasterio.warp import reproject, transform_bounds
 from rasterio.windows import Window, from_bounds
 
 from .errors import InputError, OptionError
+from .results import plain
 
 #: Side of the full-resolution blocks the shift is refined on, pixels.
 BLOCK = 256
@@ -58,6 +59,14 @@ class CompareResult:
     changed_fraction: float
     changed_area: float  # m^2
     common_area: float  # m^2
+
+    def to_dict(self) -> dict:
+        """``lsgis compare --json``: the outputs, the shift (m and px) and the change figures (docs/json.md)."""
+        return plain({"difference": self.difference, "changes": self.changes, "shift": self.shift,
+                      "shift_px": self.shift_px, "shift_estimated": self.blocks > 0, "blocks": self.blocks,
+                      "spread": self.spread, "sigma": self.sigma, "threshold": self.threshold,
+                      "changed_fraction": self.changed_fraction, "changed_area": self.changed_area,
+                      "common_area": self.common_area})
 
 
 def _open(path, name):

@@ -30,6 +30,7 @@ from rasterio.windows import Window
 
 from .errors import InputError, LsgisError, OptionError, OutputError
 from .output import OutputSet, check_writable, write_error
+from .results import plain
 
 #: Rows read and written at a time: memory stays a strip whatever the area.
 STRIP_ROWS = 1024
@@ -58,6 +59,12 @@ class ExportResult:
     transform: object
     valid_pixels: int = 0
     files: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """``lsgis export --json``: the files written, the mosaic window (px), the geotransform (docs/json.md)."""
+        return plain({"path": self.path, "files": self.files, "sidecars": self.sidecars, "window": self.window,
+                      "width": self.window[2], "height": self.window[3], "valid_pixels": self.valid_pixels,
+                      "transform": tuple(self.transform)[:6]})
 
 
 def snap_bbox(transform, width, height, bbox) -> tuple:

@@ -39,6 +39,7 @@ from .geometry import apply_homography, frame_footprints, frame_homography, imag
 from .grid import MosaicGrid
 from .navigation import ALTITUDE_RANGE, MAX_COORDINATE, Navigation
 from .output import atomic_path, check_writable, refuse_inputs, write_error
+from .results import grid_dict, plain, skipped_dicts
 from .survey import Survey
 
 GMML_VERSION = "1.0"
@@ -255,13 +256,28 @@ def write_gmml(path, survey: Survey, crs, pixel_size=None) -> MosaicGrid:
     return grid
 
 
+@dataclass
+class GmmlResult:
+    """What :func:`gmml_from_files` wrote: the GMML file of ``survey`` on ``grid``."""
+
+    gmml: Path
+    survey: Survey
+    grid: MosaicGrid
+
+    def to_dict(self) -> dict:
+        """``lsgis gmml --json`` (docs/json.md)."""
+        return plain({"gmml": self.gmml, "frames": len(self.survey), **grid_dict(self.grid),
+                      "skipped": skipped_dicts(self.survey.skipped)})
+
+
 def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                    degrees=False, skip_bad_frames=False, pixel_size=None):
+                    degrees=False, skip_bad_frames=False, pixel_size=None) -> GmmlResult:
     """Write the GMML file of a navigation file, as ``lsgis gmml`` does.
 
     Returns
     -------
-    (Survey, MosaicGrid)
+    GmmlResult
+        The file, the survey (its nodes) and the mosaic grid.
     """
     from .mosaic import survey_from_files
 
@@ -269,7 +285,7 @@ def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, reso
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
     refuse_inputs(gmml_path, [str(p) for p in survey.nav.paths], "frame")
-    return survey, write_gmml(gmml_path, survey, crs, pixel_size)
+    return GmmlResult(Path(gmml_path), survey, write_gmml(gmml_path, survey, crs, pixel_size))
 
 
 # ----------------------------------------------------------------------------- reading

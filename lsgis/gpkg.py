@@ -32,6 +32,7 @@ from rasterio.errors import RasterioError
 from rasterio.features import rasterize
 from rasterio.windows import Window
 
+from ._env import COVERAGE_CACHE_BYTES, gdal_config
 from .errors import LsgisError, OutputError
 
 #: Coverage is computed and written in full-width strips this many cells
@@ -376,8 +377,8 @@ def write_coverage(path, srs, polygons, footprints, cell, progress):
                    RASTER_DESCRIPTION="Number of frames whose footprint contains the cell centre",
                    QUANTITY_DEFINITION="Number of frames whose footprint contains the cell centre")
     what = "raster 'coverage'"
-    # A bounded block cache: GDAL's default (5% of RAM) holds every written tile.
-    with rasterio.Env(GDAL_CACHEMAX=64):
+    # A bounded block cache (bytes): GDAL's default (5% of RAM) holds every written tile.
+    with gdal_config(COVERAGE_CACHE_BYTES):
         _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
                                 progress)
 

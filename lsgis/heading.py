@@ -39,6 +39,7 @@ from .errors import FrameError, InputError, OptionError
 from .geometry import frame_homography
 from .navigation import Navigation
 from .progress import Stages
+from .results import plain
 from .registration import RegistrationOptions, RegistrationReport, register_pairs
 
 #: How each set's rotation is fitted to the navigation track.
@@ -138,6 +139,25 @@ class HeadingResult:
     set_residual_m: np.ndarray
     set_used: np.ndarray
     registration: RegistrationReport
+    #: Set by :func:`heading_from_files`: the file written, the usable frames' rows
+    #: in the input (0-based) and the set size.
+    output: Path | None = None
+    rows: np.ndarray | None = None
+    window: int | None = None
+
+    def to_dict(self) -> dict:
+        """``lsgis heading --json``: frames by state, pairs, set residuals (m) (docs/json.md)."""
+        counts = self.counts()
+        residual = self.set_residual_m[self.set_used]
+        reg = self.registration
+        return plain({
+            "navigation": self.output, "frames": len(self.status),
+            **{s: counts.get(s, 0) for s in STATUS},
+            "registered": int(reg.accepted.sum()), "pairs": len(reg), "pairs_per_second": reg.pairs_per_second,
+            "sets": int(self.set_used.sum()), "window": self.window,
+            "residual_median": float(np.median(residual)) if residual.size else None,
+            "residual_max": float(residual.max()) if residual.size else None,
+            **{f"{s}_images": [self.nav.images[i] for i in self.frames(s)] for s in STATUS if s != "recovered"}})
 
     def frames(self, status: str) -> np.ndarray:
         """Positions of the frames with ``status``."""
@@ -489,8 +509,9 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
 
     Returns
     -------
-    (HeadingResult, ndarray)
-        The result over the usable frames, and their rows in the input (0-based).
+    HeadingResult
+        The result over the usable frames, with ``output``, ``rows`` (their
+        rows in the input, 0-based) and ``window`` set.
     """
     from .navigation import write_navigation
     from .survey import prepare_survey, read_survey_inputs
@@ -502,4 +523,4 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
     heading = nav.heading.copy()
     heading[rows] = result.heading
     write_navigation(output, dataclasses.replace(nav, heading=heading).relocated(Path(output).resolve().parent))
-    return result, rows
+    return dataclasses.replace(result, output=output, rows=rows, window=window)

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ._env import opencv_quiet
 from .camera import MAX_FRAME_PIXELS, Camera
 from .errors import ImageError
 
@@ -20,13 +21,6 @@ SUPPORTED_DTYPES = (np.uint8, np.uint16)
 #: A frame file larger than this is refused unread (an uncompressed 16-bit RGB frame of
 #: :data:`~lsgis.camera.MAX_FRAME_PIXELS` is 1.5 GiB).
 MAX_FRAME_BYTES = 1 << 31
-
-# lsgis reports what is wrong with a frame on one line; OpenCV's own log lines (TIFF tags it
-# does not know, decoder errors) would only repeat it on stderr.
-if hasattr(cv2, "setLogLevel"):  # OpenCV 4
-    cv2.setLogLevel(0)
-else:  # OpenCV 5 moved it
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
 
 
 def _png_size(data: bytes):
@@ -169,7 +163,10 @@ def read_frame(path, camera: Camera | None = None, where: dict | None = None) ->
                    f"{MAX_FRAME_PIXELS} a frame may have (refused before decoding)")
     if kind == "JPEG" and not _jpeg_complete(data):
         raise fail(f"image {path}: truncated JPEG (no end-of-image marker after its last scan)")
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    # lsgis reports what is wrong with a frame on one line; OpenCV's own log lines (TIFF tags it
+    # does not know, decoder errors) would only repeat it on stderr.
+    with opencv_quiet():
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise fail(f"image {path}: cannot decode (damaged or truncated {kind} image)")
     if image.dtype not in SUPPORTED_DTYPES:

@@ -21,6 +21,7 @@ import shapely
 from rasterio.windows import Window
 
 from .blend import BLEND_METHODS, TileAccumulator, blend_mean
+from ._env import gdal_threads
 from .cog import cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
@@ -28,6 +29,7 @@ from .grid import MAX_GRID_PIXELS, MosaicGrid, plan_grid
 from .images import frame_bands, read_frame
 from .output import OutputSet, check_writable, refuse_inputs, write_error
 from .progress import Stages
+from .results import grid_dict, plain, skipped_dicts
 from . import engine
 from .pyramid import PyramidWriter, assemble_pyramid
 from .seamlines import mosaic_seamlines
@@ -46,6 +48,26 @@ class MosaicResult:
     skipped: list = field(default_factory=list)
     frames_dir: Path | None = None
     pixel_size_default: bool = False
+
+    def to_dict(self) -> dict:
+        """``lsgis cog --json``: the outputs, the grid (px, m, map units) and the frames (docs/json.md)."""
+        return plain({"mosaic": self.mosaic, "gpkg": self.gpkg, "frames_dir": self.frames_dir,
+                      **grid_dict(self.grid), "pixel_size_default": self.pixel_size_default,
+                      "frames_used": self.frames_used, "skipped": skipped_dicts(self.skipped)})
+
+
+@dataclass
+class FootprintsResult:
+    """What :func:`footprints_from_files` wrote: the GeoPackage of ``survey``."""
+
+    gpkg: Path
+    survey: Survey
+    layers: tuple = ("footprints", "track", "coverage")
+
+    def to_dict(self) -> dict:
+        """``lsgis footprints --json`` (docs/json.md)."""
+        return plain({"gpkg": self.gpkg, "layers": self.layers, "frames": len(self.survey),
+                      "skipped": skipped_dicts(self.survey.skipped)})
 
 
 def default_pixel_size(survey: Survey) -> float:
@@ -555,7 +577,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                 pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder)
             except (OSError, rasterio.errors.RasterioError) as exc:
                 raise write_error(folder, exc) from None
-            write_cog(pyramid, tmp_mosaic, profile)
+            write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
             stages.report("cog", 1.0, "COG written")
             used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
             seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
@@ -619,11 +641,13 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
 
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                          degrees=False, skip_bad_frames=False, coverage_cell=0.1, progress=None) -> Survey:
+                          degrees=False, skip_bad_frames=False, coverage_cell=0.1,
+                          progress=None) -> FootprintsResult:
     """The survey GeoPackage (footprints, track, coverage) without a mosaic.
 
     Decodes no frame (except the first, for a --fov/--resolution camera), so
-    it previews a 20k-frame survey in seconds.
+    it previews a 20k-frame survey in seconds. Returns the GeoPackage's path
+    and the survey it holds.
     """
     from .gpkg import write_gpkg
 
@@ -638,4 +662,4 @@ def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None
                        survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
         except OutputError as exc:
             raise write_error(gpkg_path, exc) from None  # says when the disk is full
-    return survey
+    return FootprintsResult(Path(gpkg_path), survey)

@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import BadFrameWarning, FrameError, NavigationError, OptionError
 from .navigation import ANGLE_LIMITS, Navigation, read_rows, write_navigation
+from .results import crs_name, plain, skipped_dicts
 
 #: Accepted header names (lower case, after stripping a trailing unit such as
 #: ``(deg)`` or ``[m]``) for each quantity. Checked in this order.
@@ -104,6 +105,12 @@ class JoinResult:
     skipped: list
     max_gap_seen: float
     projected_from_lonlat: bool
+
+    def to_dict(self) -> dict:
+        """``lsgis navjoin --json`` (docs/json.md); ``crs`` None: the series' own x/y."""
+        return plain({"navigation": self.navigation, "frames": self.frames, "crs": crs_name(self.crs),
+                      "projected_from_lonlat": self.projected_from_lonlat, "max_gap_seen": self.max_gap_seen,
+                      "skipped": skipped_dicts(self.skipped)})
 
 
 def _normalise_name(name: str) -> str:

@@ -26,6 +26,7 @@ from .errors import LsgisWarning, OptimizeError, OptionError
 from .matches import Matches
 from .navigation import Navigation
 from .progress import Stages
+from .results import plain
 from .survey import Survey, prepare_survey
 
 #: The first round grows each footprint by this fraction of the navigation's
@@ -115,6 +116,15 @@ class OptimizeResult:
     motion: object = None
     matches: Matches | None = None
     fix_constraints: Fixes | None = None
+    #: Set by :func:`optimize_from_files`: the navigation and report written.
+    output: object = None
+    report_path: object = None
+
+    def to_dict(self) -> dict:
+        """``lsgis optimize --json``: the outputs, :meth:`numbers` and :meth:`summary` (docs/json.md)."""
+        return plain({"navigation": self.output, "report": self.report_path,
+                      "report_layers": self.report_layers if self.report_path else [],
+                      **self.numbers(), "summary": self.summary()})
 
     @property
     def pairs_per_second(self) -> float:
@@ -568,4 +578,5 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
         write_navigation(out.add(output), result.nav.relocated(Path(output).resolve().parent))
         if report_path is not None:
             write_report(out.add(report_path), crs, result)
+    result.output, result.report_path = output, report_path
     return result

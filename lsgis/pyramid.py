@@ -21,11 +21,8 @@ import rasterio
 from lxml import etree
 from rasterio.windows import Window
 
+from ._env import gdal_config
 from .grid import MosaicGrid
-
-#: GDAL block cache while writing: dirty blocks are flushed long before this,
-#: and GDAL's default (5% of RAM) would make peak memory grow with the machine.
-GDAL_CACHE_MB = 256
 
 
 def overview_count(width: int, height: int, block: int = 512) -> int:
@@ -122,7 +119,7 @@ class PyramidWriter:
         small = [k for k in range(1, self.levels + 1) if 2 ** k >= MEMORY_FACTOR]
         self.file_levels = [k for k in range(0, self.tile_levels + 1) if k not in small]
         self.memory_levels = [k for k in small if k <= self.tile_levels]
-        self._env = rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True, GDAL_CACHEMAX=GDAL_CACHE_MB)
+        self._env = gdal_config(GDAL_TIFF_INTERNAL_MASK=True)
         self._datasets = {}
         self._memory = {}
         # Finer levels are gathered for one strip (tile row) and written as runs

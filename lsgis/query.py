@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ import pyogrio.raw
 import shapely
 
 from .errors import BadFrameWarning, FrameError, InputError, OptionError
+from .results import plain
 from .seamlines import METADATA_KEY, SeamlineRule, pixel_source
 from .vector import resolve_layer
 
@@ -262,3 +264,72 @@ def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None
     if missing:
         raise FrameError(navigation, f"{missing[0].name}: the frame's footprint is empty on the grid")
     return targets
+
+
+@dataclass
+class FramesResult:
+    """What :func:`query_frames` found: footprint records (the dicts of :func:`find_frames`)."""
+
+    gpkg: Path
+    frames: list
+
+    def to_dict(self) -> dict:
+        """``lsgis frames --json`` (docs/json.md)."""
+        return plain({"gpkg": self.gpkg, "count": len(self.frames), "frames": self.frames})
+
+
+def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="footprints", base_dir=None,
+                 limit=None, geotiff_dir=None, navigation=None, crs=None, camera_path=None, fov=None,
+                 resolution_at_1m=None, degrees=False, pixel_size=None, progress=None) -> FramesResult:
+    """``lsgis frames``: the frames that see ``geometry``, a ``polygon`` file or have these ``indices``.
+
+    Give exactly one of them. With ``geotiff_dir`` (and the survey's
+    ``navigation`` and camera) the frames found are also written as GeoTIFFs
+    (:func:`frame_geotiffs`; ``crs`` default: the GeoPackage's) and each
+    record gains ``"geotiff"``. ``base_dir`` default: the navigation's
+    folder when given, else the GeoPackage's.
+
+    Raises
+    ------
+    OptionError
+        Not exactly one place, a missing navigation, a limit below 1.
+    """
+    if (geometry is not None) + (polygon is not None) + bool(indices) != 1:
+        raise OptionError("give one of a geometry, a polygon file or frame indices")
+    if geotiff_dir and not navigation:
+        raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
+    if limit is not None and limit < 1:
+        raise OptionError(f"--limit: at least 1 frame, got {limit}")
+    base = base_dir or (Path(navigation).resolve().parent if navigation else None)
+    if indices:
+        found = frames_by_index(gpkg_path, indices, layer=layer, base_dir=base)
+    else:
+        if polygon:
+            import rasterio.crs
+
+            from .export import read_polygons
+
+            geometry = read_polygons(polygon, rasterio.crs.CRS.from_user_input(footprints_crs(gpkg_path, layer)))
+        found = find_frames(gpkg_path, geometry, layer=layer, base_dir=base, limit=limit)
+    if geotiff_dir and found:
+        written = frame_geotiffs(navigation, [f["index"] for f in found], geotiff_dir,
+                                 crs or footprints_crs(gpkg_path, layer), camera_path=camera_path, fov=fov,
+                                 resolution_at_1m=resolution_at_1m, degrees=degrees, pixel_size=pixel_size,
+                                 progress=progress)
+        for f, path in zip(found, written):
+            f["geotiff"] = str(path)
+    return FramesResult(Path(gpkg_path), found)
+
+
+def geometry_from_wkt(wkt):
+    """A shapely geometry from WKT text.
+
+    Raises
+    ------
+    OptionError
+        Not WKT (GEOS's reason given).
+    """
+    try:
+        return shapely.from_wkt(wkt)
+    except shapely.errors.GEOSException as exc:
+        raise OptionError(f"--wkt: not a geometry: {exc}") from None

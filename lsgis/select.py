@@ -15,12 +15,14 @@ with the survey.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import shapely
 
 from .errors import OptionError
+from .results import plain, skipped_dicts
 from .survey import Survey
 
 
@@ -121,8 +123,24 @@ def subset_survey(survey: Survey, max_overlap: float | None) -> Survey:
     return restrict_survey(survey, select_frames(survey, max_overlap))
 
 
+@dataclass
+class SelectResult:
+    """What :func:`select_from_files` wrote: the rows of ``survey`` at positions ``kept``."""
+
+    navigation: Path
+    survey: Survey
+    kept: np.ndarray
+    max_overlap: float
+
+    def to_dict(self) -> dict:
+        """``lsgis select --json`` (docs/json.md)."""
+        return plain({"navigation": self.navigation, "frames": len(self.survey), "selected": len(self.kept),
+                      "max_overlap": self.max_overlap, "kept": self.survey.index[self.kept],
+                      "skipped": skipped_dicts(self.survey.skipped)})
+
+
 def select_from_files(navigation, output, max_overlap, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, skip_bad_frames=False, crs=None):
+                      degrees=False, skip_bad_frames=False, crs=None) -> SelectResult:
     """Write the navigation rows kept by :func:`select_frames` (``lsgis select``).
 
     The output has the seed's Table A1 layout, in the input's angle unit. Its
@@ -136,8 +154,8 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
 
     Returns
     -------
-    (Survey, ndarray)
-        The whole (checked) survey and the kept positions into it.
+    SelectResult
+        The output, the whole (checked) survey and the kept positions into it.
     """
     from .mosaic import check_camera_heights
     from .navigation import write_navigation
@@ -149,4 +167,4 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
-    return survey, kept
+    return SelectResult(output, survey, kept, float(max_overlap))

@@ -40,6 +40,7 @@ from .errors import OptionError
 from .fixes import write_fixes
 from .navigation import Navigation, write_navigation
 from .output import atomic_path
+from .results import plain
 from .scene import Layer, Lighting, Seabed, Terrain, beam_exponent, vignetting_factor
 
 #: Image formats ``synth`` writes, with OpenCV encoder flags.
@@ -779,7 +780,20 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
             meta["terrain"] = {"centre": list(t.centre), "angle": t.angle, "width": t.width, "offset": t.offset}
         paths["scene"], paths["gains"] = scene, gains
     (out / "synth.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return paths
+    return SurveyFiles(paths, synth=out / "synth.json")
+
+
+class SurveyFiles(dict):
+    """What :func:`make_survey` wrote and rendered: a dict (``"navigation"``, ``"camera"``, ``"pose"``, ...).
+
+    A dict because the tests and examples index it by name; :meth:`to_dict`
+    gives the files as JSON for ``lsgis synth --json``.
+    """
+
+    def to_dict(self) -> dict:
+        """``lsgis synth --json``: the folder, the frame count and each file written (docs/json.md)."""
+        files = {k: v for k, v in self.items() if isinstance(v, Path) and k != "dir"}
+        return plain({"dir": self["dir"], "frames": len(self["pose"]["x"]), **files})
 
 
 def load_seafloor(survey_dir) -> Seafloor:

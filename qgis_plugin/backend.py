@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import re
 import shutil
 import signal
 import subprocess
@@ -30,6 +29,7 @@ import threading
 import time
 import traceback
 from pathlib import Path
+from typing import Callable, NamedTuple
 
 #: Values of the "Run lsgis" setting.
 MODES = ("auto", "library", "executable")
@@ -147,6 +147,9 @@ class Backend:
         return f"Backend({self.mode!r}, {self.executable!r})"
 
     # -- operations ----------------------------------------------------------
+    # Each is one entry of OPERATIONS (below the class): the lsgis command and
+    # its arguments, the library call, and what the plugin keeps of the
+    # result's to_dict() -- the same dict in both modes (docs/json.md).
 
     def build_mosaic(self, navigation, mosaic, gpkg, crs, camera=None, fov=None, pixel_size=None,
                      blend="multiband", degrees=False, skip_bad_frames=False, coverage_cell=0.1,
@@ -157,103 +160,31 @@ class Backend:
 
         Returns ``{"mosaic": path, "gpkg": path, "pixel_size": metres}``.
         """
+        p = dict(locals())
         try:
-            return self._build_mosaic(navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
-                                      skip_bad_frames, coverage_cell, progress, cancelled, correction)
+            return self._run("cog", p)
         except RunCancelled:
             # lsgis keeps a cancelled run's finished parts for ``--resume``; the
             # plugin offers no resume, so Cancel must leave nothing behind.
             shutil.rmtree(_work_folder(mosaic), ignore_errors=True)
             raise
 
-    def _build_mosaic(self, navigation, mosaic, gpkg, crs, camera, fov, pixel_size, blend, degrees,
-                      skip_bad_frames, coverage_cell, progress, cancelled, correction="lamp") -> dict:
-        outputs = [Path(mosaic), Path(gpkg)]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.mosaic import mosaic_from_files
-
-                result = mosaic_from_files(navigation, mosaic, crs, camera_path=camera, fov=fov,
-                                           degrees=degrees, skip_bad_frames=skip_bad_frames, gpkg_path=gpkg,
-                                           pixel_size=pixel_size, blend=blend, coverage_cell=coverage_cell,
-                                           correction=correction, progress=report)
-                return result.grid.pixel_size
-            size = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["cog", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "-o", str(mosaic), "--gpkg", str(gpkg), "--blend", blend,
-                    "--coverage-cell", repr(float(coverage_cell))]
-            if correction == "none":
-                args.append("--no-correction")
-            if pixel_size:
-                args += ["--pixel-size", repr(float(pixel_size))]
-            out = self._process(args, outputs, progress, cancelled)
-            size = _pixel_size_from_output(out, pixel_size)
-        return {"mosaic": str(mosaic), "gpkg": str(gpkg), "pixel_size": size}
-
     def footprints(self, navigation, gpkg, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
                    coverage_cell=0.1, progress=None, cancelled=None) -> dict:
         """``lsgis footprints``: the survey GeoPackage alone. Returns ``{"gpkg": path}``."""
-        outputs = [Path(gpkg)]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.mosaic import footprints_from_files
-
-                footprints_from_files(navigation, gpkg, crs, camera_path=camera, fov=fov, degrees=degrees,
-                                      skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell,
-                                      progress=report)
-            self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["footprints", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "-o", str(gpkg), "--coverage-cell", repr(float(coverage_cell))]
-            self._process(args, outputs, progress, cancelled)
-        return {"gpkg": str(gpkg)}
+        return self._run("footprints", dict(locals()))
 
     def find_frames(self, gpkg, wkt, base_dir=None, limit=None, layer="footprints") -> list:
         """Frames whose footprint sees the geometry ``wkt`` (the GeoPackage's CRS), nearest first.
 
         The dicts of :func:`lsgis.query.find_frames`.
         """
-        if self.mode == "library":
-            def call(report):
-                import shapely
-
-                from lsgis.errors import OptionError
-                from lsgis.query import find_frames
-
-                try:
-                    geometry = shapely.from_wkt(wkt)
-                except shapely.errors.GEOSException as exc:
-                    raise OptionError(f"not a geometry: {exc}") from None
-                return find_frames(gpkg, geometry, layer=layer, base_dir=base_dir, limit=limit)
-            return self._library(call, [], None, None)
-        args = ["frames", str(gpkg), "--wkt", wkt, "--json", "--layer", layer, "--progress", "none"]
-        if base_dir is not None:
-            args += ["--images-dir", str(base_dir)]
-        if limit is not None:
-            args += ["--limit", str(int(limit))]
-        return json.loads(self._process(args, [], None, None, progress_flag=False))
+        return self._run("frames", dict(locals(), progress=None, cancelled=None))
 
     def frame_geotiff(self, gpkg, index, out_dir, navigation, crs, camera=None, fov=None, degrees=False,
                       pixel_size=None, progress=None, cancelled=None) -> str:
         """One frame as a GeoTIFF on the mosaic's grid (built once, then reused); its path."""
-        if self.mode == "library":
-            def call(report):
-                from lsgis.query import frame_geotiffs
-
-                [path] = frame_geotiffs(navigation, [int(index)], out_dir, crs, camera_path=camera, fov=fov,
-                                        degrees=degrees, pixel_size=pixel_size, progress=report)
-                return str(path)
-            return self._library(call, [], progress, cancelled)
-        args = ["frames", str(gpkg), "--index", str(int(index)), "--json", "--geotiff-dir", str(out_dir),
-                "--navigation", str(navigation), "--crs", crs]
-        args += ["--camera", str(camera)] if camera else ["--fov", *(repr(float(v)) for v in fov)]
-        if degrees:
-            args.append("--degrees")
-        if pixel_size:
-            args += ["--pixel-size", repr(float(pixel_size))]
-        [found] = json.loads(self._process(args, [], progress, cancelled))
-        return found["geotiff"]
+        return self._run("frame_geotiff", dict(locals()))
 
     def export_area(self, mosaic, output, bbox=None, polygon=None, window=None, quality=90, progress=None,
                     cancelled=None) -> dict:
@@ -264,30 +195,7 @@ class Backend:
         Returns ``{"path": output, "files": [output, world file, CRS file],
         "window": (col, row, width, height), "valid_pixels": n}``.
         """
-        files = export_files(output)
-        if self.mode == "library":
-            def call(report):
-                from lsgis.export import export_area
-
-                r = export_area(mosaic, output, bbox=bbox, polygon=polygon, window=window, quality=int(quality),
-                                progress=report)
-                return {"window": tuple(int(v) for v in r.window), "valid_pixels": int(r.valid_pixels)}
-            found = self._library(call, files, progress, cancelled)
-        else:
-            args = ["export", str(mosaic), "-o", str(output), "--quality", str(int(quality))]
-            if bbox is not None:
-                args += ["--bbox", *(repr(float(v)) for v in bbox)]
-            if polygon is not None:
-                args += ["--polygon", str(polygon)]
-            if window is not None:
-                args += ["--window", *(str(int(v)) for v in window)]
-            out = self._process(args, files, progress, cancelled)
-            found = {"window": None, "valid_pixels": None}
-            match = re.search(r"\((\d+) x (\d+) px from column (\d+), row (\d+); (\d+) valid\)", out)
-            if match:
-                w, h, col, row, valid = (int(v) for v in match.groups())
-                found = {"window": (col, row, w, h), "valid_pixels": valid}
-        return {"path": str(output), "files": [str(p) for p in files], **found}
+        return self._run("export", dict(locals()))
 
     def select_frames(self, navigation, output, max_overlap, crs=None, camera=None, fov=None, degrees=False,
                       skip_bad_frames=False, progress=None, cancelled=None) -> dict:
@@ -295,24 +203,7 @@ class Backend:
 
         Returns ``{"navigation": output, "selected": n kept, "frames": n in the survey}``.
         """
-        outputs = [Path(output)]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.select import select_from_files
-
-                survey, kept = select_from_files(navigation, output, float(max_overlap), camera_path=camera,
-                                                 fov=fov, degrees=degrees, skip_bad_frames=skip_bad_frames,
-                                                 crs=crs)
-                return {"selected": int(len(kept)), "frames": int(len(survey))}
-            counts = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["select", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "--max-overlap", repr(float(max_overlap)), "-o", str(output)]
-            out = self._process(args, outputs, progress, cancelled)
-            match = re.search(r"selected (\d+) of (\d+) frames", out)
-            counts = ({"selected": int(match.group(1)), "frames": int(match.group(2))} if match
-                      else {"selected": None, "frames": None})
-        return {"navigation": str(output), **counts}
+        return self._run("select", dict(locals()))
 
     def compare_mosaics(self, a, b, output, changes=None, k_sigma=4.0, threshold=None, shift=None, clean_px=1,
                         progress=None, cancelled=None) -> dict:
@@ -320,31 +211,11 @@ class Backend:
 
         Returns ``{"difference", "changes", "shift": (dx, dy) metres (b minus a),
         "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
-        "common_area"}`` (numbers the executable does not print are None).
+        "common_area"}``.
         """
         output = Path(output)
         changes = Path(changes) if changes else output.with_name(output.stem + ".changes.tif")
-        outputs = [output, changes]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.compare import compare_mosaics
-
-                r = compare_mosaics(a, b, output, changes_path=changes, k_sigma=float(k_sigma),
-                                    threshold=threshold, shift=shift, clean_px=int(clean_px), progress=report)
-                return {"shift": tuple(float(v) for v in r.shift), "shift_px": tuple(float(v) for v in r.shift_px),
-                        "sigma": float(r.sigma), "threshold": float(r.threshold),
-                        "changed_fraction": float(r.changed_fraction), "changed_area": float(r.changed_area),
-                        "common_area": float(r.common_area)}
-            found = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["compare", str(a), str(b), "-o", str(output), "--changes", str(changes),
-                    "--k-sigma", repr(float(k_sigma)), "--clean", str(int(clean_px))]
-            if threshold is not None:
-                args += ["--threshold", repr(float(threshold))]
-            if shift is not None:
-                args += ["--shift", *(repr(float(v)) for v in shift)]
-            found = _compare_from_output(self._process(args, outputs, progress, cancelled))
-        return {"difference": str(output), "changes": str(changes), **found}
+        return self._run("compare", dict(locals()))
 
     def write_gmml(self, navigation, output, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
                    pixel_size=None, progress=None, cancelled=None) -> dict:
@@ -352,27 +223,7 @@ class Backend:
 
         Returns ``{"gmml": output, "frames": nodes, "pixel_size": metres, "width": px, "height": px}``.
         """
-        outputs = [Path(output)]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.gmml import gmml_from_files
-
-                survey, grid = gmml_from_files(navigation, output, crs, camera_path=camera, fov=fov, degrees=degrees,
-                                               skip_bad_frames=skip_bad_frames, pixel_size=pixel_size)
-                return {"frames": int(len(survey)), "pixel_size": float(grid.pixel_size), "width": int(grid.width),
-                        "height": int(grid.height)}
-            found = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["gmml", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "-o", str(output)]
-            if pixel_size:
-                args += ["--pixel-size", repr(float(pixel_size))]
-            out = self._process(args, outputs, progress, cancelled)
-            match = re.search(r"\((\d+) nodes; mosaic (\d+) x (\d+) px, ([0-9.eE+-]+) m\)", out)
-            found = ({"frames": int(match.group(1)), "width": int(match.group(2)), "height": int(match.group(3)),
-                      "pixel_size": float(match.group(4))} if match
-                     else {"frames": None, "width": None, "height": None, "pixel_size": pixel_size})
-        return {"gmml": str(output), **found}
+        return self._run("gmml", dict(locals()))
 
     def join_navigation(self, navigation, images, output, crs="auto", max_gap=5.0, degrees=False,
                         time_format="%y%m%d_%H%M%S", time_regex=None, nav_time_format=None, columns=None,
@@ -384,39 +235,7 @@ class Backend:
         ``{"navigation": output, "frames": n, "crs": "EPSG:..." or None (the
         series' own x/y)}``.
         """
-        outputs = [Path(output)]
-        if self.mode == "library":
-            def call(report):
-                from lsgis.navjoin import join_navigation
-
-                r = join_navigation(navigation, images, output, crs=crs or "auto", max_gap=float(max_gap),
-                                    degrees=degrees, time_format=time_format, time_regex=time_regex,
-                                    nav_time_format=nav_time_format, columns=columns or None,
-                                    skip_bad_frames=skip_bad_frames, progress=report)
-                epsg = r.crs.to_epsg() if r.crs is not None else None
-                return {"frames": int(r.frames),
-                        "crs": None if r.crs is None else (f"EPSG:{epsg}" if epsg else r.crs.to_string())}
-            found = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["navjoin", str(navigation), "--images", str(images), "-o", str(output), "--crs", crs or "auto",
-                    "--max-gap", repr(float(max_gap)), "--time-pattern", time_format]
-            for flag, value in (("--time-regex", time_regex), ("--nav-time-format", nav_time_format)):
-                if value:
-                    args += [flag, value]
-            for quantity, name in (columns or {}).items():
-                args += ["--column", f"{quantity}={name}"]
-            if degrees:
-                args.append("--degrees")
-            if skip_bad_frames:
-                args.append("--skip-bad-frames")
-            out = self._process(args, outputs, progress, cancelled)
-            first = out.strip().splitlines()[0] if out.strip() else ""
-            match = re.search(r"\((\d+) frames, x/y in (.*?)(?:, projected from lon/lat)?\)$", first)
-            found = {"frames": None, "crs": None}
-            if match:
-                found = {"frames": int(match.group(1)),
-                         "crs": None if match.group(2) == "the series' own x/y CRS" else match.group(2)}
-        return {"navigation": str(output), **found}
+        return self._run("navjoin", dict(locals()))
 
     def optimize(self, navigation, output, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
                  fixes=None, fiducials=None, report=None, nav_sigma=2.0, heading_sigma=5.0, attitude_sigma=0.5,
@@ -428,53 +247,15 @@ class Backend:
         the optional report GeoPackage; ``heading_sigma`` None trusts the
         compass not at all (``--no-heading-prior``); ``motion_sigma`` None: no
         relative-motion constraints (``--no-motion``); ``workers`` None: all cores.
-        Returns ``{"navigation": output, "report": path or None, "report_layers":
-        [names], "tried", "accepted", "rms_before", "rms_after", "median_before",
-        "median_after" (pair residuals, m), "cost_before", "cost_after",
-        "shift_median", "shift_max" (m), "nav_only" (frames no registration
-        reaches), "fix_ratio_max" (the worst fix's distance after, in sigmas),
-        "warnings" (the consistency check's lines), "summary": [lines lsgis prints]}``
-        (numbers the executable did not print are None).
+        Returns ``lsgis optimize --json``'s object: ``{"navigation": output,
+        "report": path or None, "report_layers": [names], "tried", "accepted",
+        "rms_before", "rms_after", "median_before", "median_after" (pair
+        residuals, m), "cost_before", "cost_after", "shift_median", "shift_max"
+        (m), "nav_only" (frames no registration reaches), "fix_ratio_max" (the
+        worst fix's distance after, in sigmas), "warnings" (the consistency
+        check's lines), "summary": [lines lsgis prints]}``.
         """
-        outputs = [Path(output)] + ([Path(report)] if report else [])
-        if self.mode == "library":
-            def call(report_progress):
-                from lsgis.optimize import optimize_from_files
-
-                r = optimize_from_files(navigation, output, crs, camera_path=camera, fov=fov, degrees=degrees,
-                                        fixes_path=fixes, fiducials_path=fiducials, report_path=report,
-                                        skip_bad_frames=skip_bad_frames, progress=report_progress,
-                                        nav_sigma=float(nav_sigma),
-                                        heading_sigma=None if heading_sigma is None else float(heading_sigma),
-                                        attitude_sigma=float(attitude_sigma), altitude_sigma=float(altitude_sigma),
-                                        motion_sigma=None if motion_sigma is None else float(motion_sigma),
-                                        detector=detector, max_rounds=int(rounds),
-                                        workers=int(workers) if workers else None, force=force)
-
-                return {**r.numbers(), "report_layers": r.report_layers if report else [],
-                        "summary": list(r.summary())}
-            found = self._library(call, outputs, progress, cancelled)
-        else:
-            args = ["optimize", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "-o", str(output), "--nav-sigma", repr(float(nav_sigma)),
-                    "--attitude-sigma", repr(float(attitude_sigma)), "--altitude-sigma", repr(float(altitude_sigma)),
-                    "--detector", detector, "--rounds", str(int(rounds))]
-            args += ["--no-heading-prior"] if heading_sigma is None else ["--heading-sigma", repr(float(heading_sigma))]
-            # only when not the default: an older lsgis executable knows neither option
-            if motion_sigma is None:
-                args.append("--no-motion")
-            elif float(motion_sigma) != 0.1:
-                args += ["--motion-sigma", repr(float(motion_sigma))]
-            for flag, path in (("--fixes", fixes), ("--fiducials", fiducials), ("--report", report)):
-                if path:
-                    args += [flag, str(path)]
-            if workers:
-                args += ["--workers", str(int(workers))]
-            if force:
-                args.append("--force")
-            args.append("--json")
-            found = json.loads(self._process(args, outputs, progress, cancelled))
-        return {"navigation": str(output), "report": str(report) if report else None, **found}
+        return self._run("optimize", dict(locals()))
 
     def heading(self, navigation, output, camera=None, fov=None, crs=None, degrees=False, skip_bad_frames=False,
                 window=None, step=1, fit="track", detector="sift", max_gap=5, keep_unrecovered=False, workers=None,
@@ -485,45 +266,21 @@ class Backend:
         default (one thread). Returns ``{"navigation": output, "frames": n
         usable, "recovered", "interpolated", "unrecovered" (frames kept as
         recorded), "registered", "pairs" (consecutive pairs registered, tried),
-        "residual_median", "residual_max" (sets against the track, m)}``
-        (numbers the executable did not print are None).
+        "residual_median", "residual_max" (sets against the track, m)}``.
         """
-        outputs = [Path(output)]
+        return self._run("heading", dict(locals()))
+
+    def _run(self, name, p):
+        """Operation ``name`` of :data:`OPERATIONS` with parameters ``p``, in this backend's mode."""
+        op = OPERATIONS[name]
+        p.pop("self", None)
+        outputs = [Path(o) for o in op.outputs(p)]
         if self.mode == "library":
-            def call(report):
-                import numpy as np
-
-                from lsgis.heading import HeadingOptions, heading_from_files
-                from lsgis.registration import RegistrationOptions
-
-                options = HeadingOptions(step=int(step), fit=fit, max_gap=int(max_gap),
-                                         keep_unrecovered=bool(keep_unrecovered),
-                                         registration=RegistrationOptions(detector=detector))
-                extra = {"window": int(window)} if window else {}
-                if workers:
-                    extra["workers"] = int(workers)
-                r, rows = heading_from_files(navigation, output, camera_path=camera, fov=fov, degrees=degrees,
-                                             skip_bad_frames=skip_bad_frames, crs=crs, options=options,
-                                             progress=report, **extra)
-                counts = r.counts()
-                residual = r.set_residual_m[r.set_used]
-                return {"frames": int(len(rows)), **{s: int(counts.get(s, 0)) for s in _HEADING_STATUS},
-                        "registered": int(r.registration.accepted.sum()), "pairs": int(len(r.registration)),
-                        "residual_median": float(np.median(residual)) if residual.size else None,
-                        "residual_max": float(residual.max()) if residual.size else None}
-            found = self._library(call, outputs, progress, cancelled)
+            found = self._library(lambda report: op.call(p, report).to_dict(), outputs, p["progress"],
+                                  p["cancelled"])
         else:
-            args = ["heading", str(navigation), *_survey_args(camera, fov, crs, degrees, skip_bad_frames),
-                    "-o", str(output), "--step", str(int(step)), "--fit", fit, "--detector", detector,
-                    "--max-gap", str(int(max_gap))]
-            if window:
-                args += ["--window", str(int(window))]
-            if workers:
-                args += ["--workers", str(int(workers))]
-            if keep_unrecovered:
-                args.append("--keep-unrecovered")
-            found = _heading_from_output(self._process(args, outputs, progress, cancelled))
-        return {"navigation": str(output), **found}
+            found = self._process([op.command, *op.args(p), "--json"], outputs, p["progress"], p["cancelled"])
+        return op.read(found, p)
 
     # -- the two ways of running ---------------------------------------------
 
@@ -562,15 +319,20 @@ class Backend:
             raise RunCancelled()
         return result
 
-    def _process(self, args, outputs, progress, cancelled, progress_flag=True) -> str:
-        """Run the executable; returns its stdout. Raises LsgisRunError / RunCancelled."""
+    def _process(self, args, outputs, progress, cancelled) -> dict:
+        """Run the executable with ``--json``; returns the JSON object it prints. Raises LsgisRunError / RunCancelled.
+
+        Its failure is its stdout's ``{"error": {"message", "exit_code", ...}}``
+        (docs/json.md), else (a program that died before printing it) the last
+        ``lsgis: error:`` line on its stderr.
+        """
         exe = self.executable
         if not exe:
             raise LsgisRunError("no lsgis executable is set (Settings > Options > Processing > Providers > lsgis)")
         if not (os.path.isfile(exe) and os.access(exe, os.X_OK)):
             raise LsgisRunError(f"the lsgis executable {exe} does not exist or cannot be run "
                                 "(Settings > Options > Processing > Providers > lsgis)")
-        argv = [exe, *args] + (["--progress", "json"] if progress_flag else [])
+        argv = [exe, *args, "--progress", "json"]
         existed = {p: p.exists() for p in outputs}
         kwargs = {}
         if sys.platform == "win32":
@@ -615,10 +377,20 @@ class Backend:
                     _unlink(tmp)
             _remove_new(existed)
             raise RunCancelled()
+        found = _json_object("".join(stdout_chunks))
         if proc.returncode != 0:
+            error = found.get("error") if isinstance(found, dict) else None
+            if isinstance(error, dict) and error.get("message"):
+                internal = error.get("exit_code") == 2
+                raise LsgisRunError(("internal error: " if internal else "") + str(error["message"]))
+            if proc.returncode == 2 and any("No such option: --json" in line for line in errors):
+                raise LsgisRunError(f"the lsgis executable {exe} is older than this plugin (it has no --json): "
+                                    "update it")
             message = errors[-1] if errors else f"{Path(exe).name} exited with status {proc.returncode}"
             raise LsgisRunError(message)
-        return "".join(stdout_chunks)
+        if not isinstance(found, dict):
+            raise LsgisRunError(f"{Path(exe).name} {args[0]} printed no JSON object: is it the lsgis executable?")
+        return found
 
     def _stderr_line(self, line, progress, errors):
         if line.startswith("{"):
@@ -634,6 +406,8 @@ class Backend:
             errors.append(line[len("lsgis: error: "):])
         elif line.startswith(("lsgis: internal error: ", "lsgis: interrupted")):
             errors.append(line[len("lsgis: "):])
+        elif line.startswith("Error: No such option"):  # click's answer: an older lsgis
+            errors.append(line)
         elif line.strip():
             self.log(line)
 
@@ -728,62 +502,264 @@ def export_files(output) -> list:
     return [output, base.with_name(base.name + world), meta]
 
 
-#: A number as lsgis prints it (summary lines).
-_NUMBER = r"([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?|nan|inf)"
+def _json_object(stdout):
+    """The JSON object ``--json`` printed (its last line that parses), or None."""
+    for line in reversed(stdout.strip().splitlines()):
+        try:
+            return json.loads(line)
+        except ValueError:
+            continue
+    return None
 
 
-def _compare_from_output(stdout) -> dict:
-    """The numbers ``lsgis compare`` prints (shift in metres and pixels, sigma, threshold, changed area)."""
-    number = _NUMBER
-    found = dict.fromkeys(("shift", "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
-                           "common_area"))
-    m = re.search(rf"dx {number} m, dy {number} m \({number}, {number} px", stdout)
-    if m:
-        found["shift"] = (float(m.group(1)), float(m.group(2)))
-        found["shift_px"] = (float(m.group(3)), float(m.group(4)))
-    m = re.search(rf"robust sigma {number}, threshold {number}\)", stdout)
-    if m:
-        found["sigma"], found["threshold"] = float(m.group(1)), float(m.group(2))
-    m = re.search(rf"\({number} m2 changed, {number}% of {number} m2 in common\)", stdout)
-    if m:
-        found["changed_area"], found["common_area"] = float(m.group(1)), float(m.group(3))
-        found["changed_fraction"] = float(m.group(2)) / 100.0
-    return found
+def _number(value) -> str:
+    return repr(float(value))
 
 
-#: ``lsgis heading``'s frame states, as :meth:`Backend.heading` counts them.
-_HEADING_STATUS = ("recovered", "interpolated", "unrecovered")
+def _flags(p, *pairs) -> list:
+    """``[flag, value]`` for each ``(flag, key)`` whose ``p[key]`` is given."""
+    return [a for flag, key in pairs if p.get(key) not in (None, "") for a in (flag, str(p[key]))]
 
 
-def _heading_from_output(stdout) -> dict:
-    """The numbers ``lsgis heading`` prints: pairs registered, set residuals, frames by state."""
-    found = dict.fromkeys(("frames", *_HEADING_STATUS, "registered", "pairs", "residual_median", "residual_max"))
-    m = re.search(r"^registered (\d+) of (\d+) consecutive pairs", stdout, re.M)
-    if m:
-        found["registered"], found["pairs"] = int(m.group(1)), int(m.group(2))
-    m = re.search(rf"fitted to the track: residual median {_NUMBER} m, max {_NUMBER} m$", stdout, re.M)
-    if m:
-        found["residual_median"], found["residual_max"] = float(m.group(1)), float(m.group(2))
-    m = re.search(r"^heading recovered for (\d+) of (\d+) frames -> ", stdout, re.M)
-    if m:
-        found["recovered"], found["frames"] = int(m.group(1)), int(m.group(2))
-        # The other states are printed only when some frames are in them.
-        for status, words in (("interpolated", "interpolated from neighbours"),
-                              ("unrecovered", "kept as recorded")):
-            n = re.search(rf"^(\d+) frame\(s\) {words}", stdout, re.M)
-            found[status] = int(n.group(1)) if n else 0
-    return found
+class Operation(NamedTuple):
+    """One lsgis operation as the plugin runs it.
+
+    ``args(p)``: the command's arguments for the executable (``--json`` and
+    ``--progress json`` are added); ``call(p, progress)``: the library call,
+    returning the result object whose ``to_dict()`` the command prints;
+    ``read(found, p)``: what the :class:`Backend` method returns from that
+    dict; ``outputs(p)``: the files it writes (removed on Cancel).
+    """
+
+    command: str
+    args: Callable
+    call: Callable
+    read: Callable
+    outputs: Callable = lambda p: []
 
 
-def _pixel_size_from_output(stdout, given):
-    """The pixel size ``lsgis cog`` reports ("mosaic: ... (W x H px, S m, N frames)")."""
-    for line in stdout.splitlines():
-        if line.startswith("mosaic:") and " px, " in line:
-            try:
-                return float(line.split(" px, ", 1)[1].split(" m", 1)[0])
-            except ValueError:
-                break
-    return given
+def _cog_args(p):
+    args = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p["crs"], p["degrees"], p["skip_bad_frames"]),
+            "-o", str(p["mosaic"]), "--gpkg", str(p["gpkg"]), "--blend", p["blend"],
+            "--coverage-cell", _number(p["coverage_cell"])]
+    if p["correction"] == "none":
+        args.append("--no-correction")
+    if p["pixel_size"]:
+        args += ["--pixel-size", _number(p["pixel_size"])]
+    return args
+
+
+def _cog_call(p, report):
+    from lsgis.mosaic import mosaic_from_files
+
+    return mosaic_from_files(p["navigation"], p["mosaic"], p["crs"], camera_path=p["camera"], fov=p["fov"],
+                             degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], gpkg_path=p["gpkg"],
+                             pixel_size=p["pixel_size"], blend=p["blend"], coverage_cell=p["coverage_cell"],
+                             correction=p["correction"], progress=report)
+
+
+def _footprints_call(p, report):
+    from lsgis.mosaic import footprints_from_files
+
+    return footprints_from_files(p["navigation"], p["gpkg"], p["crs"], camera_path=p["camera"], fov=p["fov"],
+                                 degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"],
+                                 coverage_cell=p["coverage_cell"], progress=report)
+
+
+def _frames_call(p, report):
+    from lsgis.query import geometry_from_wkt, query_frames
+
+    return query_frames(p["gpkg"], geometry_from_wkt(p["wkt"]), layer=p["layer"], base_dir=p["base_dir"],
+                        limit=p["limit"])
+
+
+def _frame_geotiff_args(p):
+    args = [str(p["gpkg"]), "--index", str(int(p["index"])), "--geotiff-dir", str(p["out_dir"]),
+            "--navigation", str(p["navigation"]), "--crs", p["crs"]]
+    args += ["--camera", str(p["camera"])] if p["camera"] else ["--fov", *(_number(v) for v in p["fov"])]
+    if p["degrees"]:
+        args.append("--degrees")
+    if p["pixel_size"]:
+        args += ["--pixel-size", _number(p["pixel_size"])]
+    return args
+
+
+def _frame_geotiff_call(p, report):
+    from lsgis.query import query_frames
+
+    return query_frames(p["gpkg"], indices=[int(p["index"])], geotiff_dir=p["out_dir"], navigation=p["navigation"],
+                        crs=p["crs"], camera_path=p["camera"], fov=p["fov"], degrees=p["degrees"],
+                        pixel_size=p["pixel_size"], progress=report)
+
+
+def _export_args(p):
+    args = [str(p["mosaic"]), "-o", str(p["output"]), "--quality", str(int(p["quality"]))]
+    for flag, key, convert in (("--bbox", "bbox", _number), ("--window", "window", lambda v: str(int(v)))):
+        if p[key] is not None:
+            args += [flag, *(convert(v) for v in p[key])]
+    return args + _flags(p, ("--polygon", "polygon"))
+
+
+def _export_call(p, report):
+    from lsgis.export import export_area
+
+    return export_area(p["mosaic"], p["output"], bbox=p["bbox"], polygon=p["polygon"], window=p["window"],
+                       quality=int(p["quality"]), progress=report)
+
+
+def _select_call(p, report):
+    from lsgis.select import select_from_files
+
+    return select_from_files(p["navigation"], p["output"], float(p["max_overlap"]), camera_path=p["camera"],
+                             fov=p["fov"], degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], crs=p["crs"])
+
+
+def _compare_args(p):
+    args = [str(p["a"]), str(p["b"]), "-o", str(p["output"]), "--changes", str(p["changes"]),
+            "--k-sigma", _number(p["k_sigma"]), "--clean", str(int(p["clean_px"]))]
+    if p["threshold"] is not None:
+        args += ["--threshold", _number(p["threshold"])]
+    if p["shift"] is not None:
+        args += ["--shift", *(_number(v) for v in p["shift"])]
+    return args
+
+
+def _compare_call(p, report):
+    from lsgis.compare import compare_mosaics
+
+    return compare_mosaics(p["a"], p["b"], p["output"], changes_path=p["changes"], k_sigma=float(p["k_sigma"]),
+                           threshold=p["threshold"], shift=p["shift"], clean_px=int(p["clean_px"]), progress=report)
+
+
+def _gmml_call(p, report):
+    from lsgis.gmml import gmml_from_files
+
+    return gmml_from_files(p["navigation"], p["output"], p["crs"], camera_path=p["camera"], fov=p["fov"],
+                           degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], pixel_size=p["pixel_size"])
+
+
+def _navjoin_args(p):
+    args = [str(p["navigation"]), "--images", str(p["images"]), "-o", str(p["output"]), "--crs", p["crs"] or "auto",
+            "--max-gap", _number(p["max_gap"]), "--time-pattern", p["time_format"]]
+    args += _flags(p, ("--time-regex", "time_regex"), ("--nav-time-format", "nav_time_format"))
+    for quantity, name in (p["columns"] or {}).items():
+        args += ["--column", f"{quantity}={name}"]
+    return args + [flag for flag, key in (("--degrees", "degrees"), ("--skip-bad-frames", "skip_bad_frames"))
+                   if p[key]]
+
+
+def _navjoin_call(p, report):
+    from lsgis.navjoin import join_navigation
+
+    return join_navigation(p["navigation"], p["images"], p["output"], crs=p["crs"] or "auto",
+                           max_gap=float(p["max_gap"]), degrees=p["degrees"], time_format=p["time_format"],
+                           time_regex=p["time_regex"], nav_time_format=p["nav_time_format"],
+                           columns=p["columns"] or None, skip_bad_frames=p["skip_bad_frames"], progress=report)
+
+
+def _optimize_args(p):
+    args = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p["crs"], p["degrees"], p["skip_bad_frames"]),
+            "-o", str(p["output"]), "--nav-sigma", _number(p["nav_sigma"]),
+            "--attitude-sigma", _number(p["attitude_sigma"]), "--altitude-sigma", _number(p["altitude_sigma"]),
+            "--detector", p["detector"], "--rounds", str(int(p["rounds"]))]
+    args += ["--no-heading-prior"] if p["heading_sigma"] is None else ["--heading-sigma", _number(p["heading_sigma"])]
+    args += ["--no-motion"] if p["motion_sigma"] is None else ["--motion-sigma", _number(p["motion_sigma"])]
+    args += _flags(p, ("--fixes", "fixes"), ("--fiducials", "fiducials"), ("--report", "report"))
+    if p["workers"]:
+        args += ["--workers", str(int(p["workers"]))]
+    return args + (["--force"] if p["force"] else [])
+
+
+def _optimize_call(p, report):
+    from lsgis.optimize import optimize_from_files
+
+    def optional(v):
+        return None if v is None else float(v)
+
+    return optimize_from_files(p["navigation"], p["output"], p["crs"], camera_path=p["camera"], fov=p["fov"],
+                               degrees=p["degrees"], fixes_path=p["fixes"], fiducials_path=p["fiducials"],
+                               report_path=p["report"], skip_bad_frames=p["skip_bad_frames"], progress=report,
+                               nav_sigma=float(p["nav_sigma"]), heading_sigma=optional(p["heading_sigma"]),
+                               attitude_sigma=float(p["attitude_sigma"]), altitude_sigma=float(p["altitude_sigma"]),
+                               motion_sigma=optional(p["motion_sigma"]), detector=p["detector"],
+                               max_rounds=int(p["rounds"]), workers=int(p["workers"]) if p["workers"] else None,
+                               force=p["force"])
+
+
+def _heading_args(p):
+    args = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p["crs"], p["degrees"], p["skip_bad_frames"]),
+            "-o", str(p["output"]), "--step", str(int(p["step"])), "--fit", p["fit"], "--detector", p["detector"],
+            "--max-gap", str(int(p["max_gap"]))]
+    for flag, key in (("--window", "window"), ("--workers", "workers")):
+        if p[key]:
+            args += [flag, str(int(p[key]))]
+    return args + (["--keep-unrecovered"] if p["keep_unrecovered"] else [])
+
+
+def _heading_call(p, report):
+    from lsgis.heading import HeadingOptions, heading_from_files
+    from lsgis.registration import RegistrationOptions
+
+    options = HeadingOptions(step=int(p["step"]), fit=p["fit"], max_gap=int(p["max_gap"]),
+                             keep_unrecovered=bool(p["keep_unrecovered"]),
+                             registration=RegistrationOptions(detector=p["detector"]))
+    extra = {k: int(p[k]) for k in ("window", "workers") if p[k]}
+    return heading_from_files(p["navigation"], p["output"], camera_path=p["camera"], fov=p["fov"],
+                              degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], crs=p["crs"],
+                              options=options, progress=report, **extra)
+
+
+def _keep(*keys, **renamed):
+    """A reader keeping these keys of the result's dict (lists as tuples), and the given paths of ``p``."""
+    def read(found, p):
+        kept = {k: tuple(found[k]) if isinstance(found[k], list) else found[k] for k in keys}
+        return {**{name: None if p[key] is None else str(p[key]) for name, key in renamed.items()}, **kept}
+    return read
+
+
+def _survey_command_args(*extra):
+    """Arguments of a command taking NAVIGATION, the survey options, ``-o`` and these ``(flag, key)``."""
+    def args(p):
+        out = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p.get("crs"), p["degrees"],
+                                                  p["skip_bad_frames"])]
+        for flag, key in extra:
+            if p.get(key) not in (None, ""):
+                out += [flag, str(p[key]) if flag == "-o" else _number(p[key])]
+        return out
+    return args
+
+
+#: Every operation the plugin runs, by :meth:`Backend._run` name.
+OPERATIONS = {
+    "cog": Operation("cog", _cog_args, _cog_call, _keep("pixel_size", mosaic="mosaic", gpkg="gpkg"),
+                     lambda p: [p["mosaic"], p["gpkg"]]),
+    "footprints": Operation("footprints", _survey_command_args(("-o", "gpkg"), ("--coverage-cell", "coverage_cell")),
+                            _footprints_call, _keep(gpkg="gpkg"), lambda p: [p["gpkg"]]),
+    "frames": Operation("frames", lambda p: [str(p["gpkg"]), "--wkt", p["wkt"], "--layer", p["layer"],
+                                             *_flags(p, ("--images-dir", "base_dir"), ("--limit", "limit"))],
+                        _frames_call, lambda found, p: found["frames"]),
+    "frame_geotiff": Operation("frames", _frame_geotiff_args, _frame_geotiff_call,
+                               lambda found, p: found["frames"][0]["geotiff"]),
+    "export": Operation("export", _export_args, _export_call,
+                        lambda found, p: {"path": str(p["output"]), "files": [str(f) for f in export_files(p["output"])],
+                                          "window": tuple(found["window"]), "valid_pixels": found["valid_pixels"]},
+                        lambda p: export_files(p["output"])),
+    "select": Operation("select", _survey_command_args(("--max-overlap", "max_overlap"), ("-o", "output")),
+                        _select_call, _keep("selected", "frames", navigation="output"), lambda p: [p["output"]]),
+    "compare": Operation("compare", _compare_args, _compare_call,
+                         _keep("shift", "shift_px", "sigma", "threshold", "changed_fraction", "changed_area",
+                               "common_area", difference="output", changes="changes"),
+                         lambda p: [p["output"], p["changes"]]),
+    "gmml": Operation("gmml", _survey_command_args(("-o", "output"), ("--pixel-size", "pixel_size")), _gmml_call,
+                      _keep("frames", "pixel_size", "width", "height", gmml="output"), lambda p: [p["output"]]),
+    "navjoin": Operation("navjoin", _navjoin_args, _navjoin_call, _keep("frames", "crs", navigation="output"),
+                         lambda p: [p["output"]]),
+    "optimize": Operation("optimize", _optimize_args, _optimize_call, lambda found, p: found,
+                          lambda p: [p["output"]] + ([p["report"]] if p["report"] else [])),
+    "heading": Operation("heading", _heading_args, _heading_call,
+                         _keep("frames", "recovered", "interpolated", "unrecovered", "registered", "pairs",
+                               "residual_median", "residual_max", navigation="output"), lambda p: [p["output"]]),
+}
 
 
 def _pump(stream, put):

@@ -215,3 +215,144 @@ def test_gmml_round_trip_through_cog(small_survey, tmp_path):
         assert np.array_equal(x.read(), y.read()) and x.transform == y.transform
     res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--gmml", str(gmml), "-o", str(b), "-q"])
     assert res.exit_code == 1 and "not both" in res.output
+
+
+# -- --json on every command (docs/json.md): one object on stdout, checked against numbers read here ---------------
+
+
+def run_json(*args):
+    """``lsgis ARGS --json``: exit 0 and stdout exactly one JSON object, returned."""
+    res = CliRunner().invoke(cli, [*map(str, args), "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    [line] = res.stdout.strip().splitlines()
+    found = json.loads(line)
+    assert isinstance(found, dict)
+    return found
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A 12-frame survey rendered and mosaicked once through the JSON interface."""
+    tmp = tmp_path_factory.mktemp("json")
+    survey = run_json("synth", tmp / "s", "--frames", 12, "--size", 96, 64, "--altitude", 3.0, "--spacing", 0.8,
+                      "--line-spacing", 1.2)
+    opts = ["--camera", survey["camera"], "--crs", "EPSG:32625"]
+    mosaic = run_json("cog", survey["navigation"], *opts, "-o", tmp / "m.tif")
+    return tmp, survey, opts, mosaic
+
+
+def test_json_synth(built):
+    tmp, survey, _, _ = built
+    assert survey["frames"] == 12 and survey["dir"] == str(tmp / "s")
+    rows = open(survey["navigation"]).read().splitlines()[1:]
+    assert len(rows) == 12
+    assert set(survey) >= {"navigation", "camera", "truth", "synth"}
+
+
+def test_json_cog(built):
+    import rasterio
+    tmp, _, _, m = built
+    with rasterio.open(m["mosaic"]) as src:
+        assert (m["width"], m["height"]) == (src.width, src.height)
+        assert m["pixel_size"] == pytest.approx(src.res[0])
+        assert m["bounds"] == pytest.approx(list(src.bounds), abs=1e-6)
+    assert m["gpkg"] == str(tmp / "m.gpkg") and m["frames_used"] == 12 and m["skipped"] == []
+    assert m["pixel_size_default"] is True
+
+
+def test_json_footprints_and_gmml(built):
+    tmp, survey, opts, m = built
+    fp = run_json("footprints", survey["navigation"], *opts, "-o", tmp / "fp.gpkg")
+    assert fp["frames"] == pyogrio.read_info(fp["gpkg"], layer="footprints")["features"] == 12
+    assert fp["layers"] == ["footprints", "track", "coverage"]
+    g = run_json("gmml", survey["navigation"], *opts, "-o", tmp / "s.gmml")
+    assert g["frames"] == 12 and (g["width"], g["height"], g["pixel_size"]) == (m["width"], m["height"],
+                                                                               m["pixel_size"])
+    assert open(g["gmml"]).read().count("<NODE ") == 12
+
+
+def test_json_select(built):
+    tmp, survey, opts, _ = built
+    s = run_json("select", survey["navigation"], *opts, "--max-overlap", 0.3, "-o", tmp / "sel.txt")
+    rows = open(s["navigation"]).read().splitlines()[1:]
+    assert s["frames"] == 12 and s["selected"] == len(rows) == len(s["kept"]) and 1 <= s["selected"] < 12
+    assert s["kept"][0] == 0 and s["kept"] == sorted(s["kept"]) and s["max_overlap"] == 0.3
+
+
+def test_json_export_and_frames(built):
+    import rasterio
+    tmp, survey, _, m = built
+    e = run_json("export", m["mosaic"], "--window", 10, 20, 50, 40, "-o", tmp / "e.tif")
+    assert e["window"] == [10, 20, 50, 40] and (e["width"], e["height"]) == (50, 40)
+    with rasterio.open(e["path"]) as src:
+        assert (src.width, src.height) == (50, 40)
+        assert 0 < e["valid_pixels"] <= 50 * 40
+        assert e["valid_pixels"] == int((src.read_masks(1) > 0).sum())
+        assert e["transform"] == pytest.approx(list(src.transform)[:6])
+    assert all(open(f, "rb") for f in e["files"])
+    nav = open(survey["navigation"]).read().splitlines()[1:]
+    x, y = (float(v) for v in nav[3].split()[1:3])
+    f = run_json("frames", m["gpkg"], "--point", x, y)
+    assert f["count"] == len(f["frames"]) >= 1 and f["frames"][0]["index"] == 3
+    assert f["frames"][0]["distance_m"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_json_compare(built):
+    import shutil
+
+    import rasterio
+    tmp, _, _, m = built
+    copy = tmp / "copy.tif"
+    shutil.copy(m["mosaic"], copy)
+    c = run_json("compare", m["mosaic"], copy, "-o", tmp / "d.tif")
+    assert c["shift"] == pytest.approx([0.0, 0.0], abs=1e-3) and c["changed_fraction"] == 0.0
+    with rasterio.open(m["mosaic"]) as src:
+        valid = int((src.read_masks(1) > 0).sum())
+    assert c["common_area"] == pytest.approx(valid * m["pixel_size"] ** 2, rel=0.02)
+    assert c["difference"] == str(tmp / "d.tif") and c["changes"] == str(tmp / "d.changes.tif")
+
+
+def test_json_heading_and_optimize(built):
+    tmp, survey, opts, _ = built
+    h = run_json("heading", survey["navigation"], *opts, "-o", tmp / "h.txt", "--window", 4)
+    assert h["frames"] == 12 == h["recovered"] + h["interpolated"] + h["unrecovered"]
+    assert h["pairs"] == 11 and 0 < h["registered"] <= 11 and h["window"] == 4
+    # synth writes the true headings (no noise): the recovered ones are within a degree of them
+    def headings(path):
+        return np.array([float(r.split()[4]) for r in open(path).read().splitlines()[1:]])
+    error = (headings(h["navigation"]) - headings(survey["navigation"]) + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(error).max() < np.radians(1.0)
+    o = run_json("optimize", survey["navigation"], *opts, "-o", tmp / "o.txt")
+    assert o["navigation"] == str(tmp / "o.txt") and 0 < o["accepted"] <= o["tried"]
+    assert o["summary"][0].startswith("pairs: ") and o["report"] is None
+
+
+def test_json_navjoin(tmp_path):
+    from tests.test_navjoin import make_images, write_series
+    t = np.arange(0, 200, 1.0)
+    nav = write_series(tmp_path / "nav.csv", t, header="time,lon,lat,altitude,heading,pitch,roll",
+                       lonlat=(-32.28 + 1e-6 * t, 37.29 + 1e-6 * t))
+    make_images(tmp_path / "images", [13, 26, 39])
+    j = run_json("navjoin", nav, "--images", tmp_path / "images", "--degrees", "-o", tmp_path / "n.txt")
+    assert j["frames"] == 3 == len(open(j["navigation"]).read().splitlines()) - 1
+    assert j["crs"] == "EPSG:32625" and j["projected_from_lonlat"] is True and j["max_gap_seen"] == 1.0
+
+
+def test_json_errors_are_one_object_naming_file_line_field(small_survey, tmp_path):
+    _set(small_survey, 2, 1, "abc")
+    res = run_cog(small_survey, tmp_path / "out", "--json")
+    assert res.exit_code == 1
+    [line] = res.stdout.strip().splitlines()
+    error = json.loads(line)["error"]
+    assert error["file"] == str(small_survey["navigation"]) and error["line"] == 4 and error["field"] == "x"
+    assert error["type"] == "NavigationError" and error["exit_code"] == 1 and "not a number" in error["message"]
+    res = CliRunner().invoke(cli, ["select", str(small_survey["navigation"]), "--max-overlap", "2", "-o",
+                                   str(tmp_path / "s.txt"), "--json"])
+    assert res.exit_code == 1
+    error = json.loads(res.stdout)["error"]
+    assert error["type"] == "OptionError" and error["file"] is None and "--max-overlap" in error["message"]
+
+
+@pytest.mark.parametrize("command", sorted(cli.commands))
+def test_every_command_has_json(command):
+    assert "--json" in CliRunner().invoke(cli, [command, "--help"]).output

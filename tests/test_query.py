@@ -155,7 +155,7 @@ def test_cli_point_json(survey):
     result = CliRunner().invoke(cli, ["frames", str(gpkg), "--point", str(x), str(y), "--json",
                                       "--navigation", str(paths["navigation"])])
     assert result.exit_code == 0, result.output
-    found = json.loads(result.stdout)
+    found = json.loads(result.stdout)["frames"]
     assert found[0]["index"] == 2 and found[0]["distance_m"] == pytest.approx(0.0, abs=1e-6)
     assert found[0]["path"].endswith("frame_00002.png")
     assert [f["distance_m"] for f in found] == sorted(f["distance_m"] for f in found)
@@ -167,7 +167,7 @@ def test_cli_geotiff_dir(survey, tmp_path):
                                       str(tmp_path / "fr"), "--navigation", str(paths["navigation"]),
                                       "--camera", str(paths["camera"]), "-q"])
     assert result.exit_code == 0, result.output
-    [f] = json.loads(result.stdout)
+    [f] = json.loads(result.stdout)["frames"]
     assert f["geotiff"] == str(tmp_path / "fr" / "frame_00001.tif")
     with rasterio.open(f["geotiff"]) as src:
         assert src.crs.to_epsg() == 32625  # taken from the GeoPackage
@@ -216,6 +216,6 @@ def test_frames_polygon_file_matches_the_same_box(tmp_path):
     by_box = CliRunner().invoke(cli, ["frames", str(gpkg), "--bbox", *map(str, box), "--json", "-q"])
     by_poly = CliRunner().invoke(cli, ["frames", str(gpkg), "--polygon", str(poly), "--json", "-q"])
     assert by_box.exit_code == 0 and by_poly.exit_code == 0, by_poly.output
-    a = [f["index"] for f in _json.loads(by_box.output)]
-    b = [f["index"] for f in _json.loads(by_poly.output)]
+    a = [f["index"] for f in _json.loads(by_box.output)["frames"]]
+    b = [f["index"] for f in _json.loads(by_poly.output)["frames"]]
     assert a and sorted(a) == sorted(b)

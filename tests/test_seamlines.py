@@ -186,7 +186,7 @@ def test_frames_json_carries_taken_from(reference, truth, rng):
             break
     res = runner.invoke(cli, ["frames", str(gpkg), "--point", str(x), str(y), "--json"])
     assert res.exit_code == 0, res.output
-    found = json.loads(res.output)
+    found = json.loads(res.output)["frames"]
     assert [f["index"] for f in found if f["taken_from"] is True] == [k]
     assert all(f["taken_from"] is False for f in found if f["index"] != k) and len(found) >= 2
     human = runner.invoke(cli, ["frames", str(gpkg), "--point", str(x), str(y)])
@@ -203,7 +203,7 @@ def test_a_geopackage_without_seamlines_still_answers(survey, reference, tmp_pat
     found = find_frames(gpkg, p)
     assert found and all(f["taken_from"] is None for f in found)
     res = CliRunner().invoke(cli, ["frames", str(gpkg), "--point", str(p.x), str(p.y), "--json"])
-    assert res.exit_code == 0 and all(f["taken_from"] is None for f in json.loads(res.output))
+    assert res.exit_code == 0 and all(f["taken_from"] is None for f in json.loads(res.output)["frames"])
 
 
 def test_an_area_lists_the_frames_it_was_taken_from(reference):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run, survey_options
+from .options import json_option, progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
@@ -42,11 +42,12 @@ from .options import progress_option, quiet_option, run, survey_options
 @click.option("--vignetting", is_flag=True, help="Divide frames by the survey's smoothed median frame; "
               "replaces the lamp correction.")
 @click.option("--resume", is_flag=True, help="Reuse the finished parts of an interrupted run of the same job.")
+@json_option
 @quiet_option
 @progress_option
 def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
         max_overlap, output, gpkg, blend, compress, coverage_cell, frames_dir, workers, scheduler, no_correction, clahe, normalise_gain,
-        vignetting, resume, quiet, progress_mode):
+        vignetting, resume, as_json, quiet, progress_mode):
     """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE."""
     from ..errors import OptionError
     from ..gmml import mosaic_from_gmml
@@ -71,7 +72,10 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
         return mosaic_from_files(navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
                                  resolution_at_1m=resolution_at_1m, degrees=degrees, **common)
 
-    result = run(task, quiet, progress_mode)
+    report(run(task, quiet, progress_mode, as_json), as_json, _human)
+
+
+def _human(result):
     g = result.grid
     if result.pixel_size_default:
         click.echo(f"pixel size: {g.pixel_size:.6g} m (median ground sampling distance)", err=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run
+from .options import json_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Temporal comparison: co-register two mosaics, difference + change mask.")
@@ -23,9 +23,10 @@ from .options import progress_option, quiet_option, run
               help="Radius (px) of the opening that drops isolated changed pixels; 0 keeps all.")
 @click.option("--compress", default="DEFLATE", show_default=True,
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "NONE"], case_sensitive=False))
+@json_option
 @quiet_option
 @progress_option
-def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress, quiet, progress_mode):
+def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress, as_json, quiet, progress_mode):
     """Compare mosaic B (later survey) with mosaic A (reference) of the same area.
 
     The shift reported is where a feature sits in B minus where it sits in A, metres (x east, y north).
@@ -54,7 +55,10 @@ def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress
         except (OSError, RasterioError) as exc:  # the inputs were opened and checked: writing failed (disk full)
             raise write_error(output, exc) from None
 
-    r = run(task, quiet, progress_mode)
+    report(run(task, quiet, progress_mode, as_json), as_json, _human)
+
+
+def _human(r):
     how = f"estimated on {r.blocks} blocks, spread {r.spread * 1000:.1f} mm" if r.blocks else "given"
     click.echo(f"shift of B against A: dx {r.shift[0]:+.4f} m, dy {r.shift[1]:+.4f} m "
                f"({r.shift_px[0]:+.2f}, {r.shift_px[1]:+.2f} px; {how})")

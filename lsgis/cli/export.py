@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run
+from .options import json_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Export an area of a mosaic: GeoTIFF/PNG/JPEG + world file.")
@@ -17,15 +17,20 @@ from .options import progress_option, quiet_option, run
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help=".tif (+ .tfw, .prj), .png (+ .pgw, .aux.xml) or .jpg (+ .jgw, .aux.xml).")
 @click.option("--quality", default=90, show_default=True, type=int, help="JPEG quality.")
+@json_option
 @quiet_option
 @progress_option
-def export(mosaic, bbox, polygon, window, output, quality, quiet, progress_mode):
+def export(mosaic, bbox, polygon, window, output, quality, as_json, quiet, progress_mode):
     """Write an area of MOSAIC (a mosaic COG) with its georeferencing, for other GIS software."""
     from ..export import export_area
 
     result = run(lambda progress: export_area(mosaic, output, bbox=bbox or None, polygon=polygon,
                                               window=window or None, quality=quality, progress=progress),
-                 quiet, progress_mode)
+                 quiet, progress_mode, as_json)
+    report(result, as_json, _human)
+
+
+def _human(result):
     col, row, w, h = result.window
     click.echo(f"export: {result.path} ({w} x {h} px from column {col}, row {row}; "
                f"{result.valid_pixels} valid) + {', '.join(p.name for p in result.sidecars)}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run, survey_options
+from .options import json_option, progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Footprints, track and coverage of a survey (no mosaic).")
@@ -12,15 +12,17 @@ from .options import progress_option, quiet_option, run, survey_options
 @survey_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="GeoPackage path.")
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
+@json_option
 @quiet_option
 @progress_option
 def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output,
-               coverage_cell, quiet, progress_mode):
+               coverage_cell, as_json, quiet, progress_mode):
     """Write the footprints, track and coverage of NAVIGATION to a GeoPackage."""
     from ..mosaic import footprints_from_files
 
-    survey = run(lambda progress: footprints_from_files(
+    result = run(lambda progress: footprints_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
         degrees=degrees, skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell, progress=progress),
-        quiet, progress_mode)
-    click.echo(f"gpkg: {output} ({len(survey)} footprints; layers footprints, track, coverage)")
+        quiet, progress_mode, as_json)
+    report(result, as_json, lambda r: click.echo(f"gpkg: {output} ({len(r.survey)} footprints; "
+                                                 "layers footprints, track, coverage)"))

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
-from .options import progress_option, quiet_option, run
+from .options import progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Frames whose footprint sees a point or area, nearest nadir first.")
@@ -23,7 +21,8 @@ from .options import progress_option, quiet_option, run
 @click.option("--images-dir", type=click.Path(file_okay=False),
               help="Folder the image paths are relative to [default: the navigation's, else the GeoPackage's].")
 @click.option("--limit", type=int, help="At most this many frames.")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
+@click.option("--json", "as_json", is_flag=True,
+              help='Print one JSON object, {"gpkg", "count", "frames": [...]}, instead of a table (docs/json.md).')
 @click.option("--geotiff-dir", type=click.Path(file_okay=False),
               help="Also write the frames found as GeoTIFFs here (needs --navigation and the camera).")
 @click.option("--navigation", type=click.Path(dir_okay=False), help="The survey's navigation file.")
@@ -43,10 +42,8 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
     the frame the mosaic took the point from (for an area: every frame it took
     pixels from); --json gives it as "taken_from" (null without seamlines).
     """
-    from pathlib import Path
-
     from ..errors import OptionError
-    from ..query import find_frames, footprints_crs, frame_geotiffs, frames_by_index
+    from ..query import query_frames
 
     def task(progress):
         given = [name for name, v in (("--point", point), ("--bbox", bbox), ("--wkt", wkt),
@@ -55,35 +52,17 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
             raise OptionError("give one of --point X Y, --bbox XMIN YMIN XMAX YMAX, --wkt WKT, --polygon FILE "
                               "or --index I"
                               + (f" (got {' and '.join(given)})" if given else ""))
-        if geotiff_dir and not navigation:
-            raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
-        if limit is not None and limit < 1:
-            raise OptionError(f"--limit: at least 1 frame, got {limit}")
-        base = images_dir or (Path(navigation).resolve().parent if navigation else None)
-        if indices:
-            found = frames_by_index(gpkg, indices, layer=layer, base_dir=base)
-        elif polygon:
-            import rasterio.crs
+        return query_frames(gpkg, _geometry(point, bbox, wkt) if point or bbox or wkt else None,
+                            indices=indices or None, polygon=polygon, layer=layer, base_dir=images_dir,
+                            limit=limit, geotiff_dir=geotiff_dir, navigation=navigation, crs=crs,
+                            camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
+                            degrees=degrees, pixel_size=pixel_size, progress=progress)
 
-            from ..export import read_polygons
+    report(run(task, quiet, progress_mode, as_json), as_json, _human)
 
-            area = read_polygons(polygon, rasterio.crs.CRS.from_user_input(footprints_crs(gpkg, layer)))
-            found = find_frames(gpkg, area, layer=layer, base_dir=base, limit=limit)
-        else:
-            found = find_frames(gpkg, _geometry(point, bbox, wkt), layer=layer, base_dir=base, limit=limit)
-        if geotiff_dir and found:
-            written = frame_geotiffs(navigation, [f["index"] for f in found], geotiff_dir,
-                                     crs or footprints_crs(gpkg, layer), camera_path=camera_path,
-                                     fov=fov or None, resolution_at_1m=resolution_at_1m, degrees=degrees,
-                                     pixel_size=pixel_size, progress=progress)
-            for f, path in zip(found, written):
-                f["geotiff"] = str(path)
-        return found
 
-    found = run(task, quiet, progress_mode)
-    if as_json:
-        click.echo(json.dumps(found, indent=1))
-        return
+def _human(result):
+    found = result.frames
     if not found:
         click.echo("no frame sees it", err=True)
         return
@@ -105,7 +84,6 @@ def _geometry(point, bbox, wkt):
         if not (xmax > xmin and ymax > ymin):
             raise OptionError("--bbox: give XMIN YMIN XMAX YMAX with XMAX > XMIN and YMAX > YMIN")
         return shapely.box(xmin, ymin, xmax, ymax)
-    try:
-        return shapely.from_wkt(wkt)
-    except shapely.errors.GEOSException as exc:
-        raise OptionError(f"--wkt: not a geometry: {exc}") from None
+    from ..query import geometry_from_wkt
+
+    return geometry_from_wkt(wkt)

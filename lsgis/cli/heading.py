@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run, survey_options
+from .options import json_option, progress_option, quiet_option, report, run, survey_options
 
 #: Frames listed by name in the summary, at most.
 LIST_LIMIT = 20
@@ -28,27 +28,33 @@ LIST_LIMIT = 20
               help="Frames that cannot be recovered or interpolated keep their recorded heading (listed) "
                    "instead of failing.")
 @click.option("--workers", default=1, show_default=True, type=int, help="Registration threads.")
+@json_option
 @quiet_option
 @progress_option
 def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, window, step,
-            fit, detector, max_gap, keep_unrecovered, workers, quiet, progress_mode):
+            fit, detector, max_gap, keep_unrecovered, workers, as_json, quiet, progress_mode):
     """Write NAVIGATION with each frame's heading rebuilt from consecutive-frame registrations.
 
     Sets of WINDOW consecutive frames are chained from their homographies and rotated onto the
     navigation track; a frame's heading is its set's rotation plus its own chained rotation.
     Positions, altitude, pitch and roll are used as recorded; the heading column is ignored.
     """
-    import numpy as np
-
     from ..heading import HeadingOptions, heading_from_files
     from ..registration import RegistrationOptions
 
     options = HeadingOptions(step=step, fit=fit, max_gap=max_gap, keep_unrecovered=keep_unrecovered,
                              registration=RegistrationOptions(detector=detector))
-    result, rows = run(lambda progress: heading_from_files(
+    result = run(lambda progress: heading_from_files(
         navigation, output, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
         degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs, window=window, options=options,
-        workers=workers, progress=progress), quiet, progress_mode)
+        workers=workers, progress=progress), quiet, progress_mode, as_json)
+    report(result, as_json, _human)
+
+
+def _human(result):
+    import numpy as np
+
+    window, output = result.window, result.output
     reg = result.registration
     counts = result.counts()
     click.echo(f"registered {int(reg.accepted.sum())} of {len(reg)} consecutive pairs "
@@ -65,4 +71,4 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
             names = [result.nav.images[i] for i in frames[:LIST_LIMIT]]
             more = f" and {len(frames) - LIST_LIMIT} more" if len(frames) > LIST_LIMIT else ""
             click.echo(f"{len(frames)} frame(s) {verb}: {', '.join(names)}{more}")
-    click.echo(f"heading recovered for {counts.get('recovered', 0)} of {len(rows)} frames -> {output}")
+    click.echo(f"heading recovered for {counts.get('recovered', 0)} of {len(result.rows)} frames -> {output}")

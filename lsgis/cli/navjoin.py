@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run
+from .options import json_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Interpolate a navigation time series at the images' times (Table A1 out).")
@@ -25,10 +25,11 @@ from .options import progress_option, quiet_option, run
 @click.option("--skip-bad-frames", is_flag=True,
               help="Images with no pose (outside the series, in a gap) are listed and left out instead of failing.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Navigation file to write.")
+@json_option
 @quiet_option
 @progress_option
 def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_gap, degrees, column_specs,
-            skip_bad_frames, output, quiet, progress_mode):
+            skip_bad_frames, output, as_json, quiet, progress_mode):
     """Give every image in --images the pose of NAVCSV at its time, written in the seed's Table A1 layout."""
     import re
     from pathlib import Path
@@ -58,7 +59,10 @@ def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_g
                                time_format=time_format, time_regex=time_regex, nav_time_format=nav_time_format,
                                columns=columns or None, skip_bad_frames=skip_bad_frames, progress=progress)
 
-    result = run(task, quiet, progress_mode)
+    report(run(task, quiet, progress_mode, as_json), as_json, _human)
+
+
+def _human(result):
     crs_text = f"EPSG:{result.crs.to_epsg()}" if result.crs is not None and result.crs.to_epsg() else (
         "the series' own x/y CRS" if result.crs is None else result.crs.to_string())
     click.echo(f"navigation: {result.navigation} ({result.frames} frames, x/y in {crs_text}"

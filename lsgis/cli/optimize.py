@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
-from .options import progress_option, quiet_option, run, survey_options
+from .options import progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Globally aligned navigation from frame registration (seed section 3.2).")
@@ -66,12 +64,11 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             motion_heading_sigma=motion_heading_sigma, detector=detector, fallback=not no_fallback, ecc=not no_ecc,
             max_rounds=rounds, workers=workers, force=force, progress=progress)
 
-    result = run(task, quiet, progress_mode)
-    if as_json:
-        click.echo(json.dumps({"navigation": str(output), "report": str(report_path) if report_path else None,
-                               "report_layers": list(result.report_layers) if report_path else [],
-                               **result.numbers(), "summary": list(result.summary())}))
-        return
+    report(run(task, quiet, progress_mode, as_json), as_json, _human)
+
+
+def _human(result):
+    output, report_path = result.output, result.report_path
     for line in result.summary():
         click.echo(line)
     click.echo(f"navigation: {output}")

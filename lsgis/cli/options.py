@@ -24,6 +24,9 @@ quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar
 progress_option = click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
                                default="bar", show_default=True,
                                help="Progress on stderr: a bar, JSON lines (for programs), or none.")
+json_option = click.option("--json", "as_json", is_flag=True,
+                           help="Print one JSON object on stdout instead of text; on failure "
+                                '{"error": {...}} (docs/json.md).')
 
 
 def survey_options(f):
@@ -72,12 +75,14 @@ class ProgressDisplay:
             self.bar = None
 
 
-def run(task, quiet=False, progress_mode="bar"):
+def run(task, quiet=False, progress_mode="bar", as_json=False):
     """Run ``task(progress)``: report errors on one line, list skipped frames, set the exit code.
 
     Exit codes: 0 done, 1 bad input or a failed step (one-line message; also
     a full disk or a forbidden write the library did not name), 2 an internal
     error (a bug: the traceback only with ``LSGIS_DEBUG=1``), 130 interrupted.
+    With ``as_json`` the failure is also printed on stdout as one JSON object,
+    ``{"error": ...}`` (:func:`error_dict`).
     """
     display = ProgressDisplay("none" if quiet else progress_mode)
     with warnings.catch_warnings(record=True) as caught:
@@ -87,28 +92,54 @@ def run(task, quiet=False, progress_mode="bar"):
         except LsgisError as exc:
             display.close()
             _emit_warnings(caught)
-            click.echo(f"lsgis: error: {one_line(exc)}", err=True)
-            sys.exit(1)
-        except KeyboardInterrupt:
+            _fail("error", one_line(exc), 1, as_json, exc)
+        except KeyboardInterrupt as exc:
             display.close()
             click.echo("lsgis: interrupted", err=True)
-            sys.exit(130)
+            _fail(None, "interrupted", 130, as_json, exc)
         except Exception as exc:  # a bug: say so in one line, keep the traceback for debugging
             display.close()
             if isinstance(exc, OSError) and exc.errno in _ENVIRONMENT_ERRNOS:
                 # Not a bug: the disk, the permissions or the system said no.
                 _emit_warnings(caught)
                 where = f"{exc.filename}: " if exc.filename else ""
-                click.echo(f"lsgis: error: {one_line(where + str(exc.strerror))}", err=True)
-                sys.exit(1)
+                _fail("error", one_line(where + str(exc.strerror)), 1, as_json, exc)
             if os.environ.get("LSGIS_DEBUG"):
                 traceback.print_exc()
-            click.echo(f"lsgis: internal error: {type(exc).__name__}: {one_line(exc)} "
-                       "(set LSGIS_DEBUG=1 for the traceback)", err=True)
-            sys.exit(2)
+            _fail("internal error", f"{type(exc).__name__}: {one_line(exc)}", 2, as_json, exc,
+                  " (set LSGIS_DEBUG=1 for the traceback)")
     display.close()
     _emit_warnings(caught)
     return result
+
+
+def _fail(kind, message, code, as_json, exc=None, hint=""):
+    """Say why on stderr (``lsgis: <kind>: <message>``), with --json also on stdout; exit ``code``."""
+    if kind is not None:
+        click.echo(f"lsgis: {kind}: {message}{hint}", err=True)
+    if as_json:
+        click.echo(json.dumps({"error": error_dict(message, code, exc)}))
+    sys.exit(code)
+
+
+def error_dict(message, code, exc=None) -> dict:
+    """The ``"error"`` object of ``--json`` (docs/json.md): what went wrong and where.
+
+    ``file``, ``line`` (1-based) and ``field`` are those of an
+    :class:`~lsgis.errors.InputError` (or an OS error's file name), else None.
+    """
+    file = getattr(exc, "path", None) or getattr(exc, "filename", None)
+    return {"message": message, "type": type(exc).__name__ if exc is not None else None, "exit_code": code,
+            "file": None if file is None else os.fsdecode(file), "line": getattr(exc, "line", None),
+            "field": getattr(exc, "field", None)}
+
+
+def report(result, as_json, human):
+    """Print ``result``: ``json.dumps(result.to_dict())`` with --json, else ``human(result)``'s lines."""
+    if as_json:
+        click.echo(json.dumps(result.to_dict()))
+    else:
+        human(result)
 
 
 #: Longer messages (GDAL quotes whole SQL scripts) keep their start and their end.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, run
+from .options import json_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Render a synthetic survey (frames, navigation, camera, ground truth).")
@@ -75,6 +75,7 @@ from .options import progress_option, quiet_option, run
 @click.option("--albedo-cell", type=float, help="Pixel size of albedo.tif, m (default: the nadir GSD).")
 @click.option("--texture-size", type=int, help="Side of the periodic seafloor texture, texels (smaller: faster, "
                                                "repeats sooner).  [default: 2048]")
+@json_option
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
@@ -82,7 +83,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
           auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
-          texture_size, quiet, progress_mode):
+          texture_size, as_json, quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
     Realistic frames (lamps, water, camera effects, seabed, relief): see
@@ -132,8 +133,12 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
     opts = realistic_options(**chosen) if realistic else SynthOptions(**chosen)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
-    paths = run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode)
-    click.echo(f"survey: {paths['navigation']} with {opts.frames} frames; camera {paths['camera']}")
+    report(run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode, as_json), as_json,
+           _human)
+
+
+def _human(paths):
+    click.echo(f"survey: {paths['navigation']} with {len(paths['pose']['x'])} frames; camera {paths['camera']}")
     truth = [str(paths[k]) for k in ("truth", "albedo", "dem") if k in paths]
     if truth:
         click.echo(f"truth:  {', '.join(truth)}")

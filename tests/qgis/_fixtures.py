@@ -1,7 +1,10 @@
 """Fixtures of the QGIS suite (imported by conftest.py only where QGIS is installed)."""
 
+import atexit
 import gc
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,8 +22,27 @@ from qgis_plugin.plugin import LsgisPlugin  # noqa: E402
 #: The survey of the issue: 30 frames, two and a bit lines, footprints about 3.3 x 2.2 m.
 SURVEY = dict(frames=30, width=192, height=128, altitude=4.0, spacing=1.0, line_spacing=1.6)
 
-#: The ``lsgis`` console script of this venv: the same package, run as a child process.
-EXECUTABLE = str(Path(sys.executable).parent / "lsgis")
+
+
+def _checkout_executable() -> str:
+    """An ``lsgis`` program running this checkout's code, in this interpreter, as a child process.
+
+    Not the venv's ``lsgis`` console script: that runs whatever the venv
+    installed (another checkout's code, if it was installed from one), and
+    the backend drops PYTHONPATH from the child's environment, so the script
+    puts this checkout first on ``sys.path`` itself.
+    """
+    folder = Path(tempfile.mkdtemp(prefix="lsgis-exe-"))
+    atexit.register(shutil.rmtree, folder, True)
+    script = folder / "lsgis"
+    script.write_text(f"#!{sys.executable}\nimport sys\nsys.path.insert(0, {str(ROOT)!r})\n"
+                      "from lsgis.cli.main import cli\nsys.exit(cli())\n")
+    script.chmod(0o755)
+    return str(script)
+
+
+#: The lsgis executable of the executable-mode tests: this checkout's code, run as a child process.
+EXECUTABLE = _checkout_executable()
 
 
 def pytest_collection_modifyitems(items):

@@ -7,7 +7,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-from ._fixtures import ROOT
+from ._fixtures import EXECUTABLE, ROOT
 
 LOAD = r"""
 import sys
@@ -77,7 +77,7 @@ def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
     with zipfile.ZipFile(archive) as z:
         z.extractall(plugins)
     env = {"HOME": str(tmp_path / "home"), "QT_QPA_PLATFORM": "offscreen",
-           "PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin"}
+           "PATH": f"{Path(EXECUTABLE).parent}:{Path(sys.executable).parent}:/usr/bin:/bin"}
     enable = subprocess.run(["qgis_process.bin", "plugins", "enable", "lsgis_qgis"], env=env, capture_output=True,
                             text=True, timeout=120)
     assert enable.returncode == 0, enable.stderr[-2000:]
@@ -86,6 +86,6 @@ def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
                           f"NAV={survey['navigation']}", f"CAMERA={survey['camera']}", "CRS=EPSG:32625",
                           f"OUTPUT_GPKG={gpkg}"], env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
-    assert f"lsgis runs as {Path(sys.executable).parent / 'lsgis'}" in run.stdout
+    assert f"lsgis runs as {EXECUTABLE}" in run.stdout  # this checkout's lsgis, first on PATH
     assert f"FOOTPRINTS:\t{gpkg}|layername=footprints" in run.stdout
     assert gpkg.is_file()

@@ -284,7 +284,7 @@ def test_executable_gets_clean_env_progress_and_one_line_error(fake_lsgis, tmp_p
     record = json.loads((tmp_path / "seen.json").read_text())
     assert not {"PYTHONPATH", "PROJ_DATA", "GDAL_DATA"} & set(record["env"])
     assert record["argv"][1:] == ["footprints", "nav.txt", "--crs", "EPSG:32625", "--camera", "c.json", "-o",
-                                  str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--progress", "json"]
+                                  str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--json", "--progress", "json"]
 
 
 def test_no_lsgis_anywhere_says_how_to_install(monkeypatch):

@@ -1,0 +1,135 @@
+"""Process state lsgis sets, in one place: GDAL's cache and threads, OpenCV's log.
+
+Nothing here acts on import. Each setting is made for the duration of a call
+(a context manager) and undone after it, so a program that imports lsgis
+(QGIS, a notebook) keeps its own GDAL and OpenCV configuration.
+
+Units: rasterio hands an integer ``GDAL_CACHEMAX`` to ``GDALSetCacheMax64``,
+which takes **bytes** (``GDAL_CACHEMAX=256`` is a 256-byte cache, not
+256 MB), and refuses strings such as ``"256MB"``; so every size here is
+bytes, named ``*_BYTES``.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from contextlib import contextmanager
+
+MiB = 1 << 20
+#: GDAL block cache while writing rasters (pyramid levels, the COG copy).
+#: Dirty blocks are flushed long before this; GDAL's default (5% of RAM)
+#: would make peak memory grow with the machine instead of the job.
+GDAL_CACHE_BYTES = 256 * MiB
+#: GDAL block cache while writing the coverage raster into the GeoPackage.
+COVERAGE_CACHE_BYTES = 64 * MiB
+
+
+def cpu_count() -> int:
+    """Cores this process may run on (its affinity mask: a container's or a batch job's share)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def gdal_threads(workers=None) -> int:
+    """GDAL's thread count for a ``workers`` parameter.
+
+    ``None`` (lsgis's default: a thread per core) gives :func:`cpu_count`;
+    ``1`` (one thread) gives 1; ``N`` processes give N threads for the steps
+    that run in the parent (the COG copy).
+    """
+    if workers is None:
+        return cpu_count()
+    return max(1, int(workers))
+
+
+_cache_lock = threading.Lock()
+_cache_users = 0
+_cache_saved = None
+
+
+@contextmanager
+def gdal_config(cache_bytes: int | None = None, threads=None, **options):
+    """A ``rasterio.Env`` with ``threads`` GDAL threads, and GDAL's block cache bounded while it runs.
+
+    ``cache_bytes`` None: :data:`GDAL_CACHE_BYTES` (read at the call, so a
+    benchmark can set it); ``threads`` None leaves ``GDAL_NUM_THREADS`` as it
+    is. Other GDAL options pass through (e.g. ``GDAL_TIFF_INTERNAL_MASK=True``).
+
+    The cache is process-wide (``GDALSetCacheMax64``), and parts of a mosaic
+    are written on several threads at once: the first block in saves the
+    caller's cache, the last one out restores it (rasterio's own restore
+    happens per ``Env`` and would let one thread undo another's).
+    """
+    global _cache_users, _cache_saved
+    import rasterio
+    from rasterio.env import set_gdal_config
+
+    cache = int(GDAL_CACHE_BYTES if cache_bytes is None else cache_bytes)
+    config = dict(options)
+    if threads is not None:
+        config["GDAL_NUM_THREADS"] = str(int(threads))
+    with _cache_lock:
+        if _cache_users == 0:
+            _cache_saved = effective_cache_bytes()
+        _cache_users += 1
+        set_gdal_config("GDAL_CACHEMAX", cache)
+    try:
+        with rasterio.Env(**config):
+            yield
+    finally:
+        with _cache_lock:
+            _cache_users -= 1
+            if _cache_users == 0:
+                set_gdal_config("GDAL_CACHEMAX", _cache_saved)
+
+
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_saved = None
+
+
+@contextmanager
+def opencv_quiet():
+    """OpenCV's own log silenced while the block runs (lsgis reports a bad frame on one line itself).
+
+    OpenCV's log level is process-wide, and frames are decoded on many
+    threads at once: the first thread in saves the level, the last one out
+    restores it.
+    """
+    global _opencv_users, _opencv_saved
+    get, set_ = _opencv_log_functions()
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_saved = get()
+            set_(OPENCV_SILENT)
+        _opencv_users += 1
+    try:
+        yield
+    finally:
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                set_(_opencv_saved)
+
+
+#: OpenCV's ``LOG_LEVEL_SILENT``.
+OPENCV_SILENT = 0
+
+
+def _opencv_log_functions():
+    """OpenCV's (get, set) log level: ``cv2.getLogLevel`` up to 4.11, ``cv2.utils.logging`` after."""
+    import cv2
+
+    if hasattr(cv2, "getLogLevel"):
+        return cv2.getLogLevel, cv2.setLogLevel
+    return cv2.utils.logging.getLogLevel, cv2.utils.logging.setLogLevel
+
+
+def effective_cache_bytes() -> int:
+    """The block cache GDAL has now, bytes (what ``GDALGetCacheMax64`` says, via rasterio)."""
+    from rasterio.env import get_gdal_config
+
+    return int(get_gdal_config("GDAL_CACHEMAX"))

@@ -1,0 +1,101 @@
+"""Process state (lsgis._env): the GDAL cache and threads lsgis really gets, OpenCV's log, nothing on import.
+
+The cache is read back from GDAL (``GDALGetCacheMax64``, which rasterio
+returns for ``get_gdal_config("GDAL_CACHEMAX")``), not from lsgis's constants:
+``rasterio.Env(GDAL_CACHEMAX=256)`` gives a 256-*byte* cache.
+"""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import rasterio
+import rasterio.shutil
+from rasterio.env import get_gdal_config
+
+from lsgis import _env
+from lsgis.cog import cog_profile, write_cog
+from lsgis.crs import resolve_crs
+from lsgis.grid import MosaicGrid
+from lsgis.pyramid import PyramidWriter
+
+MiB = 1 << 20
+
+
+def test_rasterio_takes_an_integer_cache_as_bytes():
+    """The trap the old code fell into, measured: why every size in _env is bytes."""
+    with rasterio.Env(GDAL_CACHEMAX=256):
+        assert get_gdal_config("GDAL_CACHEMAX") == 256
+
+
+def test_cache_inside_the_context_and_restored_after():
+    with rasterio.Env():
+        before = get_gdal_config("GDAL_CACHEMAX")
+        with _env.gdal_config(threads=3):
+            assert _env.effective_cache_bytes() == 256 * MiB
+            assert get_gdal_config("GDAL_NUM_THREADS") == 3
+        assert get_gdal_config("GDAL_CACHEMAX") == before
+
+
+@pytest.fixture
+def small_raster(tmp_path):
+    path = tmp_path / "src.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=64, height=48, count=1, dtype="uint8",
+                       crs="EPSG:32625", transform=rasterio.Affine(0.1, 0, 0, 0, -0.1, 4.8)) as dst:
+        dst.write(np.arange(64 * 48, dtype=np.uint8).reshape(1, 48, 64))
+    return path
+
+
+@pytest.mark.parametrize("threads, expected", [(None, _env.cpu_count()), (1, 1), (2, 2)])
+def test_write_cog_runs_with_a_real_cache_and_the_threads_asked(small_raster, tmp_path, monkeypatch, threads,
+                                                                expected):
+    seen = {}
+    copy = rasterio.shutil.copy
+
+    def spy(src, dst, **options):
+        seen.update(cache=_env.effective_cache_bytes(), threads=get_gdal_config("GDAL_NUM_THREADS"),
+                    option=options["num_threads"])
+        return copy(src, dst, **options)
+
+    monkeypatch.setattr(rasterio.shutil, "copy", spy)
+    write_cog(small_raster, tmp_path / "out.tif", cog_profile("DEFLATE"), threads=threads)
+    assert seen["cache"] == 256 * MiB  # not 256 bytes
+    assert seen["threads"] == expected and seen["option"] == expected
+    with rasterio.open(tmp_path / "out.tif") as src:
+        assert src.read(1)[10, 10] == (10 * 64 + 10) % 256
+
+
+def test_pyramid_writer_cache(tmp_path):
+    grid = MosaicGrid(0.0, 10.0, 0.1, 100, 100, 64)
+    with PyramidWriter(tmp_path / "p", grid, 1, "uint8", resolve_crs("EPSG:32625")):
+        assert _env.effective_cache_bytes() == 256 * MiB
+
+
+def test_gdal_threads_follow_workers():
+    assert _env.gdal_threads(None) == _env.cpu_count() >= 1
+    assert _env.gdal_threads(1) == 1 and _env.gdal_threads(4) == 4
+
+
+def test_importing_lsgis_leaves_opencv_and_gdal_alone():
+    """In a fresh interpreter: the levels before and after ``import lsgis.images`` (and the CLI) are equal."""
+    code = ("import rasterio.env as e; from lsgis._env import _opencv_log_functions as f; get = f()[0]\n"
+            "before = (get(), e.get_gdal_config('GDAL_CACHEMAX'))\n"
+            "import lsgis.images, lsgis.mosaic, lsgis.cli.main\n"
+            "print(before == (get(), e.get_gdal_config('GDAL_CACHEMAX')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True", out.stderr
+
+
+def test_opencv_is_quiet_only_inside_and_nests():
+    get, set_ = _env._opencv_log_functions()
+    warning, before = 3, get()  # OpenCV's LOG_LEVEL_WARNING
+    set_(warning)
+    try:
+        with _env.opencv_quiet():
+            with _env.opencv_quiet():
+                assert get() == 0  # LOG_LEVEL_SILENT
+            assert get() == 0  # the outer block still runs
+        assert get() == warning
+    finally:
+        set_(before)
