@@ -2,10 +2,11 @@
 
 Before the fix lsgis passed ``GDAL_CACHEMAX=256`` to ``rasterio.Env``, which
 rasterio hands to ``GDALSetCacheMax64`` as bytes: a 256-byte cache. Now it is
-``lsgis._env.GDAL_CACHE_BYTES`` (256 MiB). Both are run here, alternately, in
-the same session: a child process per run sets the cache, builds the mosaic
-of one synthetic survey with ``--workers 1``, and reports its peak RSS
-(``os.wait4``), wall time and the cache GDAL really had.
+``lsgis._env.GDAL_CACHE_BYTES``, bytes. The old cache and two candidates are
+run here, alternately, in the same session: a child process per run sets the
+cache, builds the mosaic of one synthetic survey with ``--workers 1``, and
+reports its peak RSS (``os.wait4``), wall and CPU time and the cache GDAL
+really had.
 
     .venv/bin/python benchmarks/gdal_cache.py --frames 300 --repeats 3
 """
@@ -37,7 +38,8 @@ cli()
 """
 
 #: (name, cache bytes the child sets)
-VARIANTS = [("before: GDAL_CACHEMAX=256 (bytes)", 256), ("after: 256 MiB", 256 << 20)]
+VARIANTS = [("before: GDAL_CACHEMAX=256 (bytes)", 256), ("after: 16 MiB (GDAL_CACHE_BYTES)", 16 << 20),
+            ("256 MiB (the cap the docs described)", 256 << 20)]
 
 
 def main():

@@ -17,12 +17,14 @@ import threading
 from contextlib import contextmanager
 
 MiB = 1 << 20
-#: GDAL block cache while writing rasters (pyramid levels, the COG copy).
-#: Dirty blocks are flushed long before this; GDAL's default (5% of RAM)
-#: would make peak memory grow with the machine instead of the job.
-GDAL_CACHE_BYTES = 256 * MiB
-#: GDAL block cache while writing the coverage raster into the GeoPackage.
-COVERAGE_CACHE_BYTES = 64 * MiB
+#: GDAL block cache while lsgis writes rasters (pyramid levels, the COG copy,
+#: the coverage raster). They stream: a block is written once and read once,
+#: so a cache buys no speed, only memory. GDAL's default (5% of RAM) would make
+#: peak memory grow with the machine; 256 MiB cost 263 MiB more peak RSS and
+#: 10% more CPU than 16 MiB on 1,000 frames (benchmarks/gdal_cache.py,
+#: docs/benchmarks.md). 16 MiB holds a tile row of 512 px RGB blocks of a
+#: 10,000 px wide mosaic.
+GDAL_CACHE_BYTES = 16 * MiB
 
 
 def cpu_count() -> int:

@@ -32,7 +32,7 @@ from rasterio.errors import RasterioError
 from rasterio.features import rasterize
 from rasterio.windows import Window
 
-from ._env import COVERAGE_CACHE_BYTES, gdal_config
+from ._env import gdal_config
 from .errors import LsgisError, OutputError
 
 #: Coverage is computed and written in full-width strips this many cells
@@ -378,7 +378,7 @@ def write_coverage(path, srs, polygons, footprints, cell, progress):
                    QUANTITY_DEFINITION="Number of frames whose footprint contains the cell centre")
     what = "raster 'coverage'"
     # A bounded block cache (bytes): GDAL's default (5% of RAM) holds every written tile.
-    with gdal_config(COVERAGE_CACHE_BYTES):
+    with gdal_config():
         _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
                                 progress)
 

@@ -33,7 +33,7 @@ def test_cache_inside_the_context_and_restored_after():
     with rasterio.Env():
         before = get_gdal_config("GDAL_CACHEMAX")
         with _env.gdal_config(threads=3):
-            assert _env.effective_cache_bytes() == 256 * MiB
+            assert _env.effective_cache_bytes() == _env.GDAL_CACHE_BYTES >= MiB
             assert get_gdal_config("GDAL_NUM_THREADS") == 3
         assert get_gdal_config("GDAL_CACHEMAX") == before
 
@@ -60,7 +60,7 @@ def test_write_cog_runs_with_a_real_cache_and_the_threads_asked(small_raster, tm
 
     monkeypatch.setattr(rasterio.shutil, "copy", spy)
     write_cog(small_raster, tmp_path / "out.tif", cog_profile("DEFLATE"), threads=threads)
-    assert seen["cache"] == 256 * MiB  # not 256 bytes
+    assert seen["cache"] == _env.GDAL_CACHE_BYTES >= MiB  # not 256 bytes
     assert seen["threads"] == expected and seen["option"] == expected
     with rasterio.open(tmp_path / "out.tif") as src:
         assert src.read(1)[10, 10] == (10 * 64 + 10) % 256
@@ -69,7 +69,7 @@ def test_write_cog_runs_with_a_real_cache_and_the_threads_asked(small_raster, tm
 def test_pyramid_writer_cache(tmp_path):
     grid = MosaicGrid(0.0, 10.0, 0.1, 100, 100, 64)
     with PyramidWriter(tmp_path / "p", grid, 1, "uint8", resolve_crs("EPSG:32625")):
-        assert _env.effective_cache_bytes() == 256 * MiB
+        assert _env.effective_cache_bytes() == _env.GDAL_CACHE_BYTES >= MiB
 
 
 def test_gdal_threads_follow_workers():
