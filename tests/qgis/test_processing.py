@@ -287,6 +287,39 @@ def test_executable_gets_clean_env_progress_and_one_line_error(fake_lsgis, tmp_p
                                   str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--json", "--progress", "json"]
 
 
+def _script(path, body):
+    path.write_text(f"#!{sys.executable}\nimport json, sys\n{body}")
+    path.chmod(path.stat().st_mode | stat.S_IEXEC)
+    return path
+
+
+def test_executable_error_comes_from_its_json_and_an_old_lsgis_is_named(tmp_path):
+    json_error = _script(tmp_path / "new-lsgis", """
+print(json.dumps({"error": {"message": "from the JSON", "type": "OptionError", "exit_code": 1,
+                            "file": None, "line": None, "field": None}}))
+sys.stderr.write("lsgis: error: from stderr\\n")
+sys.exit(1)
+""")
+    with pytest.raises(LsgisRunError, match="^from the JSON$"):
+        Backend("executable", str(json_error)).select_frames("nav.txt", tmp_path / "o.txt", 0.05)
+    old = _script(tmp_path / "old-lsgis", """
+sys.stderr.write("Usage: lsgis select [OPTIONS] NAVIGATION\\nError: No such option: --json\\n")
+sys.exit(2)
+""")
+    with pytest.raises(LsgisRunError, match="older than this plugin"):
+        Backend("executable", str(old)).select_frames("nav.txt", tmp_path / "o.txt", 0.05)
+
+
+def test_both_modes_return_the_same_dict(survey, tmp_path):
+    """Each operation is written once: the executable's --json and the library's to_dict() agree."""
+    found = {mode: Backend(mode, EXECUTABLE).select_frames(survey["navigation"], tmp_path / f"{mode}.txt", 0.2,
+                                                           camera=survey["camera"])
+             for mode in ("library", "executable")}
+    assert found["library"].pop("navigation") == str(tmp_path / "library.txt")
+    assert found["executable"].pop("navigation") == str(tmp_path / "executable.txt")
+    assert found["library"] == found["executable"] and 0 < found["library"]["selected"] < 30
+
+
 def test_no_lsgis_anywhere_says_how_to_install(monkeypatch):
     monkeypatch.setattr("qgis_plugin.backend.library_available", lambda: False)
     monkeypatch.setenv("PATH", "/nonexistent")
