@@ -11,7 +11,7 @@ with this tree's :mod:`lsgis.synth`: misalignment over every truly overlapping p
 (median, p95, max), absolute position error (median, max), frames linked by method
 (from the report's ``links`` layer), pairs tried / accepted, wall time.
 
-    .venv/bin/python benchmarks/optimize_realistic.py [--frames 267] [--baseline main] [--after COMMIT]
+    .venv/bin/python benchmarks/optimize_realistic.py [--frames 267] [--baseline main] [--after COMMIT] [--reliefs 0 0.3 1]
     .venv/bin/python benchmarks/run.py --section optimize-realistic [--frames 120]
 """
 
@@ -100,14 +100,15 @@ def measure(survey: Path, out: Path) -> dict:
             "frames": len(nav), "linked": int(len(linked)), "by_method": by_method}
 
 
-def section(frames: int | None = None, baseline: str = "main", after: str | None = None) -> tuple[str, list]:
+def section(frames: int | None = None, baseline: str = "main", after: str | None = None,
+            reliefs=RELIEFS) -> tuple[str, list]:
     frames = frames or 267
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", baseline], check=True,
                             capture_output=True, text=True).stdout.strip()
     old_tree = export_tree(baseline)
     new_tree = ROOT if after is None else export_tree(after)
     rows, commands = [], []
-    for relief in RELIEFS:
+    for relief in reliefs:
         survey = ensure_survey(frames, relief)
         for name, tree in (("before", old_tree), ("after", new_tree)):
             out = DATA / "runs" / f"optimize-realistic-{frames}-relief{relief:g}-{name}"
@@ -139,8 +140,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=267, help="Frames per survey [267].")
     ap.add_argument("--baseline", default="main", help="The commit to compare with [main].")
     ap.add_argument("--after", help="A commit to measure instead of this working tree.")
+    ap.add_argument("--reliefs", type=float, nargs="+", default=list(RELIEFS), help="Reliefs, m [0 0.3 1].")
     args = ap.parse_args(argv)
-    text, commands = section(args.frames, args.baseline, args.after)
+    text, commands = section(args.frames, args.baseline, args.after, tuple(args.reliefs))
     print(text)
     for what, cmd in commands:
         print(f"{what}: {cmd}")

@@ -34,6 +34,9 @@ from .matches import Matches
 #: Order of the six pose parameters of a frame.
 PARAMETERS = ("x", "y", "altitude", "heading", "pitch", "roll")
 NP = len(PARAMETERS)
+#: With a local seafloor plane per frame (:func:`align_poses` ``slope_sigma``), two more
+#: parameters follow the pose: the plane's rise per metre east and per metre north.
+SLOPES = ("slope_east", "slope_north")
 
 
 # ---------------------------------------------------------------- robust losses
@@ -285,7 +288,8 @@ class Alignment:
     terms_before, terms_after : dict of str -> float
         The same split by term: ``matches``, ``position`` (navigation x, y),
         ``heading``, ``attitude`` (pitch and roll), ``altitude``, ``fixes``,
-        ``fiducials``, ``motion`` (relative-motion increments).
+        ``fiducials``, ``motion`` (relative-motion increments), and ``slope``
+        (the seafloor slopes' priors) when they are solved for.
     pair_rms_before, pair_rms_after : ndarray, shape (P,)
         RMS over each pair's points of the seafloor distance between their two
         projections, m (NaN for a pair without points).
@@ -301,6 +305,9 @@ class Alignment:
         ``max_iterations``.
     message : str
         Why the iterations stopped.
+    slope : ndarray, shape (N, 2), or None
+        Each frame's solved seafloor slope (rise per metre east, north), when
+        solved for (``slope_sigma``).
     """
 
     x: np.ndarray
@@ -321,6 +328,7 @@ class Alignment:
     converged: bool
     message: str = ""
     history: list = field(default_factory=list, repr=False)
+    slope: np.ndarray | None = None
 
     def pose_array(self) -> np.ndarray:
         """The poses as one array, shape (N, 6), in :data:`PARAMETERS` order."""
@@ -356,8 +364,12 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
     Parameters
     ----------
     camera : Camera
-    poses : ndarray, shape (N, 6)
-        Poses in :data:`PARAMETERS` order (radians).
+    poses : ndarray, shape (N, 6) or (N, 8)
+        Poses in :data:`PARAMETERS` order (radians); with eight columns, the
+        last two are each frame's seafloor slopes (:data:`SLOPES`): the ground
+        under the frame is then the plane through the point ``altitude`` below
+        the camera centre rising by ``slope_east`` per metre east and
+        ``slope_north`` per metre north, instead of the level plane.
     frame : ndarray of int, shape (K,)
         The frame each pixel is in.
     uv : ndarray, shape (K, 2)
@@ -370,7 +382,7 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
     ground : ndarray, shape (K, 2)
         Easting, northing, m: the same as ``apply_homography(inv(H_i), uv)``
         with ``H_i = frame_homography(camera, *poses[i])``.
-    d_ground : ndarray, shape (K, 2, 6), only if ``jacobian``
+    d_ground : ndarray, shape (K, 2, 6) (or (K, 2, 8) with slopes), only if ``jacobian``
         d(easting, northing) / d(pose parameters of the pixel's own frame).
 
     Examples
@@ -400,6 +412,7 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
         return np.concatenate([M, d], axis=1)[frame]
 
     u, v = uv[:, 0], uv[:, 1]
+    slope = poses[frame, NP:NP + 2] if poses.shape[1] > NP else None
 
     def rays(m):
         return (m[:, 0] * u + m[:, 1] * v + m[:, 2], m[:, 3] * u + m[:, 4] * v + m[:, 5],
@@ -407,13 +420,16 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
 
     m = per_frame(R, True)
     rn, re, rd = rays(m)
-    inv_d = 1.0 / rd
+    # The ray (n, e, d) t from the centre meets the plane where t (d + s_e e + s_n n) = h
+    # (a level seafloor: s = 0, t = h / d).
+    depth = rd if slope is None else rd + slope[:, 0] * re + slope[:, 1] * rn
+    inv_d = 1.0 / depth
     tn, te = rn * inv_d, re * inv_d
     h = m[:, 11]
     ground = np.column_stack([m[:, 9] + h * te, m[:, 10] + h * tn])
     if not jacobian:
         return ground
-    J = np.zeros((len(uv), 2, NP))
+    J = np.zeros((len(uv), 2, poses.shape[1]))
     J[:, 0, 0] = 1.0
     J[:, 1, 1] = 1.0
     J[:, 0, 2] = te
@@ -421,9 +437,14 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
     for col, dRa in zip((3, 4, 5), dR):
         dm = per_frame(dRa, False)
         dn, de, dd = rays(dm)
+        if slope is not None:
+            dd = dd + slope[:, 0] * de + slope[:, 1] * dn
         # d(east) = d(xc) + d(hc) te + hc d(te), d(te) = (de - te dd) / rd; likewise north.
         J[:, 0, col] = dm[:, 9] + dm[:, 11] * te + h * (de - te * dd) * inv_d
         J[:, 1, col] = dm[:, 10] + dm[:, 11] * tn + h * (dn - tn * dd) * inv_d
+    if slope is not None:       # d(h te) / d s_e = -h te te, and likewise
+        J[:, 0, NP], J[:, 0, NP + 1] = -h * te * te, -h * te * tn
+        J[:, 1, NP], J[:, 1, NP + 1] = -h * tn * te, -h * tn * tn
     return ground, J
 
 
@@ -444,15 +465,23 @@ class _Problem:
     """
 
     def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point",
-                 motion=None):
+                 motion=None, slope_sigma=None, slope_step_sigma=None):
         self.camera = camera
         self.motion = motion if motion is not None and len(motion) else None
-        # Pairs with a block off the diagonal: the matches' pairs, then the motion's.
-        self.block_pairs = (matches.pairs if self.motion is None
-                            else np.concatenate([matches.pairs.reshape(-1, 2), self.motion.pairs]))
         self.robust_unit = robust_unit
-        self.prior = priors.pose_array()
-        self.n = len(self.prior)
+        pose = priors.pose_array()
+        self.n = len(pose)
+        # Per frame: the six pose parameters, then (with slopes) the local seafloor's two.
+        self.k = NP if slope_sigma is None else NP + len(SLOPES)
+        self.prior = np.column_stack([pose, np.zeros((self.n, self.k - NP))])
+        # Neighbours whose slopes are held alike: consecutive frames see nearly the same seafloor.
+        self.slope_pairs = (np.column_stack([np.arange(self.n - 1), np.arange(1, self.n)])
+                            if self.k > NP and slope_step_sigma is not None and self.n > 1 else np.zeros((0, 2), int))
+        self.slope_step_sigma = slope_step_sigma
+        # Pairs with a block off the diagonal: the matches' pairs, the motion's, the slopes'.
+        self.block_pairs = np.concatenate([matches.pairs.reshape(-1, 2)]
+                                          + ([] if self.motion is None else [self.motion.pairs])
+                                          + [self.slope_pairs]).astype(np.int64)
         self.matches = matches
         self.pa = matches.pairs[matches.pair_of_point, 0]
         self.pb = matches.pairs[matches.pair_of_point, 1]
@@ -463,7 +492,7 @@ class _Problem:
         self.heading_sigma = priors.heading_sigma
         prior_sig = [priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
                      priors.heading_sigma if priors.heading_sigma is not None else np.inf,
-                     priors.attitude_sigma, priors.attitude_sigma]
+                     priors.attitude_sigma, priors.attitude_sigma] + [slope_sigma] * (self.k - NP)
         weight = np.tile(1.0 / np.asarray(prior_sig, dtype=float), (self.n, 1))   # 0 for no heading prior
         if priors.position_sigma is not None:
             weight[:, :2] = (1.0 / np.asarray(priors.position_sigma, dtype=float))[:, None]
@@ -489,6 +518,11 @@ class _Problem:
         gb, Jb = ground_points(self.camera, poses, self.pb, m.points_b, jacobian=True)
         s = 1.0 / self.point_sigma
         return (ga - gb) * s[:, None], Ja * s[:, None, None], -Jb * s[:, None, None]
+
+    def slope_step_residuals(self, poses):
+        """(S, 2) slope differences of neighbouring frames over their sigma."""
+        a, b = self.slope_pairs[:, 0], self.slope_pairs[:, 1]
+        return (poses[b, NP:] - poses[a, NP:]) / self.slope_step_sigma
 
     def fix_residuals(self, poses):
         f = self.fixes
@@ -575,6 +609,9 @@ class _Problem:
         out["heading"] = 0.5 * float(pr[:, 3].sum())
         out["attitude"] = 0.5 * float(pr[:, 4:].sum())
         out["altitude"] = 0.5 * float(pr[:, 2].sum())
+        if self.k > NP:
+            out["slope"] = 0.5 * float(pr[:, NP:].sum()) + (
+                0.5 * float(np.sum(self.slope_step_residuals(poses) ** 2)) if len(self.slope_pairs) else 0.0)
         out["fixes"] = 0.5 * float(np.sum(self.fix_residuals(poses) ** 2)) if self.fixes is not None else 0.0
         out["fiducials"] = (0.5 * float(np.sum(self.fiducial_residuals(poses) ** 2))
                             if self.fiducials is not None else 0.0)
@@ -587,10 +624,10 @@ class _Problem:
     # -- the stacked residual vector and its Jacobian (for checks and for scipy)
 
     def residuals(self, theta):
-        poses = theta.reshape(-1, NP)
+        poses = theta.reshape(-1, self.k)
         parts = [self.match_residuals(poses).ravel()]
         pr = self.prior_residuals(poses)
-        cols = [0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]
+        cols = ([0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]) + list(range(NP, self.k))
         parts += [pr[:, cols[:2]].ravel()] + [pr[:, c] for c in cols[2:]]
         if self.fixes is not None:
             parts.append(self.fix_residuals(poses).ravel())
@@ -601,44 +638,47 @@ class _Problem:
             parts.append(r.ravel())
             if h is not None:
                 parts.append(h)
+        if len(self.slope_pairs):
+            parts.append(self.slope_step_residuals(poses).ravel())
         return np.concatenate(parts)
 
     def jacobian(self, theta):
         """The sparse Jacobian of :meth:`residuals`, CSR."""
-        poses = theta.reshape(-1, NP)
+        NK = self.k
+        poses = theta.reshape(-1, NK)
         n, k = self.n, self.n_points
         rows, cols, vals = [], [], []
         row0 = 0
         if k:
             _, Ja, Jb = self.match_residuals(poses, jacobian=True)
             r = row0 + 2 * np.arange(k)[:, None, None] + np.arange(2)[None, :, None]
-            r = np.broadcast_to(r, (k, 2, NP))
+            r = np.broadcast_to(r, (k, 2, NK))
             for frames, J in ((self.pa, Ja), (self.pb, Jb)):
-                c = np.broadcast_to(NP * frames[:, None, None] + np.arange(NP)[None, None, :], (k, 2, NP))
+                c = np.broadcast_to(NK * frames[:, None, None] + np.arange(NK)[None, None, :], (k, 2, NK))
                 rows.append(r.ravel()), cols.append(c.ravel()), vals.append(J.ravel())
         row0 += 2 * k
-        order = [0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]
+        order = ([0, 1, 3, 4, 5, 2] if self.heading_sigma is not None else [0, 1, 4, 5, 2]) + list(range(NP, NK))
         # position: (N, 2) frame-major, then one block of N per other parameter
         idx = np.arange(n)
-        rows.append(row0 + 2 * idx[:, None] + np.arange(2)), cols.append(NP * idx[:, None] + np.arange(2))
+        rows.append(row0 + 2 * idx[:, None] + np.arange(2)), cols.append(NK * idx[:, None] + np.arange(2))
         vals.append(self.prior_weight[:, :2])
         row0 += 2 * n
         for p in order[2:]:
-            rows.append(row0 + idx), cols.append(NP * idx + p), vals.append(self.prior_weight[:, p])
+            rows.append(row0 + idx), cols.append(NK * idx + p), vals.append(self.prior_weight[:, p])
             row0 += n
         if self.fixes is not None:
             f = self.fixes
             nf = len(f.frame)
             rows.append(row0 + 2 * np.arange(nf)[:, None] + np.arange(2))
-            cols.append(NP * f.frame[:, None] + np.arange(2))
+            cols.append(NK * f.frame[:, None] + np.arange(2))
             vals.append(np.broadcast_to(1.0 / f.sigma[:, None], (nf, 2)))
             row0 += 2 * nf
         if self.fiducials is not None:
             f = self.fiducials
             nm = len(f.frame)
             _, J = self.fiducial_residuals(poses, jacobian=True)
-            r = np.broadcast_to(row0 + 2 * np.arange(nm)[:, None, None] + np.arange(2)[None, :, None], (nm, 2, NP))
-            c = np.broadcast_to(NP * f.frame[:, None, None] + np.arange(NP)[None, None, :], (nm, 2, NP))
+            r = np.broadcast_to(row0 + 2 * np.arange(nm)[:, None, None] + np.arange(2)[None, :, None], (nm, 2, NK))
+            c = np.broadcast_to(NK * f.frame[:, None, None] + np.arange(NK)[None, None, :], (nm, 2, NK))
             rows.append(r), cols.append(c), vals.append(J)
             row0 += 2 * nm
         if self.motion is not None:
@@ -649,19 +689,28 @@ class _Problem:
             for axis in range(2):
                 r = row0 + 2 * np.arange(nm) + axis
                 rows += [r, r]
-                cols += [NP * b + axis, NP * a + axis]
+                cols += [NK * b + axis, NK * a + axis]
                 vals += [s, -s]
             row0 += 2 * nm
             if m.heading_sigma is not None:
                 r = row0 + np.arange(nm)
                 rows += [r, r]
-                cols += [NP * b + 3, NP * a + 3]
+                cols += [NK * b + 3, NK * a + 3]
                 vals += [1.0 / m.heading_sigma, -1.0 / m.heading_sigma]
                 row0 += nm
+        if len(self.slope_pairs):
+            a, b = self.slope_pairs[:, 0], self.slope_pairs[:, 1]
+            ns, s = len(a), 1.0 / self.slope_step_sigma
+            for axis in range(NK - NP):
+                r = row0 + (NK - NP) * np.arange(ns) + axis
+                rows += [r, r]
+                cols += [NK * b + NP + axis, NK * a + NP + axis]
+                vals += [np.full(ns, s), np.full(ns, -s)]
+            row0 += (NK - NP) * ns
         rows = np.concatenate([np.ravel(a) for a in rows])
         cols = np.concatenate([np.ravel(a) for a in cols])
         vals = np.concatenate([np.ravel(a) for a in vals])
-        return sp.csr_matrix((vals, (rows, cols)), shape=(row0, NP * n))
+        return sp.csr_matrix((vals, (rows, cols)), shape=(row0, NK * n))
 
     def sparsity(self):
         """The Jacobian's sparsity pattern (for scipy's finite differences)."""
@@ -700,10 +749,10 @@ class _Problem:
             Each pair's (a, b) block.
         grad : ndarray, shape (6 N,)
         """
-        n = self.n
-        diag = np.zeros((n, NP, NP))
-        grad = np.zeros((n, NP))
-        diag[:, np.arange(NP), np.arange(NP)] += self.prior_weight ** 2
+        n, NK = self.n, self.k
+        diag = np.zeros((n, NK, NK))
+        grad = np.zeros((n, NK))
+        diag[:, np.arange(NK), np.arange(NK)] += self.prior_weight ** 2
         grad += self.prior_residuals(poses) * self.prior_weight
         if self.fixes is not None:
             f = self.fixes
@@ -717,7 +766,7 @@ class _Problem:
             r, J = self.fiducial_residuals(poses, jacobian=True)
             np.add.at(diag, self.fiducials.frame, np.matmul(np.swapaxes(J, 1, 2), J))
             np.add.at(grad, self.fiducials.frame, np.einsum("kri,kr->ki", J, r))
-        off = np.zeros((len(self.matches.pairs), NP, NP))
+        off = np.zeros((len(self.matches.pairs), NK, NK))
         if self.n_points:
             sum_a, sum_b, sum_pair = self._indicators()
             r, Ja, Jb = self.match_residuals(poses, jacobian=True)
@@ -725,17 +774,17 @@ class _Problem:
             JaT, JbT = np.swapaxes(Ja, 1, 2), np.swapaxes(Jb, 1, 2)
             k = self.n_points
             diag += (sum_a @ np.matmul(JaT, WJa).reshape(k, -1) + sum_b @ np.matmul(JbT, WJb).reshape(k, -1)
-                     ).reshape(n, NP, NP)
+                     ).reshape(n, NK, NK)
             wr = r * weight[:, None]
             grad += sum_a @ np.matmul(JaT, wr[:, :, None])[:, :, 0] + sum_b @ np.matmul(JbT, wr[:, :, None])[:, :, 0]
-            off = (sum_pair @ np.matmul(JaT, WJb).reshape(k, -1)).reshape(-1, NP, NP)
+            off = (sum_pair @ np.matmul(JaT, WJb).reshape(k, -1)).reshape(-1, NK, NK)
         if self.motion is not None:
             # Each increment residual is (p_b - p_a - d) / s on one parameter:
             # +1/s^2 on both diagonals, -1/s^2 off it, gradient -+ r/s.
             m = self.motion
             a, b = m.pairs[:, 0], m.pairs[:, 1]
             r, h = self.motion_residuals(poses)
-            moff = np.zeros((len(m), NP, NP))
+            moff = np.zeros((len(m), NK, NK))
             params = [(0, r[:, 0], m.sigma), (1, r[:, 1], m.sigma)]
             if h is not None:
                 params.append((3, h, m.heading_sigma))
@@ -747,12 +796,26 @@ class _Problem:
                 np.add.at(grad[:, col], a, -res / sig)
                 np.add.at(grad[:, col], b, res / sig)
             off = np.concatenate([off, moff])
+        if len(self.slope_pairs):
+            # Like the motion's increments, on the slope parameters.
+            a, b = self.slope_pairs[:, 0], self.slope_pairs[:, 1]
+            r = self.slope_step_residuals(poses)
+            w = 1.0 / self.slope_step_sigma ** 2
+            soff = np.zeros((len(a), NK, NK))
+            for axis in range(NK - NP):
+                col = NP + axis
+                np.add.at(diag[:, col, col], a, w)
+                np.add.at(diag[:, col, col], b, w)
+                soff[:, col, col] = -w
+                np.add.at(grad[:, col], a, -r[:, axis] / self.slope_step_sigma)
+                np.add.at(grad[:, col], b, r[:, axis] / self.slope_step_sigma)
+            off = np.concatenate([off, soff])
         return diag, off, grad.ravel()
 
     def normal_equations(self, poses, weight):
         """``(A, g)``: the normal matrix (CSC) and gradient of :meth:`normal_blocks`."""
         diag, off, grad = self.normal_blocks(poses, weight)
-        return _Pattern(self.n, self.block_pairs).matrix(diag, off), grad
+        return _Pattern(self.n, self.block_pairs, self.k).matrix(diag, off), grad
 
 
 class _Pattern:
@@ -762,13 +825,13 @@ class _Pattern:
     with one ``bincount`` (duplicate pairs summed).
     """
 
-    def __init__(self, n, pairs):
-        self.size = size = NP * n
+    def __init__(self, n, pairs, block=NP):
+        self.size = size = block * n
         brow = np.concatenate([np.arange(n), pairs[:, 0], pairs[:, 1]])
         bcol = np.concatenate([np.arange(n), pairs[:, 1], pairs[:, 0]])
-        i = np.arange(NP)
-        rows = (NP * brow[:, None, None] + i[None, :, None]).repeat(NP, axis=2).ravel()
-        cols = (NP * bcol[:, None, None] + i[None, None, :]).repeat(NP, axis=1).ravel()
+        i = np.arange(block)
+        rows = (block * brow[:, None, None] + i[None, :, None]).repeat(block, axis=2).ravel()
+        cols = (block * bcol[:, None, None] + i[None, None, :]).repeat(block, axis=1).ravel()
         keys, self.inverse = np.unique(cols * size + rows, return_inverse=True)
         index = np.int32 if size < 2 ** 31 and len(keys) < 2 ** 31 else np.int64   # SuperLU's own type
         self.indices = (keys % size).astype(index)
@@ -809,7 +872,8 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
                 fiducials: Fiducials | None = None, motion: Motion | None = None, *, match_sigma_px: float = 1.0,
                 loss: str = "cauchy",
                 loss_scale: float = 3.0, robust_unit: str = "point", max_iterations: int = 50,
-                tolerance: float = 1e-6, progress=None) -> Alignment:
+                tolerance: float = 1e-6, slope_sigma: float | None = None, slope_step_sigma: float | None = None,
+                progress=None) -> Alignment:
     """Globally align frame poses (seed section 3.2.3).
 
     Minimises half the sum of squared, sigma-scaled residuals of
@@ -865,6 +929,19 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     tolerance : float
         Convergence when the relative cost decrease of a step, or its size
         relative to the prior sigmas, falls below this.
+    slope_sigma : float, optional
+        Model each frame's seafloor as a plane of its own, through the point
+        ``altitude`` below the camera centre (what an altimeter measures),
+        with two slopes (rise per metre east and north, :data:`SLOPES`)
+        solved for with the poses, each held to 0 with this sigma. Over
+        relief the level plane of the flat model makes correspondences of a
+        sloping or stepped seafloor look like a wrong tilt of the camera, and
+        a tilt moves the frame's footprint by altitude times the angle; the
+        plane's slope bends the projection without moving the footprint's
+        centre, so the attitude stays with its sensor. None: a level seafloor.
+    slope_step_sigma : float, optional
+        With slopes, hold the slopes of consecutive frames this close (the
+        same seafloor seen a step apart); None: no such constraint.
     progress : callable(fraction, message), optional
 
     Returns
@@ -883,7 +960,11 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     if robust_unit not in ("point", "pair"):
         raise OptionError(f"robust_unit: must be 'point' or 'pair', got {robust_unit!r}")
     motion = _checked_motion(motion, len(priors.x))
-    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit, motion)
+    for name, value in (("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
+        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise OptionError(f"{name}: must be a positive number or None, got {value!r}")
+    problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit, motion,
+                       slope_sigma, slope_step_sigma)
     poses = problem.prior.copy()
     final = float(loss_scale)
 
@@ -905,7 +986,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     # Steps are measured against the prior sigmas (metres vs radians).
     step_unit = np.array([priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
                           priors.heading_sigma or math.radians(5.0), priors.attitude_sigma,
-                          priors.attitude_sigma])
+                          priors.attitude_sigma] + [slope_sigma] * (problem.k - NP))
     # During the graduated start, a pair that no similarity explains (random
     # correspondences) is held back: it would otherwise drag a frame with few
     # other pairs far enough to lose its true pairs once the scale is small.
@@ -920,7 +1001,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     report(0.0, "alignment: starting")
     if max_iterations == 0:
         message = "max_iterations is 0"
-    pattern = _Pattern(problem.n, problem.block_pairs)
+    pattern = _Pattern(problem.n, problem.block_pairs, problem.k)
     for it in range(max_iterations):
         iterations = it + 1
         weight = rho(problem.loss_z(z) / scale ** 2)[1]
@@ -942,7 +1023,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
             trial_data[pattern.diagonal] += lam
             lu = spla.splu(pattern.csc(trial_data), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options=dict(SymmetricMode=True), relax=_SUPERLU_RELAX, panel_size=_SUPERLU_PANEL)
-            step = (lu.solve(rhs) * inv).reshape(-1, NP)
+            step = (lu.solve(rhs) * inv).reshape(-1, problem.k)
             factor_nnz = lu.L.nnz + lu.U.nnz
             del lu, trial_data        # before the next factorisation or assembly: hundreds of MB at 20k frames
             trial = poses + step
@@ -973,7 +1054,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         poses, current, z = trial, new, trial_z
         lam = max(lam / 10.0, lam_min)
         history.append(dict(iteration=iterations, scale=scale, cost=current, step=size,
-                            step_at=(int(worst[0]), PARAMETERS[worst[1]]), lam=lam, factor_nnz=factor_nnz))
+                            step_at=(int(worst[0]), (PARAMETERS + SLOPES)[worst[1]]), lam=lam, factor_nnz=factor_nnz))
         report(iterations / max_iterations, f"alignment: iteration {iterations}, cost {current:.6g}, "
                f"loss scale {scale:.3g} sigma")
         if scale > final:
@@ -992,9 +1073,9 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     else:
         pair_weight = np.full(len(matches.pairs), np.nan)
     report(1.0, "alignment: done")
-    out = poses.T.copy()
+    out = poses[:, :NP].T.copy()
     out[3] %= 2.0 * np.pi
-    return Alignment(*out, cost_before=sum(terms_before.values()), cost_after=sum(terms_after.values()),
+    return Alignment(*out, slope=poses[:, NP:].copy() if problem.k > NP else None, cost_before=sum(terms_before.values()), cost_after=sum(terms_after.values()),
                      terms_before=terms_before, terms_after=terms_after, pair_rms_before=rms_before,
                      pair_rms_after=_pair_rms(problem, poses), pair_weight=pair_weight,
                      match_sigma=problem.match_sigma, iterations=iterations, converged=converged,

@@ -57,6 +57,14 @@ ATTITUDE_SIGMA_DEG = 0.5
 #: Dead reckoning's error over one step between consecutive frames, m.
 MOTION_SIGMA_M = 0.1
 
+#: Each frame's seafloor is a plane of its own (``lsgis.alignment.align_poses``'s
+#: ``slope_sigma``): its slope held to 0 with this sigma (rise over run; 0.1 is
+#: about 6 degrees), and to its neighbour's with :data:`SLOPE_STEP_SIGMA`. With a
+#: level plane, relief passes for a wrong camera tilt, which moves the frame's
+#: footprint by altitude times the angle (docs/optimize.md, Measured).
+SLOPE_SIGMA = 0.1
+SLOPE_STEP_SIGMA = 0.05
+
 
 class OptimizeWarning(LsgisWarning):
     """Something the user should know about an optimisation that still succeeded."""
@@ -157,6 +165,8 @@ class OptimizeResult:
         heading_change = np.degrees((self.optimised.nav.heading - self.survey.nav.heading + math.pi)
                                     % (2 * math.pi) - math.pi)
         attrs.update({"shift_m": self.shift, "heading_change_deg": heading_change, **self.frame_links()})
+        if self.alignment.slope is not None:    # the solved local seafloor plane
+            attrs["seafloor_slope_deg"] = self.consistency()["slope_deg"]
         return attrs
 
     def consistency(self) -> dict:
@@ -171,8 +181,11 @@ class OptimizeResult:
             (per frame, how far the solve moved it from its reading, in prior
             sigmas); ``nonplanar`` (frames moved beyond
             :data:`NONPLANAR_SIGMAS` in altitude or attitude: where relief or
-            a wrong altitude reading bends the flat-seafloor model);
-            ``warnings`` (lines for a person).
+            a wrong altitude reading bends the seafloor model, level or a
+            plane per frame); with slopes solved, ``slope_deg`` (each frame's
+            seafloor slope, degrees) and ``sloped`` (frames steeper than
+            :data:`SLOPED_DEG`: the relief, named); ``warnings`` (lines for a
+            person).
         """
         out, warn = {}, []
         images = self.survey.nav.images
@@ -204,13 +217,15 @@ class OptimizeResult:
             out["altitude_ratio"], out["attitude_ratio"] = alt, att
             nonplanar = (alt > NONPLANAR_SIGMAS) | (att > NONPLANAR_SIGMAS)
             if nonplanar.any():
-                runs = _runs(np.flatnonzero(nonplanar))
-                warn.append(f"the flat-seafloor model does not fit {int(nonplanar.sum())} frame(s): the solve "
+                model, cause = (("flat-seafloor model", "relief, or a wrong altitude") if self.alignment.slope is None
+                                else ("seafloor-plane model", "relief no plane fits, or a wrong altitude"))
+                warn.append(f"the {model} does not fit {int(nonplanar.sum())} frame(s): the solve "
                             f"moved their altitude or attitude beyond {NONPLANAR_SIGMAS:g} sigma of the readings "
-                            f"(relief, or a wrong altitude), at " + ", ".join(
-                                images[a] if a == b else f"{images[a]}..{images[b]}" for a, b in runs[:MAX_LISTED])
-                            + (" ..." if len(runs) > MAX_LISTED else ""))
+                            f"({cause}), at " + _named_runs(images, np.flatnonzero(nonplanar)))
         out["nonplanar"] = np.flatnonzero(nonplanar)
+        if self.alignment.slope is not None:
+            out["slope_deg"] = np.degrees(np.arctan(np.hypot(*self.alignment.slope.T)))
+            out["sloped"] = np.flatnonzero(out["slope_deg"] > SLOPED_DEG)
         out["warnings"] = warn
         return out
 
@@ -242,7 +257,9 @@ class OptimizeResult:
                 "links_by_method": {str(m): int(np.sum(method == m)) for m in sorted(set(method.tolist()))},
                 "nav_only": int(frames["nav_only"].sum()), "fix_ratio_max": check["fix_ratio_max"],
                 "fixes_over_3sigma": check["fixes_over_3sigma"], "link_outliers": check["link_outliers"],
-                "nonplanar_frames": int(len(check["nonplanar"])), "warnings": list(check["warnings"])}
+                "nonplanar_frames": int(len(check["nonplanar"])), "warnings": list(check["warnings"]),
+                "seafloor_slope_max_deg": float(check["slope_deg"].max()) if "slope_deg" in check else None,
+                "sloped_frames": int(len(check["sloped"])) if "sloped" in check else None}
 
     def summary(self) -> list:
         """Lines for a person: pairs, residuals before and after, how far frames moved."""
@@ -285,6 +302,11 @@ class OptimizeResult:
         if check["fix_ratio_max"] is not None:
             lines.append(f"fixes: max {check['fix_ratio_max']:.1f} sigma from the solution, "
                          f"{check['fixes_over_3sigma']} over 3 sigma")
+        if "slope_deg" in check:
+            slope, sloped = check["slope_deg"], check["sloped"]
+            lines.append(f"seafloor: slope median {np.median(slope):.1f} deg, max {slope.max():.1f} deg; "
+                         + (f"{len(sloped)} frame(s) steeper than {SLOPED_DEG:g} deg, at "
+                            + _named_runs(self.survey.nav.images, sloped) if len(sloped) else "level throughout"))
         lines += [f"warning: {w}" for w in check["warnings"]]
         return lines
 
@@ -293,8 +315,19 @@ class OptimizeResult:
 MAX_LISTED = 8
 
 #: A frame whose solved altitude or attitude moved this many prior sigmas
-#: from its reading is one the flat-seafloor model does not fit.
+#: from its reading is one the seafloor model (level, or a plane) does not fit.
 NONPLANAR_SIGMAS = 3.0
+
+
+#: A frame whose solved seafloor slope exceeds this (degrees) is named as relief in the summary.
+SLOPED_DEG = 2.0
+
+
+def _named_runs(images, frames) -> str:
+    """Runs of consecutive frames by image name, at most :data:`MAX_LISTED` of them."""
+    runs = _runs(frames)
+    return ", ".join(images[a] if a == b else f"{images[a]}..{images[b]}" for a, b in runs[:MAX_LISTED]) \
+        + (" ..." if len(runs) > MAX_LISTED else "")
 
 
 def _runs(frames) -> list:
@@ -360,6 +393,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                         *, nav_sigma: float = 2.0, heading_sigma: float | None = 5.0,
                         attitude_sigma: float = ATTITUDE_SIGMA_DEG, altitude_sigma: float = ALTITUDE_SIGMA_M,
                         motion_sigma: float | None = MOTION_SIGMA_M, motion_heading_sigma: float | None = None,
+                        slope_sigma: float | None = SLOPE_SIGMA, slope_step_sigma: float | None = SLOPE_STEP_SIGMA,
                         detector: str = "sift", fallback: bool = True, ecc: bool = True, max_rounds: int = 4,
                         workers: int | None = None, skip_bad_frames: bool = False, force: bool = False,
                         progress=None) -> OptimizeResult:
@@ -386,6 +420,12 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     motion_heading_sigma : float or None
         Sigma of its heading increment, degrees; None: none (a compass's
         white noise makes increments no better than the readings).
+    slope_sigma : float or None
+        Solve each frame's seafloor as a plane through the point the
+        altimeter ranges to, with slopes held to 0 with this sigma (rise per
+        metre); None: a level seafloor under every frame (the former model).
+    slope_step_sigma : float or None
+        With slopes, how close consecutive frames' slopes are held; None: free.
     detector : str
         A key of :data:`lsgis.registration.DETECTORS`.
     fallback : bool
@@ -414,7 +454,8 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
 
     for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
                         ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma),
-                        ("motion_sigma", motion_sigma), ("motion_heading_sigma", motion_heading_sigma)):
+                        ("motion_sigma", motion_sigma), ("motion_heading_sigma", motion_heading_sigma),
+                        ("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise OptionError(f"{name}: must be a positive number, got {value}")
     if max_rounds < 1:
@@ -489,6 +530,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
             break
         started = time.perf_counter()
         alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg, motion,
+                                slope_sigma=slope_sigma, slope_step_sigma=slope_step_sigma,
                                 progress=lambda f, m: stages.report("aligning", f, m))
         solving += time.perf_counter() - started
         rounds[-1]["cost"] = alignment.cost_after
@@ -529,8 +571,9 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         fix_table = errors(fix_table, start[f, :2], poses[f, :2])
     if fid_table is not None:
         uv = np.column_stack([fid_table["u"], fid_table["v"]])
+        solved = poses if alignment.slope is None else np.column_stack([poses, alignment.slope])
         fid_table = errors(fid_table, ground_points(camera, start, fid_table["frame"], uv),
-                           ground_points(camera, poses, fid_table["frame"], uv))
+                           ground_points(camera, solved, fid_table["frame"], uv))
     stages.report("aligning", 1.0, "optimised")
     registered = sum(r["tried"] for r in rounds)   # a deferred pair retried counts twice
     return OptimizeResult(survey, optimised, full, alignment, links, registered, len(pairs), reasons, rounds,

@@ -344,3 +344,149 @@ def test_bad_arguments_raise_option_error(what, message):
     fn, args, kw = _bad(p, what)
     with pytest.raises(OptionError, match=message):
         fn(*args, **kw)
+
+
+# ---------------------------------------------------------------- a seafloor plane per frame (relief)
+
+def test_ground_points_on_a_sloping_plane():
+    """With slopes, a pixel lands where its ray (through the level-plane point) meets the tilted plane."""
+    camera = Camera(576, 384, 700.0, 700.0)
+    pose = np.array([[100.0, 200.0, 8.0, 0.4, 0.03, -0.02]])
+    slope = np.array([[0.12, -0.05]])
+    uv = np.array([[10.0, 20.0], [288.0, 192.0], [560.0, 370.0]])
+    frame = np.zeros(3, np.int64)
+    level = ground_points(camera, pose, frame, uv)
+    tilted = ground_points(camera, np.column_stack([pose, slope]), frame, uv)
+    # The camera centre is 8 m above the plane's anchor, directly below it; the level plane is z = -8.
+    centre = np.array([100.0, 200.0, 0.0])
+    ray = np.column_stack([level - centre[:2], np.full(3, -8.0)])
+    t = 8.0 / (8.0 + ray[:, 0] * slope[0, 0] + ray[:, 1] * slope[0, 1])   # centre + t ray on the plane
+    np.testing.assert_allclose(tilted, centre[:2] + t[:, None] * ray[:, :2], atol=1e-9)
+    np.testing.assert_allclose(ground_points(camera, np.column_stack([pose, [[0.0, 0.0]]]), frame, uv), level)
+
+
+def test_jacobian_with_slopes_matches_finite_differences():
+    p = synthetic_problem(16, 4, lever_arm=(0.3, -0.2, 0.4), n_fiducials=4, fix_every=5, seed=2)
+    x0, y0 = p.priors.x.min(), p.priors.y.min()
+    priors = Priors(p.priors.x - x0, p.priors.y - y0, p.priors.altitude, p.priors.heading, p.priors.pitch,
+                    p.priors.roll)
+    fixes = Fixes(p.fixes.frame, p.fixes.x - x0, p.fixes.y - y0, p.fixes.sigma)
+    f = p.fiducials
+    fiducials = Fiducials(f.frame, f.u, f.v, f.x - x0, f.y - y0, f.sigma)
+    motion = motion_constraints(priors, 0.05)
+    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0, motion=motion, slope_sigma=0.1,
+                    slope_step_sigma=0.03)
+    rng = np.random.default_rng(3)
+    theta = np.column_stack([priors.pose_array() + rng.normal(0, 0.02, (16, 6)), rng.normal(0, 0.05, (16, 2))])
+    theta = theta.ravel()
+    J = prob.jacobian(theta).toarray()
+    numeric = np.empty_like(J)
+    for c in range(theta.size):
+        e = np.zeros_like(theta)
+        e[c] = 1e-6
+        numeric[:, c] = (prob.residuals(theta + e) - prob.residuals(theta - e)) / 2e-6
+    assert J.shape == (len(prob.residuals(theta)), 8 * 16)
+    np.testing.assert_allclose(J, numeric, atol=1e-4 * np.abs(J).max())
+    w = rng.uniform(0.1, 1.0, prob.n_points)
+    diag, off, g = prob.normal_blocks(theta.reshape(16, 8), w)
+    A = _Pattern(prob.n, prob.block_pairs, 8).matrix(diag, off).toarray()
+    r = prob.residuals(theta)
+    W = np.ones(len(r))
+    W[:2 * prob.n_points] = np.repeat(w, 2)
+    np.testing.assert_allclose(A, J.T @ (W[:, None] * J), rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(g, J.T @ (W * r), rtol=1e-9, atol=1e-6)
+
+
+def _terrain(relief):
+    """Seafloor height (m, up) of a hilly terrain with a scarp, ``relief`` m high; 0: flat."""
+    def height(e, n):
+        hills = 0.25 * relief * (np.sin(2 * np.pi * e / 9.0) + np.cos(2 * np.pi * n / 7.0 + 1.0))
+        return hills + 0.5 * relief * np.tanh((e - n + 4.0) / 0.3)
+    return height
+
+
+def relief_problem(relief, seed=0):
+    """A survey over ``_terrain(relief)``, its correspondences by ray casting onto the terrain.
+
+    The vehicle flies at a smooth height; its altimeter gives the range straight down to the
+    terrain (plus 2 cm of noise); pitch and roll readings are the truth plus 0.1 degree of noise.
+    Nothing here uses the alignment's own projection: each pixel of frame a is cast onto the
+    terrain with the true pose and projected into frame b through the pinhole model.
+    """
+    from lsgis.geometry import R_BC, rotation_body_to_ned
+
+    p = synthetic_problem(120, 12, altitude=6.0, spacing=1.5, line_spacing=3.0, cross_fraction=1.0,
+                          fix_every=30, fix_sigma=0.02, drift=1.0, position_noise=0.0, seed=seed)
+    rng = np.random.default_rng(seed + 100)
+    camera, truth, terrain = p.camera, p.truth.copy(), _terrain(relief)
+    x0, y0 = truth[:, 0].min(), truth[:, 1].min()
+    truth[:, 0] -= x0
+    truth[:, 1] -= y0
+    height = truth[:, 2].copy()                                  # camera height above the datum
+    truth[:, 2] = height - terrain(truth[:, 0], truth[:, 1])     # the altimeter's range
+    R = rotation_body_to_ned(truth[:, 3], truth[:, 4], truth[:, 5])
+    M = R @ R_BC @ np.linalg.inv(camera.K)                       # pixel -> NED ray
+    pairs, pa, pb, pop = [], [], [], []
+    for a, b in p.matches.pairs:
+        uv = rng.random((40, 2)) * [camera.width, camera.height]
+        ray = np.einsum("ij,kj->ki", M[a], np.column_stack([uv, np.ones(len(uv))]))
+        t = np.full(len(uv), truth[a, 2] / ray[0, 2])
+        for _ in range(30):                                      # fixed point: height along the ray = terrain
+            e, n = truth[a, 0] + t * ray[:, 1], truth[a, 1] + t * ray[:, 0]
+            t = (height[a] - terrain(e, n)) / ray[:, 2]
+        ned = np.column_stack([n - truth[b, 1], e - truth[b, 0], height[b] - terrain(e, n)])
+        q = np.einsum("ij,kj->ki", np.linalg.inv(M[b]), ned)
+        uvb = q[:, :2] / q[:, 2:]
+        inside = np.all((uvb > 0) & (uvb < [camera.width, camera.height]), axis=1)
+        if inside.sum() >= 8:
+            k = np.flatnonzero(inside)[:8]
+            pop.append(np.full(8, len(pairs)))
+            pairs.append((a, b))
+            pa.append(uv[k])
+            pb.append(uvb[k] + rng.normal(0.0, 0.3, (8, 2)))
+    matches = Matches(np.array(pairs), np.concatenate(pop), np.concatenate(pa), np.concatenate(pb))
+    nav = p.priors.pose_array()
+    nav[:, 0] -= x0
+    nav[:, 1] -= y0
+    nav[:, 2] = truth[:, 2] + rng.normal(0.0, 0.02, len(truth))
+    nav[:, 4:] = truth[:, 4:] + rng.normal(0.0, math.radians(0.1), (len(truth), 2))
+    priors = Priors(*nav.T, nav_sigma=1.0, attitude_sigma=math.radians(0.5), altitude_sigma=0.05)
+    fixes = Fixes(p.fixes.frame, p.fixes.x - x0, p.fixes.y - y0, p.fixes.sigma)
+    return camera, truth, priors, matches, fixes, motion_constraints(priors, 0.05)
+
+
+@pytest.fixture(scope="module")
+def relief_solutions():
+    out = {}
+    for relief in (0.0, 0.6):
+        camera, truth, priors, matches, fixes, motion = relief_problem(relief)
+        for name, kw in (("level", {}), ("slopes", dict(slope_sigma=0.1, slope_step_sigma=0.05))):
+            r = align_poses(camera, priors, matches, fixes, None, motion, **kw)
+            out[relief, name] = (r, truth, camera)
+    return out
+
+
+def test_seafloor_slopes_keep_relief_out_of_the_positions(relief_solutions):
+    """Over relief the level-plane model turns slopes into camera tilt and moves the frames; a plane
+    per frame keeps the attitude with its sensor and the positions near the truth."""
+    level, truth, camera = relief_solutions[0.6, "level"]
+    slopes = relief_solutions[0.6, "slopes"][0]
+    e_level = np.median(position_error(level.pose_array(), truth))
+    e_slopes = np.median(position_error(slopes.pose_array(), truth))
+    assert e_slopes < 0.6 * e_level, (e_slopes, e_level)
+    tilt = [np.median(np.abs(np.degrees(r.pose_array()[:, 4:] - truth[:, 4:]))) for r in (level, slopes)]
+    assert tilt[1] < tilt[0]
+    assert slopes.slope is not None and level.slope is None
+    assert np.median(footprint_centre_error(camera, slopes.pose_array(), truth)) < \
+        0.6 * np.median(footprint_centre_error(camera, level.pose_array(), truth))
+
+
+def test_seafloor_slopes_cost_a_flat_survey_little(relief_solutions):
+    """On flat ground the slopes solve near 0; the frame's keystone no longer tells its tilt (the
+    slope takes it), so the attitude rests on its sensor: 33 -> 43 mm here, with 0.3 px matches."""
+    level, truth, camera = relief_solutions[0.0, "level"]
+    slopes = relief_solutions[0.0, "slopes"][0]
+    e_level = np.median(position_error(level.pose_array(), truth))
+    e_slopes = np.median(position_error(slopes.pose_array(), truth))
+    assert e_slopes < 1.4 * e_level and e_slopes < 0.05, (e_slopes, e_level)
+    assert np.max(np.hypot(*slopes.slope.T)) < 0.02      # a flat seafloor solves as nearly level

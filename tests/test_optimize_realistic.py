@@ -106,8 +106,9 @@ def test_flat_survey_gives_no_planar_warning(flat):
     survey, result, out = flat
     numbers = result.numbers()
     assert numbers["nonplanar_frames"] == 0
-    assert not any("flat-seafloor" in w for w in numbers["warnings"])
+    assert not any("seafloor" in w for w in numbers["warnings"])
     assert numbers["fix_ratio_max"] is not None
+    assert numbers["sloped_frames"] == 0, f"flat ground solved as sloping: {numbers['seafloor_slope_max_deg']} deg"
 
 
 def test_relief_is_named_in_the_summary(relief, flat):
@@ -115,6 +116,29 @@ def test_relief_is_named_in_the_summary(relief, flat):
     numbers = result.numbers()
     mis, err, _ = errors(survey, read_navigation(out / "nav_opt.txt"))
     print(f"\n  relief 1 m: position error median {1e3 * np.median(err):.0f} mm; "
+          f"{numbers['sloped_frames']} frames sloping (max {numbers['seafloor_slope_max_deg']:.1f} deg), "
           f"{numbers['nonplanar_frames']} frames flagged; warnings {numbers['warnings']}")
-    assert any("flat-seafloor" in w for w in numbers["warnings"])
-    assert any(line.startswith("warning: the flat-seafloor model") for line in result.summary())
+    # The relief is in the solved seafloor planes, named as runs of frames.
+    assert numbers["sloped_frames"] > 0
+    assert any(line.startswith("seafloor: ") and "steeper than" in line for line in result.summary())
+    fp = read_layer(out / "report.gpkg", "footprints")
+    assert (fp["seafloor_slope_deg"] > 2.0).sum() == numbers["sloped_frames"]
+
+
+def test_level_seafloor_model_names_relief_as_a_warning(relief):
+    """The former model (``slope_sigma=None``): relief shows as altitude and attitude moved."""
+    survey, result, out = relief
+    # The same registrations solved again with a level seafloor (registration is the slow part).
+    alignment = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints,
+                            motion=result.motion)
+    nav = result.survey.nav.subset(np.arange(len(result.survey)))
+    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
+        setattr(nav, name, getattr(alignment, name))
+    level = dataclasses.replace(result, alignment=alignment, optimised=result.survey.moved(nav))
+    numbers = level.numbers()
+    _, err, _ = errors(survey, nav)
+    _, err_planes, _ = errors(survey, result.optimised.nav)
+    print(f"\n  relief 1 m, level seafloor: position error median {1e3 * np.median(err):.0f} mm "
+          f"(planes: {1e3 * np.median(err_planes):.0f} mm)")
+    assert numbers["sloped_frames"] is None and numbers["seafloor_slope_max_deg"] is None
+    assert any(line.startswith("warning: the flat-seafloor model") for line in level.summary())

@@ -30,6 +30,9 @@ from .options import progress_option, quiet_option, run, survey_options
 @click.option("--motion-heading-sigma", type=float,
               help="Sigma of its heading step, degrees [not used: a compass's steps are no better than it].")
 @click.option("--no-motion", is_flag=True, help="No relative-motion constraints between consecutive frames.")
+@click.option("--slope-sigma", default=0.1, show_default=True, type=float,
+              help="Each frame's seafloor is a plane of its own: sigma of its slope (rise per metre).")
+@click.option("--flat-seafloor", is_flag=True, help="A level seafloor under every frame (no slopes solved for).")
 @click.option("--detector", default="sift", show_default=True, type=click.Choice(["sift", "orb", "akaze"]),
               help="Features for registration.")
 @click.option("--no-fallback", is_flag=True,
@@ -45,7 +48,7 @@ from .options import progress_option, quiet_option, run, survey_options
 @progress_option
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
-             altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, detector, no_fallback, no_ecc, rounds,
+             altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector, no_fallback, no_ecc, rounds,
              workers, force, as_json, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
@@ -63,7 +66,8 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             skip_bad_frames=skip_bad_frames, nav_sigma=nav_sigma,
             heading_sigma=None if no_heading_prior else heading_sigma, attitude_sigma=attitude_sigma,
             altitude_sigma=altitude_sigma, motion_sigma=None if no_motion else motion_sigma,
-            motion_heading_sigma=motion_heading_sigma, detector=detector, fallback=not no_fallback, ecc=not no_ecc,
+            motion_heading_sigma=motion_heading_sigma, slope_sigma=None if flat_seafloor else slope_sigma,
+            detector=detector, fallback=not no_fallback, ecc=not no_ecc,
             max_rounds=rounds, workers=workers, force=force, progress=progress)
 
     result = run(task, quiet, progress_mode)
