@@ -474,9 +474,12 @@ class _Problem:
         # Per frame: the six pose parameters, then (with slopes) the local seafloor's two.
         self.k = NP if slope_sigma is None else NP + len(SLOPES)
         self.prior = np.column_stack([pose, np.zeros((self.n, self.k - NP))])
-        # Neighbours whose slopes are held alike: consecutive frames see nearly the same seafloor.
-        self.slope_pairs = (np.column_stack([np.arange(self.n - 1), np.arange(1, self.n)])
-                            if self.k > NP and slope_step_sigma is not None and self.n > 1 else np.zeros((0, 2), int))
+        # Neighbours whose slopes are held alike: consecutive frames see nearly the same seafloor
+        # (the relative motion's steps where there are some: none across a break in the record).
+        steps = (self.motion.pairs if self.motion is not None
+                 else np.column_stack([np.arange(self.n - 1), np.arange(1, self.n)]))
+        self.slope_pairs = (steps if self.k > NP and slope_step_sigma is not None
+                            else np.zeros((0, 2), np.int64))
         self.slope_step_sigma = slope_step_sigma
         # Pairs with a block off the diagonal: the matches' pairs, the motion's, the slopes'.
         self.block_pairs = np.concatenate([matches.pairs.reshape(-1, 2)]
@@ -941,7 +944,8 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         centre, so the attitude stays with its sensor. None: a level seafloor.
     slope_step_sigma : float, optional
         With slopes, hold the slopes of consecutive frames this close (the
-        same seafloor seen a step apart); None: no such constraint.
+        same seafloor seen a step apart; with ``motion``, its steps, so not
+        across a break); None: no such constraint.
     progress : callable(fraction, message), optional
 
     Returns
