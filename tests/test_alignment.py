@@ -62,9 +62,10 @@ def test_ground_points_are_the_inverse_homography():
     np.testing.assert_allclose(got, want, atol=1e-7)
 
 
-@pytest.mark.parametrize("heading_sigma, with_motion", [(math.radians(5), False), (None, False),
-                                                        (math.radians(5), True), (None, True)])
-def test_jacobian_matches_finite_differences(heading_sigma, with_motion):
+@pytest.mark.parametrize("heading_sigma, with_motion, slopes", [
+    (math.radians(5), False, False), (None, False, False), (math.radians(5), True, False), (None, True, False),
+    (math.radians(5), False, True), (None, True, True)])
+def test_jacobian_matches_finite_differences(heading_sigma, with_motion, slopes):
     p = synthetic_problem(16, 4, lever_arm=(0.3, -0.2, 0.4), n_fiducials=4, n_outliers=1, fix_every=5,
                           heading_sigma=heading_sigma, seed=2)
     # Local coordinates keep central differences precise (UTM values cost 10 digits).
@@ -78,27 +79,36 @@ def test_jacobian_matches_finite_differences(heading_sigma, with_motion):
     if with_motion:   # heading increments only where there is a heading prior: both kinds covered
         motion = motion_constraints(priors, 0.05, math.radians(1.0) if heading_sigma else None)
         motion.sigma = motion.sigma * np.linspace(0.5, 2.0, len(motion))
-    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0, motion=motion)
-    theta = priors.pose_array().ravel() + np.random.default_rng(3).normal(0, 0.02, 6 * 16)
+    # With slopes: two more parameters a frame, and steps between consecutive frames' slopes.
+    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0, motion=motion,
+                    slope_sigma=0.1 if slopes else None, slope_step_sigma=0.03 if slopes else None)
+    rng = np.random.default_rng(3)
+    theta = priors.pose_array() + rng.normal(0, 0.02, (16, 6))
+    if slopes:
+        theta = np.column_stack([theta, rng.normal(0, 0.05, (16, 2))])
+    theta = theta.ravel()
     J = prob.jacobian(theta).toarray()
     numeric = np.empty_like(J)
     for c in range(theta.size):
         e = np.zeros_like(theta)
         e[c] = 1e-6
         numeric[:, c] = (prob.residuals(theta + e) - prob.residuals(theta - e)) / 2e-6
-    assert J.shape == (len(prob.residuals(theta)), 96)
+    assert J.shape == (len(prob.residuals(theta)), (8 if slopes else 6) * 16)
     np.testing.assert_allclose(J, numeric, atol=1e-4 * np.abs(J).max())
 
 
-@pytest.mark.parametrize("with_motion", [False, True])
-def test_normal_equations_are_jt_w_j(with_motion):
+@pytest.mark.parametrize("with_motion, slopes", [(False, False), (True, False), (False, True), (True, True)])
+def test_normal_equations_are_jt_w_j(with_motion, slopes):
     p = synthetic_problem(20, 5, n_fiducials=3, seed=4)
     motion = motion_constraints(p.priors, 0.05, math.radians(1.0)) if with_motion else None
-    prob = _Problem(p.camera, p.priors, p.matches, p.fixes, p.fiducials, 1.0, motion=motion)
+    prob = _Problem(p.camera, p.priors, p.matches, p.fixes, p.fiducials, 1.0, motion=motion,
+                    slope_sigma=0.1 if slopes else None, slope_step_sigma=0.03 if slopes else None)
     poses = p.priors.pose_array() + np.random.default_rng(6).normal(0, 0.01, (20, 6))
+    if slopes:
+        poses = np.column_stack([poses, np.random.default_rng(7).normal(0, 0.05, (20, 2))])
     w = np.random.default_rng(5).uniform(0.1, 1.0, prob.n_points)
     diag, off, g = prob.normal_blocks(poses, w)
-    A = _Pattern(prob.n, prob.block_pairs).matrix(diag, off).toarray()
+    A = _Pattern(prob.n, prob.block_pairs, prob.k).matrix(diag, off).toarray()
     J = prob.jacobian(poses.ravel()).toarray()
     r = prob.residuals(poses.ravel())
     W = np.ones(len(r))
@@ -363,38 +373,6 @@ def test_ground_points_on_a_sloping_plane():
     t = 8.0 / (8.0 + ray[:, 0] * slope[0, 0] + ray[:, 1] * slope[0, 1])   # centre + t ray on the plane
     np.testing.assert_allclose(tilted, centre[:2] + t[:, None] * ray[:, :2], atol=1e-9)
     np.testing.assert_allclose(ground_points(camera, np.column_stack([pose, [[0.0, 0.0]]]), frame, uv), level)
-
-
-def test_jacobian_with_slopes_matches_finite_differences():
-    p = synthetic_problem(16, 4, lever_arm=(0.3, -0.2, 0.4), n_fiducials=4, fix_every=5, seed=2)
-    x0, y0 = p.priors.x.min(), p.priors.y.min()
-    priors = Priors(p.priors.x - x0, p.priors.y - y0, p.priors.altitude, p.priors.heading, p.priors.pitch,
-                    p.priors.roll)
-    fixes = Fixes(p.fixes.frame, p.fixes.x - x0, p.fixes.y - y0, p.fixes.sigma)
-    f = p.fiducials
-    fiducials = Fiducials(f.frame, f.u, f.v, f.x - x0, f.y - y0, f.sigma)
-    motion = motion_constraints(priors, 0.05)
-    prob = _Problem(p.camera, priors, p.matches, fixes, fiducials, 1.0, motion=motion, slope_sigma=0.1,
-                    slope_step_sigma=0.03)
-    rng = np.random.default_rng(3)
-    theta = np.column_stack([priors.pose_array() + rng.normal(0, 0.02, (16, 6)), rng.normal(0, 0.05, (16, 2))])
-    theta = theta.ravel()
-    J = prob.jacobian(theta).toarray()
-    numeric = np.empty_like(J)
-    for c in range(theta.size):
-        e = np.zeros_like(theta)
-        e[c] = 1e-6
-        numeric[:, c] = (prob.residuals(theta + e) - prob.residuals(theta - e)) / 2e-6
-    assert J.shape == (len(prob.residuals(theta)), 8 * 16)
-    np.testing.assert_allclose(J, numeric, atol=1e-4 * np.abs(J).max())
-    w = rng.uniform(0.1, 1.0, prob.n_points)
-    diag, off, g = prob.normal_blocks(theta.reshape(16, 8), w)
-    A = _Pattern(prob.n, prob.block_pairs, 8).matrix(diag, off).toarray()
-    r = prob.residuals(theta)
-    W = np.ones(len(r))
-    W[:2 * prob.n_points] = np.repeat(w, 2)
-    np.testing.assert_allclose(A, J.T @ (W[:, None] * J), rtol=1e-9, atol=1e-6)
-    np.testing.assert_allclose(g, J.T @ (W * r), rtol=1e-9, atol=1e-6)
 
 
 def _terrain(relief):
