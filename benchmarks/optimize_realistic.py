@@ -11,7 +11,8 @@ with this tree's :mod:`lsgis.synth`: misalignment over every truly overlapping p
 (median, p95, max), absolute position error (median, max), frames linked by method
 (from the report's ``links`` layer), pairs tried / accepted, wall time.
 
-    .venv/bin/python benchmarks/optimize_realistic.py [--frames 267] [--baseline main] [--after COMMIT] [--reliefs 0 0.3 1]
+    .venv/bin/python benchmarks/optimize_realistic.py [--frames 267] [--baseline main] [--after COMMIT]
+        [--reliefs 0 0.3 1]
     .venv/bin/python benchmarks/run.py --section optimize-realistic [--frames 120]
 """
 

@@ -1079,7 +1079,8 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     report(1.0, "alignment: done")
     out = poses[:, :NP].T.copy()
     out[3] %= 2.0 * np.pi
-    return Alignment(*out, slope=poses[:, NP:].copy() if problem.k > NP else None, cost_before=sum(terms_before.values()), cost_after=sum(terms_after.values()),
+    return Alignment(*out, slope=poses[:, NP:].copy() if problem.k > NP else None,
+                     cost_before=sum(terms_before.values()), cost_after=sum(terms_after.values()),
                      terms_before=terms_before, terms_after=terms_after, pair_rms_before=rms_before,
                      pair_rms_after=_pair_rms(problem, poses), pair_weight=pair_weight,
                      match_sigma=problem.match_sigma, iterations=iterations, converged=converged,

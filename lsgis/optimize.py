@@ -455,7 +455,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
                         ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma),
                         ("motion_sigma", motion_sigma), ("motion_heading_sigma", motion_heading_sigma),
-                        ("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
+                        ("--slope-sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise OptionError(f"{name}: must be a positive number, got {value}")
     if max_rounds < 1:

@@ -264,6 +264,8 @@ def test_bad_sigma_and_missing_crs(small, tmp_path):
     assert_clean_failure(CliRunner().invoke(cli, base), out, "--crs is required")
     assert_clean_failure(CliRunner().invoke(cli, base + ["--crs", "EPSG:32625", "--nav-sigma", "0"]), out,
                          "--nav-sigma")
+    assert_clean_failure(CliRunner().invoke(cli, base + ["--crs", "EPSG:32625", "--slope-sigma", "-1"]), out,
+                         "--slope-sigma")
 
 
 def test_library_raises_optimize_error_type():
@@ -285,3 +287,6 @@ def test_json_output_is_the_result_numbers(small, tmp_path):
     assert 0 < found["accepted"] <= found["tried"]
     assert found["rms_after"] < found["rms_before"]
     assert isinstance(found["warnings"], list) and found["summary"][0].startswith("pairs: ")
+    # the seafloor planes (default): this idealised survey is flat, so none is named as relief
+    assert found["sloped_frames"] == 0 and 0 <= found["seafloor_slope_max_deg"] < 2.0
+    assert any(line.startswith("seafloor: ") and "level throughout" in line for line in found["summary"])

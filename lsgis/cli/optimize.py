@@ -48,8 +48,8 @@ from .options import progress_option, quiet_option, run, survey_options
 @progress_option
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
-             altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector, no_fallback, no_ecc, rounds,
-             workers, force, as_json, quiet, progress_mode):
+             altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector,
+             no_fallback, no_ecc, rounds, workers, force, as_json, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
