@@ -460,8 +460,11 @@ class _Problem:
 
     Residuals are stacked in this order, each already divided by its sigma:
     matches (K x 2, point-major), position (N x 2), heading (N, if a prior),
-    pitch and roll (N x 2), altitude (N), fixes (F x 2), fiducials (M x 2).
-    Parameters are frame-major: ``theta[6 i + j]`` is parameter j of frame i.
+    pitch and roll (N x 2), altitude (N), then with slopes their priors (N
+    each), fixes (F x 2), fiducials (M x 2), motion, and with slopes their
+    steps between neighbours (S x 2). Parameters are frame-major:
+    ``theta[k i + j]`` is parameter j of frame i, ``k`` 6 (the pose) or 8
+    (the pose, then the seafloor's :data:`SLOPES`).
     """
 
     def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point",
@@ -746,11 +749,11 @@ class _Problem:
 
         Returns
         -------
-        diag : ndarray, shape (N, 6, 6)
+        diag : ndarray, shape (N, k, k)
             The frames' blocks.
-        off : ndarray, shape (P, 6, 6)
+        off : ndarray, shape (P, k, k)
             Each pair's (a, b) block.
-        grad : ndarray, shape (6 N,)
+        grad : ndarray, shape (k N,)
         """
         n, NK = self.n, self.k
         diag = np.zeros((n, NK, NK))
@@ -822,7 +825,7 @@ class _Problem:
 
 
 class _Pattern:
-    """The fixed sparsity pattern of the normal matrix: 6 x 6 blocks at (i, i), (a, b), (b, a).
+    """The fixed sparsity pattern of the normal matrix: ``block`` x ``block`` blocks at (i, i), (a, b), (b, a).
 
     Built once; :meth:`values` then fills the CSC data array of new blocks
     with one ``bincount`` (duplicate pairs summed).

@@ -421,9 +421,10 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         Sigma of its heading increment, degrees; None: none (a compass's
         white noise makes increments no better than the readings).
     slope_sigma : float or None
-        Solve each frame's seafloor as a plane through the point the
-        altimeter ranges to, with slopes held to 0 with this sigma (rise per
-        metre); None: a level seafloor under every frame (the former model).
+        Solve each frame's seafloor as a plane through the point
+        ``altitude`` below its camera (the altimeter's range), with slopes
+        held to 0 with this sigma (rise per metre); None: a level seafloor
+        under every frame (the former model).
     slope_step_sigma : float or None
         With slopes, how close consecutive frames' slopes are held; None: free.
     detector : str
