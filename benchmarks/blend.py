@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/blend.py                      # ~250 frames x flat / 0.3 m / 1 m relief
     .venv/bin/python benchmarks/blend.py --frames 120 --reliefs 0 0.3 --lustre-frames 1000
+    .venv/bin/python benchmarks/blend.py --frames 0 --lustre-frames 600 --repeats 3   # the cost alone
     .venv/bin/python benchmarks/run.py --section imagery      # the same, as a section of the report
 
 On realistic lamp-lit surveys (``lsgis.synth.realistic_options``: lamps,
@@ -273,31 +274,58 @@ def measure_relief(frames, relief, crops_dir, settings_cv=True):
                              "frames": len(survey), "dir": d}
 
 
-def lustre_cost(frames: int):
-    """Wall time of ``lsgis cog`` new default vs ``--blend nadir --no-correction`` on the LUSTRE layout."""
+def lustre_cost(frames: int, repeats: int = 3):
+    """Wall time of ``lsgis cog`` new default vs ``--blend nadir --no-correction`` on the LUSTRE layout.
+
+    The two settings run interleaved (old, new, old, new, ...) ``repeats`` times
+    each, so a change in the machine's load hits both alike; returns
+    ``{name: {"walls": [...], "rss": [...]}}``, the commands, and the load
+    averages (1 min) before and after.
+    """
+    import os
+    import shutil
+
     sys.path.insert(0, str(HERE))
     import run as bench
 
     survey, _, _ = bench.ensure_survey("lustre", bench.LUSTRE, frames, truth=False)
-    out = {}
+    settings = (("old default: --blend nadir --no-correction", bench.NADIR_RAW), ("new default", []))
+    out = {name: {"walls": [], "rss": []} for name, _ in settings}
     commands = []
-    for name, extra in (("old default: --blend nadir --no-correction", bench.NADIR_RAW), ("new default", [])):
-        out_dir = DATA / "runs" / f"imagery-lustre-{frames}-{'old' if extra else 'new'}"
-        if out_dir.exists():
-            import shutil
-
+    load = [os.getloadavg()[0]]
+    for r in range(repeats):
+        for name, extra in settings:
+            out_dir = DATA / "runs" / f"imagery-lustre-{frames}-{'old' if extra else 'new'}"
+            if out_dir.exists():
+                shutil.rmtree(out_dir)
+            out_dir.mkdir(parents=True)
+            cmd = bench.lsgis_cog_cmd(survey, out_dir, extra=extra)
+            log(f"LUSTRE layout, {frames} frames, run {r + 1}/{repeats}: {name} (load {os.getloadavg()[0]:.1f})")
+            m = bench.check(bench.run_measured(cmd), "lsgis cog")
+            out[name]["walls"].append(m.wall)
+            out[name]["rss"].append(m.rss_bytes)
+            if r == 0:
+                commands.append((name, bench.fmt_cmd(cmd)))
+            log(f"  {m.wall:.1f} s, peak RSS {bench.mib(m.rss_bytes)} MiB")
             shutil.rmtree(out_dir)
-        out_dir.mkdir(parents=True)
-        cmd = bench.lsgis_cog_cmd(survey, out_dir, extra=extra)
-        log(f"LUSTRE layout, {frames} frames: {name}")
-        m = bench.check(bench.run_measured(cmd), "lsgis cog")
-        out[name] = (m.wall, m.rss_bytes)
-        commands.append((name, bench.fmt_cmd(cmd)))
-        log(f"  {m.wall:.1f} s, peak RSS {bench.mib(m.rss_bytes)} MiB")
-        import shutil
+    load.append(os.getloadavg()[0])
+    return out, commands, load
 
-        shutil.rmtree(out_dir)
-    return out, commands
+
+def cost_table(frames: int, cost: dict, load) -> list:
+    """Markdown lines: each setting's median wall, its runs, peak RSS, and the ratio of medians."""
+    (old_name, old), (new_name, new) = cost.items()
+    med = {name: float(np.median(c["walls"])) for name, c in cost.items()}
+    runs = len(old["walls"])
+    lines = ["", f"LUSTRE layout (`benchmarks/run.py`'s survey), {frames:,} frames, `lsgis cog` (default workers) in "
+             f"the same run, the two settings interleaved, {runs} runs each; load average (1 min) "
+             f"{load[0]:.1f} before, {load[1]:.1f} after (a shared machine):", "",
+             "| run | median wall s | runs s | peak RSS MiB | x old |", "|---|---:|---:|---:|---:|"]
+    for name, c in ((old_name, old), (new_name, new)):
+        walls = ", ".join(f"{w:.1f}" for w in c["walls"])
+        lines.append(f"| {name} | {med[name]:.1f} | {walls} | {max(c['rss']) / 2**20:,.0f} | "
+                     f"{med[name] / med[old_name]:.2f} |")
+    return lines
 
 
 def saved(frames, relief) -> Path:
@@ -305,8 +333,10 @@ def saved(frames, relief) -> Path:
 
 
 def section_imagery(frames: int = 250, reliefs=(0.0, 0.3, 1.0), lustre_frames: int = 3000, crops_dir=IMG,
-                    opencv: bool = True, reuse: bool = False) -> tuple[str, list]:
+                    opencv: bool = True, reuse: bool = False, repeats: int = 3) -> tuple[str, list]:
     """The imagery section: a markdown text and the commands run.
+
+    ``frames`` 0 skips the quality part, ``lustre_frames`` 0 the cost part.
 
     Each survey's measures are saved beside it (``benchmarks/data``); ``reuse``
     reads them instead of measuring again (so surveys can be measured by
@@ -315,6 +345,7 @@ def section_imagery(frames: int = 250, reliefs=(0.0, 0.3, 1.0), lustre_frames: i
     import json
 
     per_relief, sheets = {}, []
+    reliefs = reliefs if frames else ()
     for relief in reliefs:
         path = saved(frames, relief)
         if reuse and path.exists():
@@ -324,46 +355,46 @@ def section_imagery(frames: int = 250, reliefs=(0.0, 0.3, 1.0), lustre_frames: i
         per_relief[relief], s, _ = measure_relief(frames, relief, crops_dir, opencv)
         path.write_text(json.dumps(per_relief[relief]))
         sheets += s
-    names = list(per_relief[reliefs[0]])
-    head = " / ".join(f"{r:g} m" for r in reliefs)
-    lines = ["### Imagery: seams and albedo error of the blend and illumination settings", "",
-             f"Realistic lamp-lit surveys (`realistic_options`, {frames} frames of 384 x 256, ~5 m altitude, "
-             f"true navigation), relief {head}. Seam excess (DN): residual step across nadir seams minus the "
-             "step inside frames; RMS (%): residual after a per-band scale, of the mean (`lsgis.quality`). "
-             "Wall: this process, compositing (and planning the correction, and for OpenCV its warped "
-             "frames, compensation, seams and blending) of the flat survey.", "",
-             f"| setting | seam excess DN ({head}) | RMS vs albedo % ({head}) | wall s (flat) |",
-             "|---|---:|---:|---:|"]
-    for name in names:
-        seams = " / ".join(f"{per_relief[r][name][0]:.2f}" for r in reliefs)
-        rms = " / ".join(f"{per_relief[r][name][1]:.1f}" for r in reliefs)
-        lines.append(f"| {name} | {seams} | {rms} | {per_relief[reliefs[0]][name][2]:.1f} |")
+    lines = []
+    if reliefs:
+        names = list(per_relief[reliefs[0]])
+        head = " / ".join(f"{r:g} m" for r in reliefs)
+        lines = ["### Imagery: seams and albedo error of the blend and illumination settings", "",
+                 f"Realistic lamp-lit surveys (`realistic_options`, {frames} frames of 384 x 256, ~5 m altitude, "
+                 f"true navigation), relief {head}. Seam excess (DN): residual step across nadir seams minus the "
+                 "step inside frames; RMS (%): residual after a per-band scale, of the mean (`lsgis.quality`). "
+                 "Wall: this process, compositing (and planning the correction, and for OpenCV its warped "
+                 "frames, compensation, seams and blending) of the flat survey.", "",
+                 f"| setting | seam excess DN ({head}) | RMS vs albedo % ({head}) | wall s (flat) |",
+                 "|---|---:|---:|---:|"]
+        for name in names:
+            seams = " / ".join(f"{per_relief[r][name][0]:.2f}" for r in reliefs)
+            rms = " / ".join(f"{per_relief[r][name][1]:.1f}" for r in reliefs)
+            lines.append(f"| {name} | {seams} | {rms} | {per_relief[reliefs[0]][name][2]:.1f} |")
     commands = []
     if lustre_frames:
         path = DATA / f"imagery-lustre-{lustre_frames}-results.json"
         if reuse and path.exists():
-            cost, commands = json.loads(path.read_text())
+            cost, commands, load = json.loads(path.read_text())
             commands = [tuple(c) for c in commands]
         else:
-            cost, commands = lustre_cost(lustre_frames)
-            path.write_text(json.dumps([cost, commands]))
-        (old_name, (old_wall, old_rss)), (new_name, (new_wall, new_rss)) = cost.items()
-        lines += ["", f"LUSTRE layout (`benchmarks/run.py`'s survey), {lustre_frames:,} frames, `lsgis cog` in the "
-                  "same run, one after the other:", "",
-                  "| run | wall s | peak RSS MiB | x old |", "|---|---:|---:|---:|",
-                  f"| {old_name} | {old_wall:.1f} | {old_rss / 2**20:,.0f} | 1.00 |",
-                  f"| {new_name} | {new_wall:.1f} | {new_rss / 2**20:,.0f} | {new_wall / old_wall:.2f} |"]
-    lines += ["", "Crops (seam near the centre; steepest slope of the DEM): "
-              + ", ".join(f"`{p.relative_to(ROOT)}`" for p in sheets), ""]
+            cost, commands, load = lustre_cost(lustre_frames, repeats)
+            path.write_text(json.dumps([cost, commands, load]))
+        lines += cost_table(lustre_frames, cost, load)
+    if sheets:
+        lines += ["", "Crops (seam near the centre; steepest slope of the DEM): "
+                  + ", ".join(f"`{p.relative_to(ROOT)}`" for p in sheets)]
+    lines.append("")
     return "\n".join(lines) + "\n", commands
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=250, help="Frames of each realistic survey [250].")
+    ap.add_argument("--frames", type=int, default=250, help="Frames of each realistic survey, 0 to skip [250].")
     ap.add_argument("--reliefs", type=float, nargs="+", default=[0.0, 0.3, 1.0], help="Relief, m [0 0.3 1].")
     ap.add_argument("--lustre-frames", type=int, default=3000,
                     help="Frames of the LUSTRE-layout cost comparison, 0 to skip [3000].")
+    ap.add_argument("--repeats", type=int, default=3, help="Runs of each setting in the cost comparison [3].")
     ap.add_argument("--no-opencv", action="store_true", help="Skip OpenCV's blenders.")
     ap.add_argument("--reuse", action="store_true",
                     help="Table the measures saved by earlier runs (one per survey) instead of measuring again.")
@@ -371,7 +402,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t = time.perf_counter()
     text, commands = section_imagery(args.frames, tuple(args.reliefs), args.lustre_frames, IMG, not args.no_opencv,
-                                     args.reuse)
+                                     args.reuse, args.repeats)
     text = (f"# lsgis imagery benchmark\n\nGenerated by `benchmarks/blend.py {' '.join(sys.argv[1:])}` on "
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {(time.perf_counter() - t) / 60:.1f} min.\n\n"
             + text + "".join(f"\n- {n}: `{c}`" for n, c in commands) + "\n")

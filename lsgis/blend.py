@@ -26,7 +26,7 @@ import numpy as np
 class TileAccumulator:
     """Per-tile state shared by the blend modes."""
 
-    def __init__(self, shape, bands: int, dtype, mean: bool = False, taus=None):
+    def __init__(self, shape, bands: int, dtype, mean: bool = False, taus=None, grids=None, origin=(0, 0)):
         full = shape if bands == 1 else shape + (bands,)
         self.dtype = np.dtype(dtype)
         soft = taus is not None
@@ -34,10 +34,15 @@ class TileAccumulator:
         self.best = np.full(shape, np.inf, dtype=np.float32)
         self.count = np.zeros(shape, dtype=np.uint16) if mean else None
         self.label = np.full(shape, -1, dtype=np.int32)
-        # multiband: per soft band, the softmin-weighted sum and the weights' sum
+        # multiband: per soft band, the softmin-weighted sum and the weights' sum, on the band's grid
         self.taus = tuple(taus) if soft else ()
-        self.num = [np.zeros(full, dtype=np.float32) for _ in self.taus]
-        self.den = [np.zeros(shape, dtype=np.float32) for _ in self.taus]
+        self.row0, self.col0 = origin
+        grids = grids or (1,) * len(self.taus)
+        self.levels, shared = [], {}
+        for g in grids[:len(self.taus)]:
+            lv = Level(self, g, bands, shared.get(g))
+            shared.setdefault(g, lv)
+            self.levels.append(lv)
 
     @property
     def valid(self) -> np.ndarray:
@@ -47,10 +52,24 @@ class TileAccumulator:
     def result(self) -> np.ndarray:
         """The tile's pixels in the frames' dtype."""
         if self.taus:
+            # The soft bands summed from the coarsest grid up, as a Laplacian pyramid collapses.
+            acc, coarser = None, None
+            for lv in reversed(self.levels):
+                den = np.maximum(lv.den, np.float32(1e-30))
+                band = lv.num / (den[:, :, None] if lv.num.ndim == 3 else den)
+                if acc is not None:
+                    band += upsample(acc, coarser.row0, coarser.col0, coarser.factor // lv.factor, lv.row0, lv.col0,
+                                     *lv.den.shape)
+                acc, coarser = band, lv
+            if coarser.factor > 1:
+                acc = upsample(acc, coarser.row0, coarser.col0, coarser.factor, self.row0, self.col0, *self.best.shape)
             out = self.data
-            for num, den in zip(self.num, self.den):
-                den = np.maximum(den, np.float32(1e-30))
-                out += num / (den[:, :, None] if num.ndim == 3 else den)
+            out += acc
+            out[~self.valid] = 0  # the coarse bands reach a little beyond the frames
+            if self.dtype == np.uint8:  # OpenCV's saturating, rounding conversion: 4x numpy's
+                import cv2
+
+                return cv2.convertScaleAbs(np.maximum(out, 0, out=out))
             top = float(np.iinfo(self.dtype).max)
             return np.clip(np.rint(out), 0, top).astype(self.dtype)
         if self.count is None:
@@ -59,6 +78,90 @@ class TileAccumulator:
         if self.data.ndim == 3:
             count = count[:, :, None]
         return np.rint(self.data / count).astype(self.dtype)
+
+
+#: Coarse band grids reach this many of their pixels beyond the tile: enough that the pixels the
+#: tile's upsampling reads (one beyond it, on each grid) do not depend on where the tile ends.
+MARGIN = 4
+#: Frames are extended by this many coarse pixels beyond their edge (their nearest score), so that
+#: every mosaic pixel a frame sees has its four coarse neighbours seen too.
+EXTEND = 2
+
+
+class Level:
+    """A soft band's accumulators on the mosaic grid coarsened by ``factor``: the tile and a margin.
+
+    Pixel ``(r, c)`` of the coarse grid covers full-resolution pixels
+    ``factor * r ... factor * r + factor - 1`` (rows; columns alike);
+    ``row0, col0`` is the first coarse pixel held. ``scores`` maps each frame to
+    ``(slices, score)`` from the ranking pass. Bands on the same grid share
+    ``best`` and ``scores`` (those of ``same``, the first band there).
+    """
+
+    def __init__(self, tile, factor: int, bands: int, same=None):
+        f = self.factor = int(factor)
+        rows, cols = tile.best.shape
+        m = MARGIN if f > 1 else 0
+        self.row0, self.col0 = tile.row0 // f - m, tile.col0 // f - m
+        shape = (-(-(tile.row0 + rows) // f) + m - self.row0, -(-(tile.col0 + cols) // f) + m - self.col0)
+        self.num = np.zeros(shape if bands == 1 else shape + (bands,), dtype=np.float32)
+        self.den = np.zeros(shape, dtype=np.float32)
+        self.first = same is None
+        if not self.first:
+            self.best, self.scores = same.best, same.scores
+            return
+        self.best = tile.best if f == 1 else np.full(shape, np.inf, dtype=np.float32)
+        self.scores = {}
+
+    def slices(self, bbox, pad: int):
+        """The (row, col) slices of this level's arrays within ``pad`` coarse pixels of a
+        full-resolution pixel window ``bbox`` = (c0, r0, c1, r1), end-exclusive; None if empty."""
+        f = self.factor
+        c0, r0, c1, r1 = bbox
+        rows, cols = self.den.shape
+        a0, a1 = max(r0 // f - pad - self.row0, 0), min(-(-r1 // f) + pad - self.row0, rows)
+        b0, b1 = max(c0 // f - pad - self.col0, 0), min(-(-c1 // f) + pad - self.col0, cols)
+        if a1 <= a0 or b1 <= b0:
+            return None
+        return slice(a0, a1), slice(b0, b1)
+
+
+def upsample(coarse: np.ndarray, row0: int, col0: int, q: int, row: int, col: int, rows: int, cols: int) -> np.ndarray:
+    """``coarse``, whose first pixel is ``(row0, col0)`` of a grid ``q`` times coarser, bilinear onto
+    ``rows x cols`` pixels of the finer grid from its pixel ``(row, col)``.
+
+    Pixel centres are aligned as the grids are (``cv2.resize``'s convention:
+    fine ``i`` at coarse ``(i + 0.5) / q - 0.5``), so any window of the finer
+    grid gets the same values for the same pixels.
+    """
+    import cv2
+
+    if q == 1:
+        return coarse[row - row0:row - row0 + rows, col - col0:col - col0 + cols]
+    (r0, r1), (c0, c1) = cover(row, rows, q), cover(col, cols, q)
+    if r0 >= row0 and c0 >= col0 and r1 <= row0 + coarse.shape[0] and c1 <= col0 + coarse.shape[1]:
+        # cv2.resize by exactly q has that alignment, and is several times faster than a warp
+        part = coarse[r0 - row0:r1 - row0, c0 - col0:c1 - col0]
+        fine = cv2.resize(part, ((c1 - c0) * q, (r1 - r0) * q), interpolation=cv2.INTER_LINEAR)
+        return fine[row - q * r0:row - q * r0 + rows, col - q * c0:col - q * c0 + cols]
+    M = np.array([[1.0 / q, 0.0, (col + 0.5) / q - 0.5 - col0], [0.0, 1.0 / q, (row + 0.5) / q - 0.5 - row0]])
+    return cv2.warpAffine(coarse, M, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def cover(start: int, count: int, q: int) -> tuple:
+    """The pixels ``(first, stop)`` of a grid ``q`` times coarser that :func:`upsample` reads for
+    ``count`` fine pixels from ``start``."""
+    return (2 * start + 1 - q) // (2 * q), (2 * (start + count - 1) + 1 - q) // (2 * q) + 2
+
+
+def _extend(score: np.ndarray) -> np.ndarray:
+    """A frame's coarse score, ``EXTEND`` pixels beyond its edge (the lowest score nearby)."""
+    import cv2
+
+    k = 2 * EXTEND + 1
+    grown = cv2.erode(score, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    return np.where(np.isfinite(score), score, grown)
 
 
 def _expand(mask, data):
@@ -115,18 +218,27 @@ class BandSplit:
 
     Blurred bands are smooth, so they are kept at ``1 / factors[k]`` of the
     frame's size (less memory for the strip's decoded frames) and warped from
-    there.
+    there; and soft band ``k`` is blended on the mosaic grid coarsened by
+    ``grids[k]`` (each a multiple of the one before), then the bands are summed
+    back up from the coarsest, each upsampled (bilinear) onto the next finer
+    grid, as a Laplacian pyramid is collapsed. Band ``k`` on its grid is
+    ``L_k`` less ``L_{k+1}`` upsampled from band ``k+1``'s grid, so where one
+    frame alone is seen the sum is the frame exactly.
     """
 
     # Measured on a 60-frame lamp-lit survey of 384 x 256 frames (seam excess against the true albedo):
     # (3, 12) px with seams of (24, 160) px: 0.52 DN; a sharper high band (1 px) whose next band is
     # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size,
     # which composites 600 LUSTRE-layout frames in 36 s against 48 s (the nadir rule: 20 s).
-    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4)):
+    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(2, 2, 4)):
         self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
+        self.grids = tuple(int(g) for g in grids)
+        if len(self.grids) != len(self.sigmas) or self.grids[0] < 1 or any(
+                b % a for a, b in zip(self.grids, self.grids[1:])):
+            raise ValueError(f"grids {self.grids}: one per band, each a multiple of the one before")
 
     def __repr__(self):
-        return f"BandSplit(sigmas={self.sigmas}, widths={self.widths}, factors={self.factors})"
+        return f"BandSplit(sigmas={self.sigmas}, widths={self.widths}, factors={self.factors}, grids={self.grids})"
 
     def split(self, image: np.ndarray) -> list:
         """The blurred frames ``L_k`` (float32, reduced by ``factors[k]``), sharpest first."""
@@ -189,53 +301,95 @@ def _box(mask):
     return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
 
-def rank_nadir(tile, score, window, frame):
-    """The multiband mode's first pass: the nadir rule on scores alone (``tile.best``, ``tile.label``)."""
-    best = tile.best[window]
-    better = score < best  # strict: on a tie the earlier frame stays
-    np.copyto(best, score, where=better)
-    tile.label[window][better] = frame
+def rank_nadir(tile, score, window, frame, data=None):
+    """The multiband mode's first pass: the nadir rule on scores alone (``tile.best``, ``tile.label``).
+
+    With ``data`` (a :class:`lsgis.warp.BandWarp`), also the lowest score of
+    each coarse band grid, and each frame's score there. ``score`` is None for a
+    frame that only reaches a coarse grid's margin.
+    """
+    if score is not None:
+        best = tile.best[window]
+        better = score < best  # strict: on a tie the earlier frame stays
+        np.copyto(best, score, where=better)
+        tile.label[window][better] = frame
+    if data is None:
+        return
+    for lv in tile.levels:
+        if not lv.first:  # its grid's scores are the band before's
+            continue
+        if lv.factor == 1:
+            if score is not None:
+                lv.scores[frame] = (window, score)
+            continue
+        box = lv.slices(data.bbox, EXTEND + 2)
+        if box is None:
+            continue
+        r, c = lv.row0 + box[0].start, lv.col0 + box[1].start
+        s = _extend(data.score(lv.factor, r, c, box[0].stop - box[0].start, box[1].stop - box[1].start))
+        np.minimum(lv.best[box], s, out=lv.best[box])
+        lv.scores[frame] = (box, s)
 
 
 def blend_multiband(tile, data, score, window, frame):
     """Frequency bands blended over seams as wide as their wavelength; the high band from the nadir frame.
 
-    Runs after :func:`rank_nadir` has seen every frame of the tile, so
-    ``tile.best`` is each pixel's lowest score and ``tile.label`` its nadir
+    Runs after :func:`rank_nadir` has seen every frame of the tile, so each
+    grid's ``best`` is its pixels' lowest score and ``tile.label`` their nadir
     frame, and weights need no rescaling. ``data`` warps the frame's bands on
-    demand (:class:`lsgis.warp.BandWarp`): only over the part of the window
-    where this frame's weight in a band is not negligible.
+    demand (:class:`lsgis.warp.BandWarp`): only over the part of each band's grid
+    where this frame's weight is not negligible.
     """
-    best, label = tile.best[window], tile.label[window]
-    with np.errstate(invalid="ignore"):
-        rise = score - best  # inf where the frame does not see the pixel
-    rise[~np.isfinite(score)] = np.inf
-    taus = tile.taus
-    boxes = [_box(rise < CUTOFF * tau) for tau in taus]
-    lows = [None] * len(taus)
-    for k, box in enumerate(boxes):
-        if box is not None:
-            lows[k] = (box, data.low(k, box))
-
-    def low_on(k, box):  # band k's blurred frame on a box inside the one it was warped on
-        (r, c), arr = lows[k]
-        return arr[box[0].start - r.start:box[0].stop - r.start, box[1].start - c.start:box[1].stop - c.start]
-
-    won = label == frame
-    win = _box(won)
-    if win is not None:
-        high = data.image(win).astype(np.float32) - low_on(0, win)
-        sub = tile.data[window][win]
-        np.copyto(sub, high, where=_expand(won[win], high))
-    for k, box in enumerate(boxes):
-        if box is None:
+    levels, n = tile.levels, len(tile.levels)
+    # Where each band is not negligible (a box on its grid, global pixels), and so where each
+    # blurred frame is wanted: L_k on band k's box, and upsampled onto band k-1's.
+    rises, boxes = {}, [None] * n
+    for k, (lv, tau) in enumerate(zip(levels, tile.taus)):
+        got = lv.scores.get(frame)
+        if got is None:
             continue
-        band = low_on(k, box).copy() if k + 1 == len(taus) else low_on(k, box) - low_on(k + 1, box)
-        weight = rise[box] * np.float32(-1.0 / taus[k])
+        box, s = got
+        rise = rises.get(lv.factor)
+        if rise is None:
+            with np.errstate(invalid="ignore"):
+                rise = rises[lv.factor] = s - lv.best[box]  # inf where the frame does not see the pixel
+            rise[~np.isfinite(s)] = np.inf
+        sub = _box(rise < CUTOFF * tau)
+        if sub is not None:
+            boxes[k] = (box, sub, lv.row0 + box[0].start + sub[0].start, lv.col0 + box[1].start + sub[1].start,
+                        sub[0].stop - sub[0].start, sub[1].stop - sub[1].start)
+    win = None
+    if score is not None:
+        win = _box(tile.label[window] == frame)
+    if win is not None:
+        win = (tile.row0 + window[0].start + win[0].start, tile.col0 + window[1].start + win[1].start,
+               win[0].stop - win[0].start, win[1].stop - win[1].start)
+    for k, got in enumerate(boxes):
+        if got is not None:
+            data.want(k, levels[k].factor, *got[2:])
+            if k + 1 < n:
+                data.want(k + 1, levels[k + 1].factor, *got[2:], fine=levels[k].factor)
+    if win is not None:
+        data.want(0, levels[0].factor, *win, fine=1)
+    for k, got in enumerate(boxes):
+        if got is None:
+            continue
+        box, sub, r, c, rows, cols = got
+        lv = levels[k]
+        band = data.low(k, lv.factor, r, c, rows, cols)
+        if k + 1 < n:
+            band = band - data.upsampled(k + 1, levels[k + 1], lv.factor, r, c, rows, cols)
+        weight = rises[lv.factor][sub] * np.float32(-1.0 / tile.taus[k])
         np.exp(weight, out=weight)
-        tile.den[k][window][box] += weight
-        band *= weight[:, :, None] if band.ndim == 3 else weight
-        tile.num[k][window][box] += band
+        lv.den[box][sub] += weight
+        lv.num[box][sub] += band * (weight[:, :, None] if band.ndim == 3 else weight)  # band may be a cached warp
+    if win is None:
+        return
+    r, c, rows, cols = win
+    won = tile.label[r - tile.row0:r - tile.row0 + rows, c - tile.col0:c - tile.col0 + cols] == frame
+    high = data.image(r, c, rows, cols).astype(np.float32) - data.upsampled(0, levels[0], 1, r, c, rows, cols)
+    sub = tile.data[r - tile.row0:r - tile.row0 + rows, c - tile.col0:c - tile.col0 + cols]
+    np.copyto(sub, high, where=_expand(won, high))
 
 
 blend_multiband.rank = rank_nadir

@@ -208,6 +208,61 @@ def _read(survey, i, skip):
         return None  # the compositor lists it as a bad frame when it meets it
 
 
+class ReducedFrames:
+    """Frames decoded once each and kept only reduced, for the estimates that read the whole survey.
+
+    The lamp fall-off (:func:`estimate_lamp`) and the gains (:func:`overlap_samples`)
+    each want every frame (or a sample) at a few dozen pixels across; decoding
+    the survey once for both, instead of once each, is most of the planning's
+    cost. :meth:`decode` takes ``{(width, height): positions}``; :meth:`get`
+    returns a frame at one of those sizes: float32 (rows, cols, bands), the
+    sensor's pixels area-averaged (nothing corrected or undistorted), or None
+    for a frame that could not be read with ``skip_bad_frames``.
+    """
+
+    def __init__(self, survey, workers=None, skip_bad_frames=False):
+        self.survey, self.workers, self.skip = survey, workers, skip_bad_frames
+        self.frames, self.dtypes = {}, {}
+
+    def decode(self, wanted: dict, progress=None) -> "ReducedFrames":
+        """Decode the frames of ``wanted`` (``{(width, height): positions}``), each once."""
+        sizes = {}
+        for size, positions in wanted.items():
+            for i in positions:
+                sizes.setdefault(int(i), []).append((int(size[0]), int(size[1])))
+        order = sorted(sizes)
+
+        def load(i):
+            image = _read(self.survey, i, self.skip)
+            if image is None:
+                return i, None, None
+            f = image.astype(np.float32)
+            out = {}
+            for w, h in sizes[i]:
+                small = cv2.resize(f, (w, h), interpolation=cv2.INTER_AREA)
+                out[(w, h)] = small if small.ndim == 3 else small[:, :, None]
+            return i, out, image.dtype
+
+        with concurrent.futures.ThreadPoolExecutor(self.workers or os.cpu_count() or 1) as pool:
+            for n, (i, out, dtype) in enumerate(pool.map(load, order), start=1):
+                self.frames[i], self.dtypes[i] = out, dtype
+                if progress is not None and (n % 20 == 0 or n == len(order)):
+                    progress(n / len(order), f"reading frames: {n}/{len(order)}")
+        return self
+
+    def get(self, i, size):
+        """Frame ``i`` at ``size`` (width, height), or None (unreadable, skipped)."""
+        out = self.frames[int(i)]
+        return None if out is None else out[(int(size[0]), int(size[1]))]
+
+
+def _lamp_size(camera, size):
+    """(width, height) the lamp estimate reduces frames to: ``size`` pixels across."""
+    W, H = camera.size
+    sw = max(4, min(W, int(size)))
+    return sw, max(4, int(round(H * sw / W)))
+
+
 def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None, skip_bad_frames=False,
                         progress=None) -> np.ndarray:
     """The survey's flat field: median of a sample of frames, smoothed, mean 1.
@@ -278,7 +333,8 @@ class _Kinds:
 
 
 def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 15, workers=None,
-                  skip_bad_frames=False, progress=None, veil: bool = False, veil_percentile: float = 2.0) -> LampModel:
+                  skip_bad_frames=False, progress=None, veil: bool = False, veil_percentile: float = 2.0,
+                  frames: ReducedFrames | None = None) -> LampModel:
     """The survey's lamp fall-off: a flat field per altitude bin, fitted across the survey.
 
     Lamps beside the camera light the seafloor less evenly the lower the
@@ -292,6 +348,9 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     frames (at most ``max_bins``; one bin when the altitude varies by less
     than 5 %). Each bin's per-pixel median is fitted by a smooth surface.
 
+    ``frames``, a :class:`ReducedFrames` holding the sample at that size,
+    saves decoding them again.
+
     Returns
     -------
     LampModel
@@ -303,12 +362,14 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     """
     cam = survey.camera
     W, H = cam.size
-    sw = max(4, min(W, int(size)))
-    sh = max(4, int(round(H * sw / W)))
+    sw, sh = _lamp_size(cam, size)
     positions = _positions(len(survey), sample)
     heights = np.asarray(survey.centres[:, 2], dtype=np.float64)
 
     def load(i):
+        if frames is not None:  # decoded and reduced already (:class:`ReducedFrames`)
+            small = frames.get(i, (sw, sh))
+            return None if small is None else (small, frames.dtypes[int(i)])
         image = _read(survey, int(i), skip_bad_frames)
         if image is None:
             return None
@@ -401,8 +462,31 @@ def _smooth_surface(small, width, height):
     return full[..., 0].astype(np.float32) if small.ndim == 2 else full.astype(np.float32)
 
 
+def _gain_cell(survey, points_across):
+    """The gain grid's cell (m) and the frame pixels per cell, from the median footprint."""
+    W, H = survey.camera.size
+    cell = math.sqrt(float(np.median(survey.areas))) / max(2, int(points_across))
+    return cell, max(1, int(round(math.sqrt(W * H / float(np.median(survey.areas))) * cell)))
+
+
+def gain_frame_size(survey, points_across: int = 24) -> tuple:
+    """(width, height) :func:`overlap_samples` reduces frames to: about one pixel per grid cell."""
+    W, H = survey.camera.size
+    k = _gain_cell(survey, points_across)[1]
+    return max(1, W // k), max(1, H // k)
+
+
+def _scaled_camera(camera, width, height):
+    """``camera`` as it would see at ``width x height`` pixels (the distortion is in focal lengths)."""
+    import dataclasses
+
+    sx, sy = width / camera.width, height / camera.height
+    return dataclasses.replace(camera, width=width, height=height, fx=camera.fx * sx, fy=camera.fy * sy,
+                               cx=camera.cx * sx, cy=camera.cy * sy)
+
+
 def overlap_samples(survey, correct=None, points_across: int = 24, workers=None, skip_bad_frames=False,
-                    progress=None, per_channel: bool = False):
+                    progress=None, per_channel: bool = False, frames: ReducedFrames | None = None):
     """Each frame's brightness on a coarse map grid (for :func:`estimate_gains`).
 
     The grid's cell is the median footprint's size over ``points_across``; a
@@ -413,6 +497,10 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     ----------
     correct : callable, optional
         ``correct(image, position) -> image`` applied first (e.g. flat field, CLAHE).
+    frames : ReducedFrames, optional
+        Every frame already reduced to :func:`gain_frame_size`: ``correct``
+        then gets the reduced float32 frame (a smooth correction commutes with
+        the area average), which is undistorted at that size.
 
     Returns
     -------
@@ -426,23 +514,32 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     cam = survey.camera
     W, H = cam.size
     fp = survey.footprints
-    cell = math.sqrt(float(np.median(survey.areas))) / max(2, int(points_across))
+    cell, k = _gain_cell(survey, points_across)
     x0, y0 = fp[..., 0].min(), fp[..., 1].max()
     ncols = int(math.ceil((fp[..., 0].max() - x0) / cell)) + 1
-    # Frame pixels per grid cell, from the footprint's size in the image.
-    k = max(1, int(round(math.sqrt(W * H / float(np.median(survey.areas))) * cell)))
-    undistort = FrameWarper(cam, None).undistort
+    size = gain_frame_size(survey, points_across)
+    undistort = FrameWarper(cam if frames is None else _scaled_camera(cam, *size), None).undistort
     margin = 0.02  # the frame's outer 2%: interpolation and the lens edge
 
     def one(i):
-        image = _read(survey, i, skip_bad_frames)
-        if image is None:
-            return None
-        if correct is not None:
-            image = correct(image, i)
-        f = undistort(image).astype(np.float32)
-        f = f if per_channel else _luminance(f)
-        small = cv2.resize(f, (max(1, W // k), max(1, H // k)), interpolation=cv2.INTER_AREA)
+        if frames is not None:
+            small = frames.get(i, size)
+            if small is None:
+                return None
+            small = small[:, :, 0] if small.shape[2] == 1 else small
+            if correct is not None:
+                small = correct(small, i)
+            small = undistort(small)
+            small = small if per_channel else _luminance(small)
+        else:
+            image = _read(survey, i, skip_bad_frames)
+            if image is None:
+                return None
+            if correct is not None:
+                image = correct(image, i)
+            f = undistort(image).astype(np.float32)
+            f = f if per_channel else _luminance(f)
+            small = cv2.resize(f, size, interpolation=cv2.INTER_AREA)
         c0 = int(math.floor((fp[i, :, 0].min() - x0) / cell))
         c1 = int(math.ceil((fp[i, :, 0].max() - x0) / cell))
         r0 = int(math.floor((y0 - fp[i, :, 1].max()) / cell))
@@ -599,18 +696,32 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
     return illum
 
 
+def _lamp_reduced(illum):
+    """``correct(frame, position)`` for reduced float32 frames: the lamp model alone, unrounded."""
+    return lambda f, i: illum.lamp.correct(np.asarray(f, dtype=np.float32), i)
+
+
 def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress):
     def stage(offset, weight):
         if progress is None:
             return None
         return lambda f, msg: progress(offset + weight * f, msg)
 
-    illum.lamp = estimate_lamp(survey, max(int(sample), 240), workers=workers, skip_bad_frames=skip_bad_frames,
-                               progress=stage(0.0, 0.2))
-    point, frame, value = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
-                                          points_across=points_across, workers=workers,
-                                          skip_bad_frames=skip_bad_frames, progress=stage(0.2, 0.8),
-                                          per_channel=True)
+    sample, size = max(int(sample), 240), 64
+    frames, correct = None, (lambda im, i: illum._correct(im, i, gain=False))
+    if not illum.clahe and illum.flat is None:
+        # One decode of each frame for both estimates, reduced at once; the gains' frames are
+        # lamp-corrected at their reduced size (the fall-off is smooth over a grid cell).
+        frames = ReducedFrames(survey, workers, skip_bad_frames).decode(
+            {_lamp_size(survey.camera, size): _positions(len(survey), sample),
+             gain_frame_size(survey, points_across): range(len(survey))}, progress=stage(0.0, 0.85))
+        correct = _lamp_reduced(illum)
+    illum.lamp = estimate_lamp(survey, sample, size, workers=workers, skip_bad_frames=skip_bad_frames,
+                               progress=None if frames else stage(0.0, 0.2), frames=frames)
+    point, frame, value = overlap_samples(survey, correct=correct, points_across=points_across, workers=workers,
+                                          skip_bad_frames=skip_bad_frames,
+                                          progress=stage(0.85, 0.15) if frames else stage(0.2, 0.8),
+                                          per_channel=True, frames=frames)
     value = value.reshape(len(value), -1)
     gains = np.stack([estimate_gains(point, frame, value[:, c], n_frames=len(survey))
                       for c in range(value.shape[1])], axis=1)

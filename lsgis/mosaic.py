@@ -8,6 +8,7 @@ only the frames of the current strip stay decoded.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import math
 import os
 import warnings
@@ -20,7 +21,7 @@ import rasterio.errors
 import shapely
 from rasterio.windows import Window
 
-from .blend import BLEND_METHODS, TileAccumulator, blend_mean
+from .blend import BLEND_METHODS, EXTEND, MARGIN, TileAccumulator, blend_mean
 from .cog import cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
@@ -183,6 +184,35 @@ def tile_frames(survey: Survey, grid: MosaicGrid):
     return {(int(rows[a]), int(cols[a])): frame[a:b] for a, b in zip(starts, ends)}
 
 
+def coarser_grid(grid: MosaicGrid, factor: int) -> MosaicGrid:
+    """The grid of ``factor`` x ``factor`` blocks of ``grid``'s pixels (same origin)."""
+    if factor == 1:
+        return grid
+    return dataclasses.replace(grid, pixel_size=grid.pixel_size * factor, width=-(-grid.width // factor),
+                               height=-(-grid.height // factor))
+
+
+def reach_frames(survey: Survey, grid: MosaicGrid, index: dict, margin: int) -> dict:
+    """For each tile of ``index``, the frames whose pixel window comes within ``margin`` pixels of it.
+
+    A multiband tile blends its coarse bands a little beyond its edges, so that
+    its neighbour computes the same coarse pixels from the same frames.
+    """
+    fp = survey.footprints
+    c0, r0, c1, r1 = grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1), fp[..., 0].max(1), fp[..., 1].max(1))
+    n = -(-int(margin) // grid.tile_size)  # tiles a margin spans
+    steps = range(-n, n + 1)
+    out = {}
+    for tr, tc in index:
+        near = np.unique(np.concatenate([index.get((tr + dr, tc + dc), np.zeros(0, int))
+                                         for dr in steps for dc in steps]))
+        wc0, wr0, w, h = grid.tile_window(tr, tc)
+        hit = ((c0[near] < wc0 + w + margin) & (c1[near] > wc0 - margin) & (r0[near] < wr0 + h + margin)
+               & (r1[near] > wr0 - margin) & (c1[near] > c0[near]) & (r1[near] > r0[near]))
+        out[(tr, tc)] = near[hit]
+    return out
+
+
 class _FrameCache:
     """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
@@ -259,6 +289,10 @@ class Compositor:
         self.index = tile_frames(survey, grid) if index is None else index
         self.illumination = illumination
         self.cache = None
+        self.reach = self.index
+        if self.split is not None:
+            self.warpers = {g: self.warper.for_grid(coarser_grid(grid, g)) for g in set(self.split.grids) | {1}}
+            self.reach = reach_frames(survey, grid, self.index, max(self.split.grids) * (MARGIN + EXTEND + 3))
 
     @property
     def bad_frames(self) -> dict:
@@ -276,11 +310,12 @@ class Compositor:
 
     def _composite_tile(self, key):
         c0, r0, w, h = self.grid.tile_window(*key)
-        frames = [i for i in self.index[key] if i in self.cache.images]
+        frames = [i for i in self.reach[key] if i in self.cache.images]
         if not frames:
             return None
         bands, dtype = self.cache.kind
-        acc = TileAccumulator((h, w), bands, dtype, mean=self.method is blend_mean, taus=self.taus)
+        acc = TileAccumulator((h, w), bands, dtype, mean=self.method is blend_mean, taus=self.taus,
+                              grids=None if self.split is None else self.split.grids, origin=(r0, c0))
         fp = self.survey.footprints[frames]
         fc0, fr0, fc1, fr1 = self.grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1),
                                                     fp[..., 0].max(1), fp[..., 1].max(1))
@@ -288,21 +323,23 @@ class Compositor:
         for k, i in enumerate(frames):
             a0, a1 = max(fc0[k], c0), min(fc1[k], c0 + w)
             b0, b1 = max(fr0[k], r0), min(fr1[k], r0 + h)
-            if a1 <= a0 or b1 <= b0:
-                continue
+            inside = a1 > a0 and b1 > b0
             sub = (int(a0), int(b0), int(a1 - a0), int(b1 - b0))
             window = (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0))
             if self.split is None:
-                data, score = self.warper.warp(self.cache.images[i], self.survey.H[i], sub)
-                self.method(acc, data, score, window, int(i))
-            else:
-                # multiband, first pass: every pixel's nadir frame and lowest score
-                score = self.warper.warp_score(self.survey.H[i], sub)
-                self.method.rank(acc, score, window, int(i))
-                ranked.append((i, sub, window, score))
-        for i, sub, window, score in ranked:
+                if inside:
+                    data, score = self.warper.warp(self.cache.images[i], self.survey.H[i], sub)
+                    self.method(acc, data, score, window, int(i))
+                continue
+            # multiband, first pass: every pixel's nadir frame and lowest score, on each band's grid;
+            # frames that only reach a coarse grid's margin (beyond the tile) count there alone
             image, lows = self.cache.images[i]
-            data = BandWarp(self.warper, image, lows, self.split.factors, self.survey.H[i], sub)
+            data = BandWarp(self.warpers, image, lows, self.split.factors, self.survey.H[i],
+                            (fc0[k], fr0[k], fc1[k], fr1[k]))
+            score = self.warper.warp_score(self.survey.H[i], sub) if inside else None
+            self.method.rank(acc, score, window if inside else None, int(i), data)
+            ranked.append((i, data, score, window))
+        for i, data, score, window in ranked:
             self.method(acc, data, score, window, int(i))
         valid = acc.valid
         if not valid.any():
@@ -326,11 +363,11 @@ class Compositor:
         for key in self.index:
             by_row.setdefault(key[0], []).append(key)
         last_row = {}
-        for key, frames in self.index.items():
+        for key, frames in self.reach.items():
             for i in frames:
                 last_row[int(i)] = max(last_row.get(int(i), -1), key[0])
         rows = sorted(r for r in by_row if rows is None or r in rows)
-        needed = {row: sorted({int(i) for key in by_row[row] for i in self.index[key]}) for row in rows}
+        needed = {row: sorted({int(i) for key in by_row[row] for i in self.reach[key]}) for row in rows}
         # Decoding the next strip's frames is queued behind the current strip's
         # tiles, so the workers stay busy while this thread writes results.
         pool = concurrent.futures.ThreadPoolExecutor(self.workers)

@@ -7,6 +7,8 @@ the frame at exactly ``H`` applied to the pixel's centre.
 
 from __future__ import annotations
 
+import copy
+
 import cv2
 import numpy as np
 
@@ -88,6 +90,12 @@ class FrameWarper:
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                    borderValue=float("inf"))
 
+    def for_grid(self, grid: MosaicGrid) -> "FrameWarper":
+        """This warper onto another grid (a coarser one for the multiband bands), sharing its maps."""
+        other = copy.copy(self)
+        other.grid = grid
+        return other
+
     def warp_reduced(self, band: np.ndarray, factor: int, H: np.ndarray, window: tuple) -> np.ndarray:
         """Warp a band kept at ``1 / factor`` of the frame's size onto ``window`` (bilinear, float32)."""
         col_off, row_off, width, height = window
@@ -100,20 +108,64 @@ class FrameWarper:
 
 
 class BandWarp:
-    """One frame's multiband bands, warped on demand onto boxes of one window (see :mod:`lsgis.blend`)."""
+    """One frame's multiband bands, warped on demand onto windows of the mosaic grid or of coarser
+    ones (see :mod:`lsgis.blend`); windows are (row, col, rows, cols) of that grid's pixels.
 
-    def __init__(self, warper: FrameWarper, image, lows, factors, H, window):
-        self.warper, self.image_, self.lows, self.factors, self.H = warper, image, lows, factors, H
-        self.col_off, self.row_off = window[0], window[1]
+    ``warpers`` maps a coarsening factor to the :class:`FrameWarper` of that
+    grid (1: the mosaic's); ``bbox`` is the frame's (c0, r0, c1, r1) pixel
+    window on the mosaic grid.
+    """
 
-    def _sub(self, box):
-        rows, cols = box
-        return (self.col_off + cols.start, self.row_off + rows.start, cols.stop - cols.start, rows.stop - rows.start)
+    def __init__(self, warpers: dict, image, lows, factors, H, bbox):
+        self.warpers, self.image_, self.lows, self.factors, self.H = warpers, image, lows, factors, H
+        self.bbox = tuple(int(v) for v in bbox)
+        self.wanted, self.cache = {}, {}
 
-    def image(self, box):
-        """The frame itself (bilinear, the frame's dtype) on ``box`` = (row slice, col slice) of the window."""
-        return self.warper.warp_pixels(self.image_, self.H, self._sub(box))
+    def want(self, k, factor, row, col, rows, cols, fine=None):
+        """Say that :meth:`low` (``fine`` None) or :meth:`upsampled` onto the grid coarsened by ``fine``
+        will ask for ``L_k`` on this window: the first :meth:`low` of ``k`` warps the union at once."""
+        if fine is not None and fine != factor:
+            from .blend import cover
 
-    def low(self, k, box):
-        """Blurred frame ``L_k`` (float32) on ``box``."""
-        return self.warper.warp_reduced(self.lows[k], self.factors[k], self.H, self._sub(box))
+            q = factor // fine
+            (row, r1), (col, c1) = cover(row, rows, q), cover(col, cols, q)
+            rows, cols = r1 - row, c1 - col
+        got = self.wanted.get((k, factor))
+        if got is not None:
+            r0, c0 = min(got[0], row), min(got[1], col)
+            rows, cols = max(got[0] + got[2], row + rows) - r0, max(got[1] + got[3], col + cols) - c0
+            row, col = r0, c0
+        self.wanted[(k, factor)] = (row, col, rows, cols)
+
+    def image(self, row, col, rows, cols):
+        """The frame itself (bilinear, the frame's dtype) on the mosaic grid."""
+        return self.warpers[1].warp_pixels(self.image_, self.H, (col, row, cols, rows))
+
+    def score(self, factor, row, col, rows, cols):
+        """The nadir score on the grid coarsened by ``factor`` (``inf`` outside the frame)."""
+        return self.warpers[factor].warp_score(self.H, (col, row, cols, rows))
+
+    def low(self, k, factor, row, col, rows, cols):
+        """Blurred frame ``L_k`` (float32) on the grid coarsened by ``factor``."""
+        key = (k, factor)
+        if key not in self.cache and key in self.wanted:
+            r, c, h, w = self.wanted[key]
+            self.cache[key] = (r, c, self.warpers[factor].warp_reduced(self.lows[k], self.factors[k], self.H,
+                                                                       (c, r, w, h)))
+        r, c, arr = self.cache.get(key, (0, 0, None))
+        if arr is None or row < r or col < c or row + rows > r + arr.shape[0] or col + cols > c + arr.shape[1]:
+            return self.warpers[factor].warp_reduced(self.lows[k], self.factors[k], self.H, (col, row, cols, rows))
+        return arr[row - r:row - r + rows, col - c:col - c + cols]
+
+    def upsampled(self, k, level, factor, row, col, rows, cols):
+        """``L_k`` on ``level``'s grid, upsampled onto the grid coarsened by ``factor``: the values
+        the band sum gives ``L_k`` there (:func:`lsgis.blend.upsample`)."""
+        from .blend import cover, upsample
+
+        q = level.factor // factor
+        if q == 1:
+            return self.low(k, factor, row, col, rows, cols)
+        r0, r1 = cover(row, rows, q)
+        c0, c1 = cover(col, cols, q)
+        coarse = self.low(k, level.factor, r0, c0, r1 - r0, c1 - c0)
+        return upsample(coarse, r0, c0, q, row, col, rows, cols)
