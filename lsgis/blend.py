@@ -230,7 +230,7 @@ class BandSplit:
     # (3, 12) px with seams of (24, 160) px: 0.52 DN; a sharper high band (1 px) whose next band is
     # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size,
     # which composites 600 LUSTRE-layout frames in 36 s against 48 s (the nadir rule: 20 s).
-    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(2, 2, 4)):
+    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(2, 4, 4)):
         self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
         self.grids = tuple(int(g) for g in grids)
         if len(self.grids) != len(self.sigmas) or self.grids[0] < 1 or any(
@@ -248,14 +248,17 @@ class BandSplit:
         h, w = f.shape[:2]
         out, done, scale = [], 0.0, 1
         for sigma, factor in zip(self.sigmas, self.factors):
-            # Each blur continues from the previous, smaller level: Gaussians compose
-            # (sigma^2 add up), and a wide blur at full size would cost more than the decoding.
+            # Reduced first (an area average), then blurred at the smaller size: each blur continues
+            # from the previous level (Gaussians compose, sigma^2 add up), and even the first blur
+            # at full size would cost as much as the rest of the split.
+            if factor != scale:
+                f = cv2.resize(f, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
+                scale = factor
             extra = np.sqrt(max(sigma ** 2 - done ** 2, 0.0)) / scale
             if extra > 0:
                 f = cv2.GaussianBlur(f, (0, 0), extra, borderType=cv2.BORDER_REFLECT)
-            f = cv2.resize(f, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
             out.append(f)
-            done, scale = sigma, factor
+            done = sigma
         return out
 
     def taus(self, camera, centres, neighbours: int = 4) -> tuple:
@@ -312,7 +315,7 @@ def rank_nadir(tile, score, window, frame, data=None):
         best = tile.best[window]
         better = score < best  # strict: on a tie the earlier frame stays
         np.copyto(best, score, where=better)
-        tile.label[window][better] = frame
+        np.copyto(tile.label[window], frame, where=better)
     if data is None:
         return
     for lv in tile.levels:
