@@ -13,7 +13,7 @@ import pytest
 import rasterio
 from click.testing import CliRunner
 
-from lsgis.blend import BLEND_METHODS, MULTIBAND
+from lsgis.blend import BLEND_METHODS, MULTIBAND, BandSplit, upsample
 from lsgis.camera import read_camera
 from lsgis.cli.main import cli
 from lsgis.engine import Job, job_fingerprint
@@ -141,6 +141,43 @@ def test_one_frame_alone_is_reproduced_exactly(flat):
     b, vb = composite(survey, grid, "nadir", None)
     assert np.array_equal(va, vb)
     assert np.abs(a - b)[:, va].max() <= 1.0  # float bands rounded once
+
+
+def test_coarse_band_grids_give_the_full_resolution_bands_pixels(flat, monkeypatch):
+    """Bands blended on 1/2 and 1/4 grids and summed back up are the bands blended at full resolution,
+    but for the interpolation of smooth bands (and a few pixels beyond frame edges)."""
+    survey = flat["survey"]
+    grid = survey_grid(survey)
+    illum = plan_correction(survey, "lamp", workers=2)
+    assert MULTIBAND.grids != (1, 1, 1)
+    a, va = composite(survey, grid, "multiband", illum)
+    monkeypatch.setattr(BLEND_METHODS["multiband"], "split", BandSplit(grids=(1, 1, 1)))
+    b, vb = composite(survey, grid, "multiband", illum)
+    assert np.array_equal(va, vb)
+    d = np.abs(a - b)[:, va]
+    assert d.mean() < 0.4 and np.percentile(d, 99) <= 3, (d.mean(), np.percentile(d, 99))
+    albedo = albedo_on_grid(flat["paths"]["albedo"], grid.transform, grid.width, grid.height)
+    labels = mosaic_labels(survey, grid)
+    assert seam_excess(a, va, albedo, labels) <= 0.5 and seam_excess(b, vb, albedo, labels) <= 0.6
+
+
+def test_upsample_is_bilinear_on_the_grids_and_window_independent():
+    """A linear ramp on the coarse grid comes back as the ramp at the fine pixels' centres, from any window."""
+    rng = np.random.default_rng(3)
+    for q in (2, 4):
+        row0, col0 = -3, 5
+        rr, cc = np.mgrid[row0:row0 + 40, col0:col0 + 50].astype(np.float64)
+        coarse = (0.7 * rr - 1.3 * cc + 4.0).astype(np.float32)  # value at coarse pixel centres
+        for _ in range(5):
+            rows, cols = int(rng.integers(1, 30 * q)), int(rng.integers(1, 40 * q))  # inside the coarse array
+            row = int(rng.integers(q * (row0 + 1), q * (row0 + 39) - rows))
+            col = int(rng.integers(q * (col0 + 1), q * (col0 + 49) - cols))
+            fine = upsample(coarse, row0, col0, q, row, col, rows, cols)
+            fr, fc = np.mgrid[row:row + rows, col:col + cols].astype(np.float64)
+            want = 0.7 * ((fr + 0.5) / q - 0.5) - 1.3 * ((fc + 0.5) / q - 0.5) + 4.0
+            assert fine.shape == (rows, cols) and np.abs(fine - want).max() < 1e-3, q
+    with pytest.raises(ValueError):
+        BandSplit(grids=(2, 3, 4))
 
 
 def test_fingerprint_tells_blend_and_correction_apart(flat):

@@ -149,6 +149,23 @@ def test_gains_from_the_survey_match_known_gains(surveys):
     assert np.abs(err).max() < 0.05, np.abs(err).max()
 
 
+def test_lamp_plan_decodes_each_frame_once_and_finds_the_known_gains(surveys, monkeypatch):
+    """The lamp fall-off and the gains read one shared, reduced decode of the survey."""
+    import lsgis.illumination as illumination
+
+    reads = []
+    real = illumination.read_frame
+    monkeypatch.setattr(illumination, "read_frame", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
+    survey = load(surveys["bad"])
+    illum = plan_illumination(survey, lamp=True, workers=2)
+    assert sorted(reads) == sorted(survey.nav.paths)  # every frame, once
+    err = np.log(np.asarray(illum.gains).reshape(len(survey), -1).mean(1) / surveys["gains"])
+    err -= err.mean()
+    # the vignetting is the lamp model's to take; what is left per frame is the known gain
+    # (measured 0.060 max, 0.019 RMS, as when each estimate decoded the frames itself)
+    assert np.abs(err).max() < 0.07 and np.sqrt(np.mean(err ** 2)) < 0.025, np.abs(err).max()
+
+
 def test_seams_lose_their_brightness_steps(surveys, monkeypatch, capsys):
     clean, bad = load(surveys["clean"]), load(surveys["bad"])
     grid = survey_grid(clean)
