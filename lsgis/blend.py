@@ -86,6 +86,8 @@ MARGIN = 4
 #: Frames are extended by this many coarse pixels beyond their edge (their nearest score), so that
 #: every mosaic pixel a frame sees has its four coarse neighbours seen too.
 EXTEND = 2
+#: A frame's window on a coarse grid: its pixel window's, this many coarse pixels more each side.
+PAD = EXTEND + 2
 
 
 class Level:
@@ -325,11 +327,11 @@ def rank_nadir(tile, score, window, frame, data=None):
             if score is not None:
                 lv.scores[frame] = (window, score)
             continue
-        box = lv.slices(data.bbox, EXTEND + 2)
+        box = lv.slices(data.bbox, PAD)
         if box is None:
             continue
         r, c = lv.row0 + box[0].start, lv.col0 + box[1].start
-        s = _extend(data.score(lv.factor, r, c, box[0].stop - box[0].start, box[1].stop - box[1].start))
+        s = data.score(lv.factor, r, c, box[0].stop - box[0].start, box[1].stop - box[1].start)
         np.minimum(lv.best[box], s, out=lv.best[box])
         lv.scores[frame] = (box, s)
 

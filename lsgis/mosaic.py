@@ -21,7 +21,7 @@ import rasterio.errors
 import shapely
 from rasterio.windows import Window
 
-from .blend import BLEND_METHODS, EXTEND, MARGIN, TileAccumulator, blend_mean
+from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
 from .cog import cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
@@ -33,7 +33,7 @@ from . import engine
 from .pyramid import PyramidWriter, assemble_pyramid
 from .seamlines import mosaic_seamlines
 from .survey import Survey
-from .warp import BandWarp, FrameWarper
+from .warp import BandWarp, CoarseBands, FrameWarper
 
 
 @dataclass
@@ -216,9 +216,9 @@ def reach_frames(survey: Survey, grid: MosaicGrid, index: dict, margin: int) -> 
 class _FrameCache:
     """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
-    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None, split=None):
+    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None, split=None, coarse=None):
         self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
-        self.illumination, self.split = illumination, split
+        self.illumination, self.split, self.coarse = illumination, split, coarse
         self.images, self.bad, self.pending = {}, {}, {}
         self.kind = None  # (bands, dtype) of the first frame: every frame must match
 
@@ -231,8 +231,9 @@ class _FrameCache:
         image = self.warper.undistort(image)
         if self.split is None:
             return image
-        # multiband: the frame's frequency bands, split once per decoded frame
-        return image, self.split.split(image)
+        # multiband: the frame's frequency bands, split once per decoded frame, and on the coarse grids
+        lows = self.split.split(image)
+        return image, lows, self.coarse(i, lows)
 
     def prefetch(self, needed):
         """Queue the decoding of the frames in ``needed`` not cached or queued yet."""
@@ -294,6 +295,12 @@ class Compositor:
             self.warpers = {g: self.warper.for_grid(coarser_grid(grid, g)) for g in set(self.split.grids) | {1}}
             self.reach = reach_frames(survey, grid, self.index, max(self.split.grids) * (MARGIN + EXTEND + 3))
 
+    def _coarse(self, i, lows):
+        """Frame ``i``'s score and blurred frames on the coarse band grids (:class:`lsgis.warp.CoarseBands`)."""
+        fp = self.survey.footprints[i]
+        bbox = self.grid.pixel_window(fp[:, 0].min(), fp[:, 1].min(), fp[:, 0].max(), fp[:, 1].max())
+        return CoarseBands(self.warpers, lows, self.split.factors, self.split.grids, self.survey.H[i], bbox, PAD)
+
     @property
     def bad_frames(self) -> dict:
         """Positions (into the survey) of frames that failed to decode -> message."""
@@ -333,9 +340,9 @@ class Compositor:
                 continue
             # multiband, first pass: every pixel's nadir frame and lowest score, on each band's grid;
             # frames that only reach a coarse grid's margin (beyond the tile) count there alone
-            image, lows = self.cache.images[i]
+            image, lows, coarse = self.cache.images[i]
             data = BandWarp(self.warpers, image, lows, self.split.factors, self.survey.H[i],
-                            (fc0[k], fr0[k], fc1[k], fr1[k]))
+                            (fc0[k], fr0[k], fc1[k], fr1[k]), coarse)
             score = self.warper.warp_score(self.survey.H[i], sub) if inside else None
             self.method.rank(acc, score, window if inside else None, int(i), data)
             ranked.append((i, data, score, window))
@@ -373,7 +380,7 @@ class Compositor:
         pool = concurrent.futures.ThreadPoolExecutor(self.workers)
         try:
             self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool, self.illumination,
-                                     self.split)
+                                     self.split, self._coarse)
             if rows:
                 self.cache.prefetch(needed[rows[0]])
             if progress is not None:

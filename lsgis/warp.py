@@ -107,6 +107,41 @@ class FrameWarper:
                                    borderMode=cv2.BORDER_REPLICATE)
 
 
+class CoarseBands:
+    """A frame's nadir score and blurred frames on the multiband's coarse grids, warped once per
+    decoded frame over its whole window (``bbox`` // grid, ``pad`` coarse pixels more each side).
+
+    Tiles slice them: a frame meets several tiles (and their margins), and a warp per
+    tile would redo the same pixels. The scores are extended ``EXTEND`` pixels beyond
+    the frame (:func:`lsgis.blend._extend`).
+    """
+
+    def __init__(self, warpers: dict, lows, factors, grids, H, bbox, pad: int):
+        from .blend import _extend
+
+        c0, r0, c1, r1 = (int(v) for v in bbox)
+        self.scores, self.lows = {}, {}
+        for g in sorted(set(grids) - {1}):
+            row, col = r0 // g - pad, c0 // g - pad
+            rows, cols = -(-r1 // g) + pad - row, -(-c1 // g) + pad - col
+            self.scores[g] = (row, col, _extend(warpers[g].warp_score(H, (col, row, cols, rows))))
+        for k, g in enumerate(grids):
+            if g > 1:
+                row, col, sc = self.scores[g]
+                self.lows[(k, g)] = (row, col, warpers[g].warp_reduced(lows[k], factors[k], H,
+                                                                        (col, row, sc.shape[1], sc.shape[0])))
+
+
+def _inside(held, row, col, rows, cols):
+    """``held`` (row0, col0, array) sliced to the window, or None when the window is not all inside."""
+    if held is None:
+        return None
+    r, c, arr = held
+    if row < r or col < c or row + rows > r + arr.shape[0] or col + cols > c + arr.shape[1]:
+        return None
+    return arr[row - r:row - r + rows, col - c:col - c + cols]
+
+
 class BandWarp:
     """One frame's multiband bands, warped on demand onto windows of the mosaic grid or of coarser
     ones (see :mod:`lsgis.blend`); windows are (row, col, rows, cols) of that grid's pixels.
@@ -116,9 +151,10 @@ class BandWarp:
     window on the mosaic grid.
     """
 
-    def __init__(self, warpers: dict, image, lows, factors, H, bbox):
+    def __init__(self, warpers: dict, image, lows, factors, H, bbox, coarse: CoarseBands | None = None):
         self.warpers, self.image_, self.lows, self.factors, self.H = warpers, image, lows, factors, H
         self.bbox = tuple(int(v) for v in bbox)
+        self.coarse = coarse
         self.wanted, self.cache = {}, {}
 
     def want(self, k, factor, row, col, rows, cols, fine=None):
@@ -142,12 +178,21 @@ class BandWarp:
         return self.warpers[1].warp_pixels(self.image_, self.H, (col, row, cols, rows))
 
     def score(self, factor, row, col, rows, cols):
-        """The nadir score on the grid coarsened by ``factor`` (``inf`` outside the frame)."""
-        return self.warpers[factor].warp_score(self.H, (col, row, cols, rows))
+        """The nadir score on the grid coarsened by ``factor`` > 1, extended beyond the frame's edge
+        (:func:`lsgis.blend._extend`; ``inf`` further out)."""
+        got = None if self.coarse is None else _inside(self.coarse.scores.get(factor), row, col, rows, cols)
+        if got is not None:
+            return got
+        from .blend import _extend
+
+        return _extend(self.warpers[factor].warp_score(self.H, (col, row, cols, rows)))
 
     def low(self, k, factor, row, col, rows, cols):
         """Blurred frame ``L_k`` (float32) on the grid coarsened by ``factor``."""
         key = (k, factor)
+        got = None if self.coarse is None else _inside(self.coarse.lows.get(key), row, col, rows, cols)
+        if got is not None:
+            return got
         if key not in self.cache and key in self.wanted:
             r, c, h, w = self.wanted[key]
             self.cache[key] = (r, c, self.warpers[factor].warp_reduced(self.lows[k], self.factors[k], self.H,
