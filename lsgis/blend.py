@@ -112,7 +112,8 @@ class Level:
         if not self.first:
             self.best, self.scores = same.best, same.scores
             return
-        self.best = tile.best if f == 1 else np.full(shape, np.inf, dtype=np.float32)
+        # coarse grids: unseen is the largest float, not inf, so that score - best is never NaN
+        self.best = tile.best if f == 1 else np.full(shape, np.finfo(np.float32).max, dtype=np.float32)
         self.scores = {}
 
     def slices(self, bbox, pad: int):
@@ -300,10 +301,12 @@ CUTOFF = 9.0
 
 def _box(mask):
     """The (row, col) slices bounding ``mask``'s true pixels, or None."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if not len(rows):
+    import cv2
+
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))  # one pass, in C
+    if not w:
         return None
-    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+    return slice(y, y + h), slice(x, x + w)
 
 
 def rank_nadir(tile, score, window, frame, data=None):
@@ -356,9 +359,10 @@ def blend_multiband(tile, data, score, window, frame):
         box, s = got
         rise = rises.get(lv.factor)
         if rise is None:
-            with np.errstate(invalid="ignore"):
+            with np.errstate(invalid="ignore", over="ignore"):
                 rise = rises[lv.factor] = s - lv.best[box]  # inf where the frame does not see the pixel
-            rise[~np.isfinite(s)] = np.inf
+            if lv.factor == 1:  # the full grid's best is inf where unseen
+                rise[~np.isfinite(s)] = np.inf
         sub = _box(rise < CUTOFF * tau)
         if sub is not None:
             boxes[k] = (box, sub, lv.row0 + box[0].start + sub[0].start, lv.col0 + box[1].start + sub[1].start,
@@ -369,13 +373,14 @@ def blend_multiband(tile, data, score, window, frame):
     if win is not None:
         win = (tile.row0 + window[0].start + win[0].start, tile.col0 + window[1].start + win[1].start,
                win[0].stop - win[0].start, win[1].stop - win[1].start)
-    for k, got in enumerate(boxes):
-        if got is not None:
-            data.want(k, levels[k].factor, *got[2:])
-            if k + 1 < n:
-                data.want(k + 1, levels[k + 1].factor, *got[2:], fine=levels[k].factor)
-    if win is not None:
-        data.want(0, levels[0].factor, *win, fine=1)
+    if data.coarse is None or any(lv.factor == 1 for lv in levels):  # else the warps are all made already
+        for k, got in enumerate(boxes):
+            if got is not None:
+                data.want(k, levels[k].factor, *got[2:])
+                if k + 1 < n:
+                    data.want(k + 1, levels[k + 1].factor, *got[2:], fine=levels[k].factor)
+        if win is not None:
+            data.want(0, levels[0].factor, *win, fine=1)
     for k, got in enumerate(boxes):
         if got is None:
             continue
