@@ -32,6 +32,8 @@ ROOT = HERE.parent
 DATA = HERE / "data"
 IMG = ROOT / "docs" / "img"
 RESULTS = HERE / "results-imagery-latest.md"
+#: The report of a run without the quality part (``--frames 0``): the LUSTRE-scale cost alone.
+COST_RESULTS = HERE / "results-imagery-cost-latest.md"
 sys.path.insert(0, str(ROOT))
 
 #: lsgis settings: name -> (blend, correction, legacy flags)
@@ -398,8 +400,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-opencv", action="store_true", help="Skip OpenCV's blenders.")
     ap.add_argument("--reuse", action="store_true",
                     help="Table the measures saved by earlier runs (one per survey) instead of measuring again.")
-    ap.add_argument("--output", type=Path, default=RESULTS, help=f"Markdown report [{RESULTS.relative_to(ROOT)}].")
+    ap.add_argument("--output", type=Path, help=f"Markdown report [{RESULTS.relative_to(ROOT)}; with --frames 0 "
+                    f"{COST_RESULTS.relative_to(ROOT)}].")
     args = ap.parse_args(argv)
+    if args.output is None:
+        args.output = COST_RESULTS if args.frames == 0 else RESULTS
     t = time.perf_counter()
     text, commands = section_imagery(args.frames, tuple(args.reliefs), args.lustre_frames, IMG, not args.no_opencv,
                                      args.reuse, args.repeats)

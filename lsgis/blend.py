@@ -233,6 +233,8 @@ class BandSplit:
     # (3, 12) px with seams of (24, 160) px: 0.52 DN; a sharper high band (1 px) whose next band is
     # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size,
     # which composites 600 LUSTRE-layout frames in 36 s against 48 s (the nadir rule: 20 s).
+    # Blending the soft bands on grids (2, 4, 4) instead of the full one: 0.40 DN on the 120-frame
+    # realistic survey (0.48 at full resolution), with most of the blend's cost gone (docs/imagery.md).
     def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(2, 4, 4)):
         self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
         self.grids = tuple(int(g) for g in grids)
