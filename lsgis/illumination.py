@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from .errors import ImageError, OptionError
-from .images import read_frame
+from .images import jpeg_chroma_subsampled, read_frame
 
 
 @dataclass
@@ -106,24 +106,34 @@ LAMP_FLOOR = 0.2
 
 @dataclass
 class LampModel:
-    """A flat field (lamps, lens, water) that changes with the camera's altitude.
+    """A flat field (lamps, lens, water) and a veil that change with the camera's altitude.
 
-    The survey's frames are binned by altitude; each bin's flat field is the
-    smooth surface (:func:`_smooth_surface`'s 8 terms per colour channel)
-    fitted to the median of its frames, and a frame's flat field is the
-    linear interpolation of the coefficients at its altitude (constant beyond
-    the outermost bins).
+    Each altitude bin has a flat field and a veil, smooth surfaces
+    (:func:`_poly_terms`' 8 terms per colour channel); a frame's are the linear
+    interpolation of the coefficients at its altitude (constant beyond the
+    outermost bins). A frame is corrected as ``(frame / gain - veil) / flat``.
 
     Attributes
     ----------
     altitudes : ndarray (bins,)
         Median camera height of each bin, m, ascending.
     coefs : ndarray (bins, 8, bands)
-        Surface coefficients of each bin (see :func:`_poly_terms`).
+        Flat-field surface coefficients of each bin (see :func:`_poly_terms`).
     frame_altitudes : ndarray (frames,)
         Camera height of each survey position, m.
     size : (width, height)
         Frame size the surfaces are evaluated at.
+    floor : float
+        The flat field never divides by less than this.
+    veils : ndarray (bins, 8, bands) or None
+        Veil (backscatter) surface coefficients, in the units of ``frame / gain``.
+    gains : ndarray (frames, bands) or None
+        Each frame's exposure gain per colour channel. With gains (a model
+        fitted by :func:`fit_lamp`) the flat field is used as fitted; without
+        (:func:`estimate_lamp`), each frame's is rescaled to mean 1.
+    chroma : float
+        Luma-guided chroma (:func:`luma_guided_chroma`) at this scale, pixels,
+        for JPEG frames whose chroma is subsampled; 0: off.
     """
 
     altitudes: np.ndarray
@@ -132,51 +142,85 @@ class LampModel:
     size: tuple
     floor: float = LAMP_FLOOR
     veils: np.ndarray | None = None
+    gains: np.ndarray | None = None
+    chroma: float = 0.0
 
     def coefficients(self, altitude: float, coefs=None) -> np.ndarray:
         """Surface coefficients (8, bands) at ``altitude``, m (of ``coefs``, default the flat fields')."""
         coefs = self.coefs if coefs is None else coefs
-        a = self.altitudes
-        if len(a) == 1:
-            return coefs[0]
-        k = int(np.clip(np.searchsorted(a, altitude) - 1, 0, len(a) - 2))
-        t = float(np.clip((altitude - a[k]) / max(a[k + 1] - a[k], 1e-9), 0.0, 1.0))
-        return (1 - t) * coefs[k] + t * coefs[k + 1]
+        w = _bin_weights(np.array([float(altitude)]), self.altitudes)[0]
+        return np.tensordot(w, coefs, axes=1)
 
     def correct(self, f: np.ndarray, position: int) -> np.ndarray:
-        """``(f - veil) / flat`` for a float32 frame of survey position ``position``."""
+        """``(f / gain - veil) / flat`` for a float32 frame of survey position ``position``."""
+        if self.gains is not None:
+            g = np.asarray(self.gains[position], dtype=np.float32)
+            f = f / (g if f.ndim == 3 else g.mean())
         if self.veils is not None:
-            f = np.maximum(f - self._surface(position, f.shape, self.veils), 0)
+            f = f - self._surface(position, f.shape, self.veils)
+            if self.gains is None:  # the dark-object veil of estimate_lamp(veil=True)
+                f = np.maximum(f, 0)
+        if self.chroma > 0 and f.ndim == 3 and f.shape[2] == 3:
+            f = luma_guided_chroma(f, self.chroma)
         return f / self.flat(position, f.shape)
 
-    def _surface(self, position, shape, coefs):
-        W, H = self.size
-        sw = min(W, 96)
-        sh = max(2, int(round(H * sw / W)))
-        coef = self.coefficients(float(self.frame_altitudes[position]), coefs)
-        small = _evaluate_surface(coef, sw, sh).astype(np.float32)
-        full = cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
-        if len(shape) == 2:
-            return full if full.ndim == 2 else full.mean(axis=2)
-        return full if full.ndim == 3 else full[:, :, None]
-
-    def flat(self, position: int, shape) -> np.ndarray:
-        """The flat field of survey position ``position``, shaped like the frame (mean 1, at least ``floor``)."""
+    def _surface(self, position, shape, coefs, normalise=False):
         W, H = self.size
         # Evaluated on a coarse grid and resized: the surface is smooth, and
         # 8 terms at every pixel of every frame would cost more than the frame's decoding.
         sw = min(W, 96)
         sh = max(2, int(round(H * sw / W)))
-        coef = self.coefficients(float(self.frame_altitudes[position]))
-        us = (np.arange(sw) + 0.5) / sw * 2 - 1
-        vs = (np.arange(sh) + 0.5) / sh * 2 - 1
-        small = (_poly_terms(*np.meshgrid(us, vs)) @ coef).astype(np.float32)
-        small /= small.reshape(-1, small.shape[-1]).mean(0)
+        coef = self.coefficients(float(self.frame_altitudes[position]), coefs)
+        small = _evaluate_surface(coef, sw, sh).astype(np.float32)
+        if normalise:
+            small /= small.reshape(-1, small.shape[-1]).mean(0)
         full = cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
-        full = np.maximum(full, np.float32(self.floor))
+        if full.ndim == 2 and small.ndim == 3:
+            full = full[:, :, None]
         if len(shape) == 2:
-            return full if full.ndim == 2 else full.mean(axis=2)
-        return full if full.ndim == 3 else full[:, :, None]
+            return full.mean(axis=2) if full.ndim == 3 else full
+        return full
+
+    def flat(self, position: int, shape) -> np.ndarray:
+        """The flat field of survey position ``position``, shaped like the frame (at least ``floor``)."""
+        full = self._surface(position, shape, self.coefs, normalise=self.gains is None)
+        return np.maximum(full, np.float32(self.floor))
+
+
+#: Luminance weights of JPEG's YCbCr (ITU-R BT.601), for RGB.
+JPEG_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+#: Scale of :func:`luma_guided_chroma` in the lamp correction, pixels (Gaussian sigma).
+CHROMA_SIGMA = 3.0
+
+
+def luma_guided_chroma(f: np.ndarray, sigma: float = CHROMA_SIGMA) -> np.ndarray:
+    """Each colour channel's detail finer than ``sigma`` taken from the luminance, in proportion.
+
+    A JPEG with subsampled chroma (4:2:0, the usual) stores colour at half
+    resolution; the decoder adds the full-resolution luminance's detail to
+    every channel alike (``R = Y + 1.402 Cr``), so a dim channel (red, under
+    water) gets the bright ones' detail: three times its own on a survey
+    where the water leaves red a quarter of green. The seafloor's fine detail
+    is mostly a change of reflectance, the same ratio in every channel, so
+    each channel is rebuilt as its smooth part times the luminance's relative
+    detail: ``c' = G(c) * Y / G(Y)``, ``G`` a Gaussian of ``sigma`` pixels.
+    ``f`` must be free of additive light (the veil), which has no such ratio.
+
+    Parameters
+    ----------
+    f : float32 ndarray (rows, cols, 3), RGB
+
+    Returns
+    -------
+    float32 ndarray like ``f``; where the smoothed luminance is under 1 DN, ``f`` unchanged.
+    """
+    y = f @ JPEG_LUMA
+    ylo = cv2.GaussianBlur(y, (0, 0), sigma)
+    lo = cv2.GaussianBlur(f, (0, 0), sigma)
+    ok = ylo >= 1.0
+    ratio = np.where(ok, y / np.where(ok, ylo, 1.0), 1.0).astype(np.float32)
+    return np.where(ok[:, :, None], lo * ratio[:, :, None], f)
 
 
 def _clahe(f, dtype, top, clip_limit, tile_grid):
@@ -356,6 +400,184 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
                      veils=np.stack(veils)[order].astype(np.float64))
 
 
+def _solve_normal(X, y):
+    """Least squares by the normal equations (a few dozen columns, many rows: far cheaper than an SVD)."""
+    XtX = X.T @ X
+    XtX[np.diag_indices_from(XtX)] += 1e-9 * float(np.trace(XtX)) / len(XtX)
+    return np.linalg.solve(XtX, X.T @ y)
+
+
+def _bin_weights(altitudes, centres) -> np.ndarray:
+    """(frames, bins) weights of linear interpolation between bin centres at each altitude (constant beyond)."""
+    altitudes, centres = np.asarray(altitudes, np.float64), np.asarray(centres, np.float64)
+    w = np.zeros((len(altitudes), len(centres)))
+    if len(centres) == 1:
+        w[:] = 1.0
+        return w
+    k = np.clip(np.searchsorted(centres, altitudes) - 1, 0, len(centres) - 2)
+    t = np.clip((altitudes - centres[k]) / np.maximum(centres[k + 1] - centres[k], 1e-9), 0.0, 1.0)
+    rows = np.arange(len(altitudes))
+    w[rows, k] = 1 - t
+    w[rows, k + 1] += t
+    return w
+
+
+def _altitude_bins(alts, max_bins, per_bin) -> np.ndarray:
+    """Centres (median altitude) of quantile bins of at least ``per_bin`` frames, at most ``max_bins``, ascending.
+
+    One bin when the altitude varies by less than 5 %.
+    """
+    nbins = int(np.clip(len(alts) // max(1, int(per_bin)), 1, max(1, int(max_bins))))
+    if np.ptp(alts) < 0.05 * max(float(np.median(alts)), 1e-9):
+        nbins = 1
+    edges = np.quantile(alts, np.linspace(0, 1, nbins + 1))
+    which = np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1)
+    return np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
+
+
+#: A pull of the mean veil toward 0 (:func:`fit_lamp`), relative to the flat field's variance
+#: across the frame: it decides the veil where the flat field is itself flat, and hardly elsewhere.
+VEIL_PRIOR = 1e-3
+
+#: The veil is kept only when it lowers the overlaps' residual by this fraction: an additive
+#: surface also fits noise and texture that a few frames' overlaps do not average out.
+VEIL_GAIN = 0.05
+
+
+def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bin: int = 15,
+             iterations: int = 12, inner: int = 15, chroma: float = 0.0, floor: float = LAMP_FLOOR,
+             veil: bool | None = None) -> LampModel:
+    """Flat field, veil and exposure gains fitted jointly to the frames' overlaps.
+
+    A map cell seen by frames ``i`` and ``j`` at image positions ``p_i`` and
+    ``p_j`` (:func:`overlap_samples` with ``positions``) is one seafloor
+    albedo ``A`` seen through two positions of the light: per colour channel,
+    ``value = e_i * (F(p_i, alt_i) * A + V(p_i, alt_i))``, with ``e_i`` the
+    frame's exposure gain, ``F`` the flat field (lamps, water, lens) and ``V``
+    the veil (light the water scatters back, added to every pixel), both
+    smooth surfaces per altitude bin as in :class:`LampModel`. Texture is in
+    ``A`` (it moves across the frame with the map), light in ``F`` and ``V``
+    (they stay put in the frame), so a sand patch is not taken for fall-off.
+
+    Solved per channel by alternating least squares: cells' albedos and
+    frames' gains in closed form (``inner`` sweeps), then the surfaces'
+    coefficients by linear least squares, ``iterations`` times, starting
+    from each bin's mean relative brightness (the median frame's estimate)
+    and no veil. Overlaps leave three things free, fixed after every
+    iteration: the scale of ``F`` (mean 1 over the frame and the bins), of
+    the gains (geometric mean 1), and an offset ``b``: ``(A + b, V - b F)``
+    fits as well as ``(A, V)``. ``b`` is chosen so that the veil is as flat
+    across the frame as it can be (light scattered all along each ray varies
+    less across the frame than the lamps' spots on the seafloor), with a
+    pull of :data:`VEIL_PRIOR` toward no veil when the flat field is itself
+    flat. On the synthetic surveys, whose veil is brighter where the beams
+    are, this recovers about three quarters of the veil.
+
+    Parameters
+    ----------
+    point, frame, value, u, v : arrays
+        From :func:`overlap_samples` (``per_channel=True, positions=True``).
+    heights : ndarray (frames,)
+        Camera height of every survey position, m.
+    size : (width, height)
+        The frames' size, pixels.
+    chroma, floor
+        As :class:`LampModel`'s.
+    veil : bool, optional
+        Fit a veil (True), none (False), or (None) keep it where it lowers the
+        residual of the overlaps by at least :data:`VEIL_GAIN`.
+
+    Returns
+    -------
+    LampModel
+        With ``veils`` and ``gains``; its ``gains`` and ``veils`` absorb a
+        scale per channel so corrected frames keep the raw frames' mean
+        brightness (8-bit frames keep their precision).
+    """
+    value = np.asarray(value, np.float64).reshape(len(value), -1)
+    heights = np.asarray(heights, np.float64)
+    n, bands = len(heights), value.shape[1]
+    W, H = size
+    frame = np.asarray(frame, np.int64)
+    # Cells seen by one frame only say nothing about the light: their albedo absorbs them.
+    _, cell, seen = np.unique(point, return_inverse=True, return_counts=True)
+    keep = seen[cell] >= 2
+    if not keep.any():
+        keep[:] = True
+    frame, value = frame[keep], value[keep]
+    cell = np.unique(cell[keep], return_inverse=True)[1].ravel()
+    centres = _altitude_bins(heights[np.unique(frame)], max_bins, per_bin)
+    phi = _poly_terms(np.asarray(u, np.float64)[keep] / W * 2 - 1, np.asarray(v, np.float64)[keep] / H * 2 - 1)
+    wb = _bin_weights(heights, centres)[frame]
+    basis = (wb[:, :, None] * phi[:, None, :]).reshape(len(frame), -1)
+    gw = 24  # the surfaces on a grid over the frame, for the gauges
+    gh = max(2, gw * H // W)
+    on_grid = _poly_terms(*np.meshgrid((np.arange(gw) + 0.5) / gw * 2 - 1, (np.arange(gh) + 0.5) / gh * 2 - 1))
+    fit = _LampFit(frame, cell, basis, on_grid.reshape(-1, 8), len(centres), n)
+    coefs, veils, gains = np.zeros((len(centres), 8, bands)), np.zeros((len(centres), 8, bands)), np.ones((n, bands))
+    for c in range(bands):
+        with_veil = fit.solve(value[:, c], True, iterations, inner) if veil is not False else None
+        if veil is not True:
+            without = fit.solve(value[:, c], False, iterations, inner)
+            if with_veil is None or with_veil[3] > (1 - VEIL_GAIN) * without[3]:
+                with_veil = without
+        coefs[:, :, c], veils[:, :, c], gains[:, c] = with_veil[:3]
+    return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
+
+
+class _LampFit:
+    """The alternating least squares of :func:`fit_lamp`, for one channel at a time."""
+
+    def __init__(self, frame, cell, basis, on_grid, bins, n):
+        self.frame, self.cell, self.basis, self.on_grid, self.bins, self.n = frame, cell, basis, on_grid, bins, n
+        self.m = int(cell.max()) + 1 if len(cell) else 0
+        self.counts = np.bincount(frame, minlength=n).astype(np.float64)
+        self.has = self.counts > 0
+
+    def _albedo(self, o, e, F, V):
+        g = e[self.frame] * F
+        num = np.bincount(self.cell, g * (o - e[self.frame] * V), self.m)
+        return num / np.maximum(np.bincount(self.cell, g * g, self.m), 1e-12)
+
+    def solve(self, o, veil, iterations, inner):
+        """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``."""
+        frame, basis, nb, n = self.frame, self.basis, self.bins, self.n
+        e = np.where(self.has, np.bincount(frame, o, n) / np.maximum(self.counts, 1), 1.0)
+        a = _solve_normal(basis, o / np.maximum(e[frame], 1e-9))
+        a /= float((self.on_grid @ a.reshape(nb, 8).T).mean())
+        vc = np.zeros(nb * 8)
+        for _ in range(int(iterations)):
+            F, V = basis @ a, basis @ vc
+            for _ in range(int(inner)):
+                albedo = self._albedo(o, e, F, V)
+                model = F * albedo[self.cell] + V
+                den = np.bincount(frame, model * model, n)
+                e = np.where(den > 0, np.bincount(frame, o * model, n) / np.where(den > 0, den, 1.0), 1.0)
+            X = basis * (albedo[self.cell] * e[frame])[:, None]
+            if veil:
+                X = np.hstack([X, basis * e[frame][:, None]])
+            sol = _solve_normal(X, o)
+            a = sol[:nb * 8]
+            if veil:
+                vc = sol[nb * 8:]
+                Fg, Vg = self.on_grid @ a.reshape(nb, 8).T, self.on_grid @ vc.reshape(nb, 8).T
+                mF, mV = Fg.mean(0), Vg.mean(0)
+                cov = ((Vg - mV) * (Fg - mF)).mean(0).sum()
+                var = ((Fg - mF) ** 2).mean(0).sum()
+                b = (cov + VEIL_PRIOR * (mV * mF).sum()) / max(var + VEIL_PRIOR * (mF * mF).sum(), 1e-12)
+                vc = vc - b * a
+            scale = float((self.on_grid @ a.reshape(nb, 8).T).mean())
+            a, vc, e = a / scale, vc / scale, e * scale
+            gm = math.exp(float(np.mean(np.log(np.maximum(e[self.has], 1e-12)))))
+            e, vc = e / gm, vc * gm
+        F, V = basis @ a, basis @ vc
+        albedo = self._albedo(o, e, F, V)
+        rms = math.sqrt(float(np.mean((o - e[frame] * (F * albedo[self.cell] + V)) ** 2)))
+        # A scale so that corrected frames keep the raw frames' mean brightness.
+        k = float(o.mean()) / max(float(albedo[self.cell].mean()), 1e-9)
+        return a.reshape(nb, 8), vc.reshape(nb, 8) * k, e / k, rms
+
+
 def _evaluate_surface(coef, width, height):
     us = (np.arange(width) + 0.5) / width * 2 - 1
     vs = (np.arange(height) + 0.5) / height * 2 - 1
@@ -402,7 +624,7 @@ def _smooth_surface(small, width, height):
 
 
 def overlap_samples(survey, correct=None, points_across: int = 24, workers=None, skip_bad_frames=False,
-                    progress=None, per_channel: bool = False):
+                    progress=None, per_channel: bool = False, positions: bool = False):
     """Each frame's brightness on a coarse map grid (for :func:`estimate_gains`).
 
     The grid's cell is the median footprint's size over ``points_across``; a
@@ -420,6 +642,9 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     frame : int32 array, the survey position of each sample
     value : float32 array, the frame's luminance there; with ``per_channel``,
         (samples, bands), each colour channel
+    u, v : float32 arrays, with ``positions`` only: where in the frame as
+        decoded (before undistortion) each sample was taken, pixels (0 to
+        width and height, pixel centres at half-integers)
     """
     from .warp import FrameWarper
 
@@ -431,7 +656,8 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     ncols = int(math.ceil((fp[..., 0].max() - x0) / cell)) + 1
     # Frame pixels per grid cell, from the footprint's size in the image.
     k = max(1, int(round(math.sqrt(W * H / float(np.median(survey.areas))) * cell)))
-    undistort = FrameWarper(cam, None).undistort
+    warper = FrameWarper(cam, None)
+    undistort, distorted = warper.undistort, warper._maps
     margin = 0.02  # the frame's outer 2%: interpolation and the lens edge
 
     def one(i):
@@ -459,7 +685,14 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
         vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         vals = vals.reshape(-1, small.shape[2]) if per_channel and small.ndim == 3 else vals.ravel()
         pid = rr.ravel()[inside].astype(np.int64) * ncols + cc.ravel()[inside]
-        return pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
+        out = pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
+        if not positions:
+            return out
+        pu, pv = u[inside].astype(np.float32), v[inside].astype(np.float32)
+        if distorted is not None:  # the undistortion maps say where each ideal pixel came from
+            pu, pv = (cv2.remap(m, (pu - 0.5).reshape(1, -1), (pv - 0.5).reshape(1, -1), cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE).ravel() + 0.5 for m in distorted)
+        return out + (pu, pv)
 
     out = []
     n = len(survey)
@@ -600,21 +833,16 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
 
 
 def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress):
-    def stage(offset, weight):
-        if progress is None:
-            return None
-        return lambda f, msg: progress(offset + weight * f, msg)
-
-    illum.lamp = estimate_lamp(survey, max(int(sample), 240), workers=workers, skip_bad_frames=skip_bad_frames,
-                               progress=stage(0.0, 0.2))
-    point, frame, value = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
-                                          points_across=points_across, workers=workers,
-                                          skip_bad_frames=skip_bad_frames, progress=stage(0.2, 0.8),
-                                          per_channel=True)
+    """The lamp correction: flat field, veil and gains from one pass of coarse samples of the raw frames."""
+    stage = None if progress is None else (lambda f, msg: progress(f, msg))
+    point, frame, value, u, v = overlap_samples(survey, points_across=points_across, workers=workers,
+                                                skip_bad_frames=skip_bad_frames, progress=stage,
+                                                per_channel=True, positions=True)
     value = value.reshape(len(value), -1)
-    gains = np.stack([estimate_gains(point, frame, value[:, c], n_frames=len(survey))
-                      for c in range(value.shape[1])], axis=1)
-    illum.gains = gains if gains.shape[1] > 1 else gains[:, 0]
+    chroma = 0.0
+    if value.shape[1] == 3 and jpeg_chroma_subsampled(survey.nav.paths[int(frame[0])]):
+        chroma = CHROMA_SIGMA
+    illum.lamp = fit_lamp(point, frame, value, u, v, survey.centres[:, 2], survey.camera.size, chroma=chroma)
     return illum
 
 

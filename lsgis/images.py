@@ -36,8 +36,8 @@ def _png_size(data: bytes):
     return struct.unpack(">II", data[16:24])
 
 
-def _jpeg_size(data: bytes):
-    # Walk the marker segments to the first start-of-frame (SOF0-15 but DHT, JPG, DAC).
+def _jpeg_frame_header(data: bytes):
+    # Walk the marker segments to the first start-of-frame (SOF0-15 but DHT, JPG, DAC): its offset.
     k = 2
     while k + 9 <= len(data):
         if data[k] != 0xFF:
@@ -52,12 +52,47 @@ def _jpeg_size(data: bytes):
         if marker == 0xD9:  # end of image before any frame header
             return None
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            height, width = struct.unpack(">HH", data[k + 5:k + 9])
-            return width, height
+            return k
         if marker == 0xDA:  # start of scan before any frame header
             return None
         k += 2 + struct.unpack(">H", data[k + 2:k + 4])[0]
     return None
+
+
+def _jpeg_size(data: bytes):
+    k = _jpeg_frame_header(data)
+    if k is None:
+        return None
+    height, width = struct.unpack(">HH", data[k + 5:k + 9])
+    return width, height
+
+
+def jpeg_chroma_subsampled(path) -> bool:
+    """Whether ``path`` is a colour JPEG whose chroma is stored at a lower resolution than its luma.
+
+    Read from the frame header's sampling factors (4:2:0 and 4:2:2 are; 4:4:4,
+    greyscale and non-JPEG files are not). Unreadable files count as not.
+
+    Examples
+    --------
+    >>> import struct, tempfile, os
+    >>> sof = b"\\xff\\xc0" + struct.pack(">HBHHB", 17, 8, 16, 16, 3) + bytes([1, 0x22, 0, 2, 0x11, 1, 3, 0x11, 1])
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     _ = open(os.path.join(d, "f.jpg"), "wb").write(b"\\xff\\xd8" + sof)
+    ...     jpeg_chroma_subsampled(os.path.join(d, "f.jpg"))
+    True
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(1 << 16)
+    except OSError:
+        return False
+    k = _jpeg_frame_header(data) if data.startswith(b"\xff\xd8") else None
+    if k is None or k + 10 > len(data) or data[k + 9] < 3 or k + 10 + 3 * data[k + 9] > len(data):
+        return False
+    factors = [data[k + 11 + 3 * c] for c in range(data[k + 9])]
+    # Each component's (horizontal << 4 | vertical) sampling factor; chroma below luma's is subsampled.
+    return any((f >> 4) < (factors[0] >> 4) or (f & 15) < (factors[0] & 15) for f in factors[1:])
 
 
 def _tiff_size(data: bytes):

@@ -180,9 +180,6 @@ def test_cli_default_is_multiband_with_lamp_correction(flat, tmp_path):
     assert albedo_rms(new, valid_new, albedo) <= 8.0 < albedo_rms(old, valid_old, albedo)
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: the lamp flat field is the survey's median frame, so on "
-                   "24 evenly lit frames it takes a sand patch for fall-off (RMS 1.1 % raw -> 7.8 %); estimating "
-                   "the flat field from overlaps would tell them apart")
 def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
     """Few, evenly lit frames: the median frame is texture, not a fall-off, and must not be divided out."""
     s = _survey(tmp_path, frames=24, seed=0, texture_size=1024, lamps=(), attenuation=(0.0, 0.0, 0.0), backscatter=0.0, vignetting=0.0,
