@@ -441,7 +441,10 @@ VEIL_PRIOR = 1e-3
 
 #: The veil is kept only when it lowers the overlaps' residual by this fraction: an additive
 #: surface also fits noise and texture that a few frames' overlaps do not average out.
-VEIL_GAIN = 0.05
+VEIL_GAIN = 0.02
+
+#: Huber's threshold in robust standard deviations of the overlaps' residual (0: plain least squares).
+ROBUST = 2.0
 
 
 def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bin: int = 15,
@@ -534,10 +537,10 @@ class _LampFit:
         self.counts = np.bincount(frame, minlength=n).astype(np.float64)
         self.has = self.counts > 0
 
-    def _albedo(self, o, e, F, V):
+    def _albedo(self, o, e, F, V, w):
         g = e[self.frame] * F
-        num = np.bincount(self.cell, g * (o - e[self.frame] * V), self.m)
-        return num / np.maximum(np.bincount(self.cell, g * g, self.m), 1e-12)
+        num = np.bincount(self.cell, w * g * (o - e[self.frame] * V), self.m)
+        return num / np.maximum(np.bincount(self.cell, w * g * g, self.m), 1e-12)
 
     def solve(self, o, veil, iterations, inner):
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``."""
@@ -546,17 +549,24 @@ class _LampFit:
         a = _solve_normal(basis, o / np.maximum(e[frame], 1e-9))
         a /= float((self.on_grid @ a.reshape(nb, 8).T).mean())
         vc = np.zeros(nb * 8)
-        for _ in range(int(iterations)):
+        w = np.ones(len(o))
+        for it in range(int(iterations)):
             F, V = basis @ a, basis @ vc
             for _ in range(int(inner)):
-                albedo = self._albedo(o, e, F, V)
+                albedo = self._albedo(o, e, F, V, w)
                 model = F * albedo[self.cell] + V
-                den = np.bincount(frame, model * model, n)
-                e = np.where(den > 0, np.bincount(frame, o * model, n) / np.where(den > 0, den, 1.0), 1.0)
-            X = basis * (albedo[self.cell] * e[frame])[:, None]
+                den = np.bincount(frame, w * model * model, n)
+                e = np.where(den > 0, np.bincount(frame, w * o * model, n) / np.where(den > 0, den, 1.0), 1.0)
+            if it > 0 and ROBUST:
+                # Huber weights: shading and shadows on relief, misregistered edges, are not light.
+                r = np.abs(o - e[frame] * model)
+                k = ROBUST * 1.4826 * float(np.median(r)) + 1e-9
+                w = np.minimum(1.0, k / np.maximum(r, 1e-12))
+            sw = np.sqrt(w)
+            X = basis * (albedo[self.cell] * e[frame] * sw)[:, None]
             if veil:
-                X = np.hstack([X, basis * e[frame][:, None]])
-            sol = _solve_normal(X, o)
+                X = np.hstack([X, basis * (e[frame] * sw)[:, None]])
+            sol = _solve_normal(X, o * sw)
             a = sol[:nb * 8]
             if veil:
                 vc = sol[nb * 8:]
@@ -571,7 +581,8 @@ class _LampFit:
             gm = math.exp(float(np.mean(np.log(np.maximum(e[self.has], 1e-12)))))
             e, vc = e / gm, vc * gm
         F, V = basis @ a, basis @ vc
-        albedo = self._albedo(o, e, F, V)
+        albedo = self._albedo(o, e, F, V, w)
+        # Unweighted, so that fits with and without a veil are compared on the same samples.
         rms = math.sqrt(float(np.mean((o - e[frame] * (F * albedo[self.cell] + V)) ** 2)))
         # A scale so that corrected frames keep the raw frames' mean brightness.
         k = float(o.mean()) / max(float(albedo[self.cell].mean()), 1e-9)
