@@ -42,6 +42,7 @@ LSGIS = {
     "lsgis nadir + lamp": ("nadir", "lamp", {}),
     "lsgis multiband, raw": ("multiband", "none", {}),
     "lsgis multiband + lamp (default)": ("multiband", "lamp", {}),
+    "lsgis multiband + median lamp (previous default)": ("multiband", "median-lamp", {}),
 }
 #: OpenCV settings: name -> (blender, gain compensator, seams, frames)
 OPENCV = {
@@ -81,12 +82,29 @@ def load_survey(d: Path):
     return prepare_survey(read_navigation(d / "navigation.txt"), read_camera(d / "camera.json"))
 
 
+def median_lamp(survey, workers=2):
+    """The previous default's lamp correction: the median frame's flat field per altitude bin
+    (``estimate_lamp``), then per-channel gains on the flat-fielded frames (two decoding passes)."""
+    from lsgis.illumination import Illumination, estimate_gains, estimate_lamp, overlap_samples
+
+    illum = Illumination(lamp=estimate_lamp(survey, 240, workers=workers))
+    point, frame, value = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
+                                          workers=workers, per_channel=True)
+    value = value.reshape(len(value), -1)
+    illum.gains = np.stack([estimate_gains(point, frame, value[:, c], n_frames=len(survey))
+                            for c in range(value.shape[1])], axis=1)
+    return illum
+
+
 def lsgis_mosaic(survey, grid, blend, correction, legacy, workers=2):
     """(data float64 (bands, rows, cols), valid) through the Compositor, with the illumination planned."""
     from lsgis.illumination import plan_correction
     from lsgis.quality import composite
 
-    illum = plan_correction(survey, correction, workers=workers, **legacy)
+    if correction == "median-lamp":
+        illum = median_lamp(survey, workers)
+    else:
+        illum = plan_correction(survey, correction, workers=workers, **legacy)
     return composite(survey, grid, blend, illum, workers)[:2]
 
 

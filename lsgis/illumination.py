@@ -443,6 +443,9 @@ VEIL_PRIOR = 1e-3
 #: surface also fits noise and texture that a few frames' overlaps do not average out.
 VEIL_GAIN = 0.02
 
+#: Samples the surfaces' coefficients are fitted to, at most (evenly through the survey).
+SURFACE_SAMPLES = 12000
+
 #: Huber's threshold in robust standard deviations of the overlaps' residual (0: plain least squares).
 ROBUST = 2.0
 
@@ -536,6 +539,7 @@ class _LampFit:
         self.m = int(cell.max()) + 1 if len(cell) else 0
         self.counts = np.bincount(frame, minlength=n).astype(np.float64)
         self.has = self.counts > 0
+        self.subset = np.unique(np.linspace(0, len(frame) - 1, min(len(frame), SURFACE_SAMPLES)).astype(np.int64))
 
     def _albedo(self, o, e, F, V, w):
         g = e[self.frame] * F
@@ -546,7 +550,8 @@ class _LampFit:
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``."""
         frame, basis, nb, n = self.frame, self.basis, self.bins, self.n
         e = np.where(self.has, np.bincount(frame, o, n) / np.maximum(self.counts, 1), 1.0)
-        a = _solve_normal(basis, o / np.maximum(e[frame], 1e-9))
+        sub = self.subset
+        a = _solve_normal(basis[sub], o[sub] / np.maximum(e[frame[sub]], 1e-9))
         a /= float((self.on_grid @ a.reshape(nb, 8).T).mean())
         vc = np.zeros(nb * 8)
         w = np.ones(len(o))
@@ -562,11 +567,13 @@ class _LampFit:
                 r = np.abs(o - e[frame] * model)
                 k = ROBUST * 1.4826 * float(np.median(r)) + 1e-9
                 w = np.minimum(1.0, k / np.maximum(r, 1e-12))
-            sw = np.sqrt(w)
-            X = basis * (albedo[self.cell] * e[frame] * sw)[:, None]
+            # The surfaces' few dozen coefficients from an even subset of the samples (the
+            # albedos and gains above use them all): the cost stays flat with the survey's size.
+            sw = np.sqrt(w[sub]) * e[frame[sub]]
+            X = basis[sub] * (albedo[self.cell[sub]] * sw)[:, None]
             if veil:
-                X = np.hstack([X, basis * (e[frame] * sw)[:, None]])
-            sol = _solve_normal(X, o * sw)
+                X = np.hstack([X, basis[sub] * sw[:, None]])
+            sol = _solve_normal(X, o[sub] * np.sqrt(w[sub]))
             a = sol[:nb * 8]
             if veil:
                 vc = sol[nb * 8:]

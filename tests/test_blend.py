@@ -80,7 +80,8 @@ def test_default_is_seam_free_and_close_to_the_albedo_on_flat_lamp_lit_imagery(f
     old, lamp, new = (result[k] for k in ("old default (nadir, raw)", "nadir + lamp", "default (multiband+lamp)"))
     assert old[0] > 2.0 and old[1] > 12.0  # the baseline shows the problem
     assert new[0] <= 0.5
-    assert new[1] <= 8.0
+    # Measured 3.5 % (the median frame's flat field without a veil: 4.4 %).
+    assert new[1] <= 4.0
     assert lamp[1] < 0.7 * old[1]  # the lamp correction alone fixes most of the brightness error
     assert new[0] < lamp[0]  # and the blend the remaining seams
 
@@ -181,10 +182,11 @@ def test_cli_default_is_multiband_with_lamp_correction(flat, tmp_path):
 
 
 def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
-    """Few, evenly lit frames: the median frame is texture, not a fall-off, and must not be divided out."""
+    """Few, evenly lit frames: the median frame is texture, not a fall-off; fitted to the overlaps, the
+    texture moves with the map and the light stays put, so nothing is divided out."""
     s = _survey(tmp_path, frames=24, seed=0, texture_size=1024, lamps=(), attenuation=(0.0, 0.0, 0.0), backscatter=0.0, vignetting=0.0,
                 auto_exposure=False, noise=0.0, jpeg_quality=None)
     result = measures(s, [("raw", "nadir", "none"), ("lamp", "nadir", "lamp")])
     report(capsys, "uniform", result)
-    # Measured: 1.1 % raw, 7.8 % with the lamp correction.
+    # Measured: 1.1 % raw, 1.3 % with the lamp correction (7.8 % with the median frame's flat field).
     assert result["lamp"][1] <= result["raw"][1] + 0.5, result

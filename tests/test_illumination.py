@@ -189,3 +189,81 @@ def test_unreadable_frame_raises_or_is_ignored(surveys, tmp_path):
         plan_illumination(survey, gain=True, workers=2)
     illum = plan_illumination(survey, gain=True, skip_bad_frames=True, workers=2)
     assert np.all(np.isfinite(illum.gains)) and len(illum.gains) == len(survey)
+
+
+# --- The lamp correction's joint fit (fit_lamp) against a realistic survey's own light -------------------
+
+
+@pytest.fixture(scope="module")
+def lamp_lit(tmp_path_factory):
+    """A realistic lamp-lit survey (lamps, red-eating water, backscatter, auto-exposure, noise, JPEG)."""
+    from lsgis.synth import realistic_options
+
+    paths = make_survey(tmp_path_factory.mktemp("lamp"), realistic_options(frames=60, width=W, height=H, seed=11))
+    return paths, load(paths["dir"])
+
+
+def true_light(paths, k):
+    """Frame ``k``'s true flat field and veil in DN (rows, cols, 3): the renderer's own, with the albedo
+    set to 1 and to 0 (the frame is ``flat * albedo + veil`` before noise and JPEG)."""
+    from lsgis.synth import render_radiance
+
+    scene, pose, gain = paths["scene"], paths["pose"], paths["gains"][k] * 255.0
+    camera = load(paths["dir"]).camera
+    try:
+        scene.seabed.albedo = lambda x, y: np.ones(np.shape(x) + (3,))
+        lit = render_radiance(scene, camera, pose, k)
+        scene.seabed.albedo = lambda x, y: np.zeros(np.shape(x) + (3,))
+        veil = render_radiance(scene, camera, pose, k)
+    finally:
+        del scene.seabed.albedo
+    return (lit - veil) * gain, veil * gain
+
+
+def test_fit_lamp_recovers_the_synthetic_flat_field_and_veil(lamp_lit):
+    """Corrected with the fitted model, the renderer's own light on a uniform grey seafloor is uniform, and
+    twice the albedo gives twice the value (the additive veil is gone): checked on the true light of
+    five frames, not on the samples the model was fitted to."""
+    from lsgis.illumination import fit_lamp, overlap_samples
+
+    paths, survey = lamp_lit
+    samples = overlap_samples(survey, workers=2, per_channel=True, positions=True)
+    fits = {veil: fit_lamp(*samples, survey.centres[:, 2], survey.camera.size, veil=veil) for veil in (None, False)}
+    light = [(k, *true_light(paths, k)) for k in (3, 17, 31, 45, 58)]
+    measured = {}
+    for veil, lamp in fits.items():
+        grey = np.stack([lamp.correct((flat * 0.3 + v).astype(np.float32), k) for k, flat, v in light])
+        dark = np.stack([lamp.correct((flat * 0.15 + v).astype(np.float32), k) for k, flat, v in light])
+        measured[veil] = (grey.std((0, 1, 2)) / grey.mean((0, 1, 2)), grey.mean((0, 1, 2)) / dark.mean((0, 1, 2)))
+    spread, ratio = measured[None]
+    # Measured: spread 6.5 / 4.1 / 2.9 % (R / G / B), ratio 1.97 / 2.19 / 2.31; without a veil the
+    # ratio is 1.26 / 1.63 / 1.66 (the veil left in), as with the median frame's flat field.
+    assert np.all(spread < 0.08), spread
+    assert np.all((ratio > 1.8) & (ratio < 2.5)), ratio
+    assert np.all(measured[False][1] < 1.7), measured[False]
+
+
+def test_luma_guided_chroma_restores_a_dim_channels_detail(tmp_path):
+    """A dim red channel (as under water) through JPEG 4:2:0 gets the luminance's detail; luma-guided
+    chroma gives it back its own, in proportion."""
+    from lsgis.illumination import luma_guided_chroma
+    from lsgis.images import jpeg_chroma_subsampled
+
+    rng = np.random.default_rng(3)
+    d = cv2.GaussianBlur(rng.standard_normal((128, 192)).astype(np.float32), (0, 0), 1.2)
+    d /= d.std()
+    truth = np.stack([c * (1 + 0.25 * d) for c in (30.0, 120.0, 140.0)], axis=-1)
+    path = tmp_path / "f.jpg"
+    bgr = np.clip(np.rint(truth[..., ::-1]), 0, 255).astype(np.uint8)
+    cv2.imwrite(str(path), bgr, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    assert jpeg_chroma_subsampled(path)
+    cv2.imwrite(str(tmp_path / "g.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 85,
+                                              cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+    assert not jpeg_chroma_subsampled(tmp_path / "g.jpg")
+    decoded = read_frame(path).astype(np.float32)
+    fixed = luma_guided_chroma(decoded)
+    before = np.sqrt(np.mean((decoded - truth) ** 2, (0, 1)))
+    after = np.sqrt(np.mean((fixed - truth) ** 2, (0, 1)))
+    assert before[0] > 0.1 * 30.0  # JPEG leaves red more than 10 % wrong
+    assert after[0] < 0.5 * before[0], (before, after)
+    assert np.all(after[1:] <= before[1:] * 1.1), (before, after)
