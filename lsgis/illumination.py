@@ -444,7 +444,7 @@ VEIL_PRIOR = 1e-3
 VEIL_GAIN = 0.02
 
 #: Samples the surfaces' coefficients are fitted to, at most (evenly through the survey).
-SURFACE_SAMPLES = 12000
+SURFACE_SAMPLES = 40000
 
 #: Huber's threshold in robust standard deviations of the overlaps' residual (0: plain least squares).
 ROBUST = 2.0
