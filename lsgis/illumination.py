@@ -18,6 +18,10 @@ Three corrections, each optional, always applied in this order:
    to 0, so the mosaic keeps the survey's overall brightness. The gains are
    estimated on the frames as steps 1-2 leave them, so they fix what is left.
 
+The default lamp correction (:func:`fit_lamp`, :class:`LampModel`) replaces
+all three: a flat field and a backscatter veil per altitude bin and gains per
+colour channel, fitted together to the frames' overlaps.
+
 :func:`plan_illumination` estimates what is needed once per survey;
 :meth:`Illumination.apply` corrects one decoded frame (before undistortion,
 where vignetting lives). The mosaic pipeline calls it in ``_FrameCache._load``.
@@ -370,11 +374,7 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     if not small:
         raise ImageError(survey.nav.source, "lamp fall-off: no frame could be read")
     small, alts = np.stack(small), np.asarray(alts)
-    nbins = int(np.clip(len(alts) // max(1, int(per_bin)), 1, max(1, int(max_bins))))
-    if np.ptp(alts) < 0.05 * max(float(np.median(alts)), 1e-9):
-        nbins = 1
-    edges = np.quantile(alts, np.linspace(0, 1, nbins + 1))
-    which = np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1)
+    which, nbins = _altitude_bins(alts, max_bins, per_bin)
     centres, coefs = [], []
     veils = []
     for b in range(nbins):
@@ -422,8 +422,8 @@ def _bin_weights(altitudes, centres) -> np.ndarray:
     return w
 
 
-def _altitude_bins(alts, max_bins, per_bin) -> np.ndarray:
-    """Centres (median altitude) of quantile bins of at least ``per_bin`` frames, at most ``max_bins``, ascending.
+def _altitude_bins(alts, max_bins, per_bin) -> tuple:
+    """``(which, bins)``: each altitude's quantile bin, bins of at least ``per_bin`` frames, at most ``max_bins``.
 
     One bin when the altitude varies by less than 5 %.
     """
@@ -431,8 +431,7 @@ def _altitude_bins(alts, max_bins, per_bin) -> np.ndarray:
     if np.ptp(alts) < 0.05 * max(float(np.median(alts)), 1e-9):
         nbins = 1
     edges = np.quantile(alts, np.linspace(0, 1, nbins + 1))
-    which = np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1)
-    return np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
+    return np.clip(np.searchsorted(edges, alts, side="right") - 1, 0, nbins - 1), nbins
 
 
 #: A pull of the mean veil toward 0 (:func:`fit_lamp`), relative to the flat field's variance
@@ -512,7 +511,9 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
         keep[:] = True
     frame, value = frame[keep], value[keep]
     cell = np.unique(cell[keep], return_inverse=True)[1].ravel()
-    centres = _altitude_bins(heights[np.unique(frame)], max_bins, per_bin)
+    alts = heights[np.unique(frame)]
+    which, nbins = _altitude_bins(alts, max_bins, per_bin)
+    centres = np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
     phi = _poly_terms(np.asarray(u, np.float64)[keep] / W * 2 - 1, np.asarray(v, np.float64)[keep] / H * 2 - 1)
     wb = _bin_weights(heights, centres)[frame]
     basis = (wb[:, :, None] * phi[:, None, :]).reshape(len(frame), -1)
@@ -800,9 +801,11 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
     clahe, gain, vignetting : bool
         Which corrections (``lsgis cog --clahe --normalise-gain --vignetting``).
     lamp : bool
-        The lamp correction (``lsgis cog``'s default): the altitude-dependent
-        flat field (:func:`estimate_lamp`), then one gain per frame and colour
-        channel, estimated on the flat-fielded frames.
+        The lamp correction (``lsgis cog``'s default): flat field, veil and
+        one gain per frame and colour channel, fitted together to coarse
+        samples of the raw frames' overlaps (:func:`fit_lamp`; one pass over
+        the frames), with luma-guided chroma for JPEG frames whose chroma is
+        subsampled.
     sample : int
         Frames in the vignetting median (evenly spread through the survey).
     clip_limit, tile_grid
@@ -873,7 +876,7 @@ def plan_correction(survey, correction: str = "lamp", clahe: bool = False, norma
     ----------
     correction : str
         One of :data:`CORRECTIONS`: ``"lamp"`` (the default: altitude-dependent
-        flat field and per-channel gains) or ``"none"`` (raw pixels).
+        flat field and veil, per-channel gains, :func:`fit_lamp`) or ``"none"`` (raw pixels).
     clahe, normalise_gain, vignetting : bool
         The earlier, separate corrections; any of them replaces ``correction``
         (so they keep giving exactly what they gave before the lamp model).
