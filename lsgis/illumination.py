@@ -523,12 +523,14 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     fit = _LampFit(frame, cell, basis, on_grid.reshape(-1, 8), len(centres), n)
     coefs, veils, gains = np.zeros((len(centres), 8, bands)), np.zeros((len(centres), 8, bands)), np.ones((n, bands))
     for c in range(bands):
-        with_veil = fit.solve(value[:, c], True, iterations, inner) if veil is not False else None
-        if veil is not True:
-            without = fit.solve(value[:, c], False, iterations, inner)
-            if with_veil is None or with_veil[3] > (1 - VEIL_GAIN) * without[3]:
-                with_veil = without
-        coefs[:, :, c], veils[:, :, c], gains[:, c] = with_veil[:3]
+        # Each part of the light is kept only where it explains the overlaps better: a uniform
+        # flat field, then its shape, then the veil.
+        best = fit.solve(value[:, c], False, iterations, inner, shape=False) if veil is None else None
+        for part in ((False,) if veil is False else (True,) if veil else (False, True)):
+            trial = fit.solve(value[:, c], part, iterations, inner)
+            if best is None or trial[3] <= (1 - VEIL_GAIN) * best[3]:
+                best = trial
+        coefs[:, :, c], veils[:, :, c], gains[:, c] = best[:3]
     return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
 
 
@@ -547,12 +549,20 @@ class _LampFit:
         num = np.bincount(self.cell, w * g * (o - e[self.frame] * V), self.m)
         return num / np.maximum(np.bincount(self.cell, w * g * g, self.m), 1e-12)
 
-    def solve(self, o, veil, iterations, inner):
-        """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``."""
+    def solve(self, o, veil, iterations, inner, shape=True):
+        """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``.
+
+        ``shape`` False: the flat field stays uniform (gains, and a veil if asked, only).
+        """
         frame, basis, nb, n = self.frame, self.basis, self.bins, self.n
         e = np.where(self.has, np.bincount(frame, o, n) / np.maximum(self.counts, 1), 1.0)
         sub = self.subset
-        a = _solve_normal(basis[sub], o[sub] / np.maximum(e[frame[sub]], 1e-9))
+        if shape:
+            a = _solve_normal(basis[sub], o[sub] / np.maximum(e[frame[sub]], 1e-9))
+        else:
+            a = np.zeros((nb, 8))
+            a[:, 0] = 1.0
+            a = a.ravel()
         a /= float((self.on_grid @ a.reshape(nb, 8).T).mean())
         vc = np.zeros(nb * 8)
         w = np.ones(len(o))
@@ -574,8 +584,10 @@ class _LampFit:
             X = basis[sub] * (albedo[self.cell[sub]] * sw)[:, None]
             if veil:
                 X = np.hstack([X, basis[sub] * sw[:, None]])
+            if not shape and not veil:
+                continue
             sol = _solve_normal(X, o[sub] * np.sqrt(w[sub]))
-            a = sol[:nb * 8]
+            a = sol[:nb * 8] if shape else a
             if veil:
                 vc = sol[nb * 8:]
                 Fg, Vg = self.on_grid @ a.reshape(nb, 8).T, self.on_grid @ vc.reshape(nb, 8).T
