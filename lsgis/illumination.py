@@ -438,8 +438,9 @@ def _altitude_bins(alts, max_bins, per_bin) -> tuple:
 #: across the frame: it decides the veil where the flat field is itself flat, and hardly elsewhere.
 VEIL_PRIOR = 1e-3
 
-#: The veil is kept only when it lowers the overlaps' residual by this fraction: an additive
-#: surface also fits noise and texture that a few frames' overlaps do not average out.
+#: The flat field's shape, and the veil, are kept only when each lowers the overlaps' residual
+#: by this fraction (:func:`fit_lamp`): they also fit noise and texture that a few frames'
+#: overlaps do not average out.
 VEIL_GAIN = 0.02
 
 #: Samples the surfaces' coefficients are fitted to, at most (evenly through the survey).
@@ -489,8 +490,11 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     chroma, floor
         As :class:`LampModel`'s.
     veil : bool, optional
-        Fit a veil (True), none (False), or (None) keep it where it lowers the
-        residual of the overlaps by at least :data:`VEIL_GAIN`.
+        Fit a veil (True), none (False), or (None, the default) choose per
+        channel: a uniform flat field, its shape, then the veil, each kept
+        only when it lowers the overlaps' plain residual by at least
+        :data:`VEIL_GAIN` (on evenly lit frames the light's surfaces would fit
+        noise, or a drift of gains along a line that overlaps cannot see).
 
     Returns
     -------
@@ -507,8 +511,11 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     # Cells seen by one frame only say nothing about the light: their albedo absorbs them.
     _, cell, seen = np.unique(point, return_inverse=True, return_counts=True)
     keep = seen[cell] >= 2
-    if not keep.any():
-        keep[:] = True
+    if not keep.any():  # no overlap: nothing tells light from texture, so nothing is corrected
+        flat = np.zeros((1, 8, bands))
+        flat[0, 0] = 1.0
+        return LampModel(np.array([float(np.median(heights))]), flat, heights.copy(), (W, H), floor=floor,
+                         veils=np.zeros_like(flat), gains=np.ones((n, bands)), chroma=chroma)
     frame, value = frame[keep], value[keep]
     cell = np.unique(cell[keep], return_inverse=True)[1].ravel()
     alts = heights[np.unique(frame)]
@@ -873,7 +880,7 @@ def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, p
                                                 per_channel=True, positions=True)
     value = value.reshape(len(value), -1)
     chroma = 0.0
-    if value.shape[1] == 3 and jpeg_chroma_subsampled(survey.nav.paths[int(frame[0])]):
+    if value.shape[1] == 3 and len(frame) and jpeg_chroma_subsampled(survey.nav.paths[int(frame[0])]):
         chroma = CHROMA_SIGMA
     illum.lamp = fit_lamp(point, frame, value, u, v, survey.centres[:, 2], survey.camera.size, chroma=chroma)
     return illum
