@@ -446,6 +446,9 @@ VEIL_GAIN = 0.02
 #: Samples the surfaces' coefficients are fitted to, at most (evenly through the survey).
 SURFACE_SAMPLES = 40000
 
+#: Map cells the light is fitted on, at most (evenly through the survey; the gains use them all).
+FIT_CELLS = 4000
+
 #: Huber's threshold in robust standard deviations of the overlaps' residual (0: plain least squares).
 ROBUST = 2.0
 
@@ -527,17 +530,26 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     gw = 24  # the surfaces on a grid over the frame, for the gauges
     gh = max(2, gw * H // W)
     on_grid = _poly_terms(*np.meshgrid((np.arange(gw) + 0.5) / gw * 2 - 1, (np.arange(gh) + 0.5) / gh * 2 - 1))
-    fit = _LampFit(frame, cell, basis, on_grid.reshape(-1, 8), len(centres), n)
+    full = _LampFit(frame, cell, basis, on_grid.reshape(-1, 8), len(centres), n)
+    # The light is fitted on an even subset of the cells (every frame that sees one keeps its
+    # sample there), the gains then on all: the fit's cost stays flat with the survey's size.
+    m = int(cell.max()) + 1
+    chosen = np.zeros(m, bool)
+    chosen[np.unique(np.linspace(0, m - 1, min(m, FIT_CELLS)).astype(np.int64))] = True
+    part = chosen[cell]
+    fit = full if part.all() else _LampFit(frame[part], np.unique(cell[part], return_inverse=True)[1].ravel(),
+                                           basis[part], full.on_grid, len(centres), n)
     coefs, veils, gains = np.zeros((len(centres), 8, bands)), np.zeros((len(centres), 8, bands)), np.ones((n, bands))
     for c in range(bands):
         # Each part of the light is kept only where it explains the overlaps better: a uniform
         # flat field, then its shape, then the veil.
-        best = fit.solve(value[:, c], False, iterations, inner, shape=False) if veil is None else None
-        for part in ((False,) if veil is False else (True,) if veil else (False, True)):
-            trial = fit.solve(value[:, c], part, iterations, inner)
+        o = value[part, c]
+        best = fit.solve(o, False, iterations, inner, shape=False) if veil is None else None
+        for with_veil in ((False,) if veil is False else (True,) if veil else (False, True)):
+            trial = fit.solve(o, with_veil, iterations, inner)
             if best is None or trial[3] <= (1 - VEIL_GAIN) * best[3]:
                 best = trial
-        coefs[:, :, c], veils[:, :, c], gains[:, c] = best[:3]
+        coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], *best[:3], sweeps=inner)
     return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
 
 
@@ -611,9 +623,24 @@ class _LampFit:
         albedo = self._albedo(o, e, F, V, w)
         # Unweighted, so that fits with and without a veil are compared on the same samples.
         rms = math.sqrt(float(np.mean((o - e[frame] * (F * albedo[self.cell] + V)) ** 2)))
-        # A scale so that corrected frames keep the raw frames' mean brightness.
+        return a, vc, e, rms
+
+    def finish(self, o, a, vc, e, sweeps):
+        """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,)) of surfaces ``a``, ``vc`` fitted
+        elsewhere: the gains from these samples, and a scale so that corrected frames keep the raw
+        frames' mean brightness."""
+        frame, n = self.frame, self.n
+        F, V = self.basis @ a, self.basis @ vc
+        w = np.ones(len(o))
+        e = np.where(self.has & (e > 0), e, np.median(e[e > 0]) if (e > 0).any() else 1.0)
+        for _ in range(int(sweeps)):
+            albedo = self._albedo(o, e, F, V, w)
+            model = F * albedo[self.cell] + V
+            den = np.bincount(frame, model * model, n)
+            e = np.where(den > 0, np.bincount(frame, o * model, n) / np.where(den > 0, den, 1.0), 1.0)
+        albedo = self._albedo(o, e, F, V, w)
         k = float(o.mean()) / max(float(albedo[self.cell].mean()), 1e-9)
-        return a.reshape(nb, 8), vc.reshape(nb, 8) * k, e / k, rms
+        return a.reshape(self.bins, 8), vc.reshape(self.bins, 8) * k, e / k
 
 
 def _evaluate_surface(coef, width, height):
