@@ -80,7 +80,7 @@ def test_default_is_seam_free_and_close_to_the_albedo_on_flat_lamp_lit_imagery(f
     old, lamp, new = (result[k] for k in ("old default (nadir, raw)", "nadir + lamp", "default (multiband+lamp)"))
     assert old[0] > 2.0 and old[1] > 12.0  # the baseline shows the problem
     assert new[0] <= 0.5
-    # Measured 3.5 % (the median frame's flat field without a veil: 4.4 %).
+    # Measured 3.4 % (the median frame's flat field without a veil: 4.4 %).
     assert new[1] <= 4.0
     assert lamp[1] < 0.7 * old[1]  # the lamp correction alone fixes most of the brightness error
     assert new[0] < lamp[0]  # and the blend the remaining seams
