@@ -291,8 +291,13 @@ class ReducedFrames:
                 out[(w, h)] = small if small.ndim == 3 else small[:, :, None]
             return i, out, image.dtype
 
+        kinds = _Kinds(self.survey, self.skip)
         with concurrent.futures.ThreadPoolExecutor(self.workers or os.cpu_count() or 1) as pool:
             for n, (i, out, dtype) in enumerate(pool.map(load, order), start=1):
+                # A frame of other bands or dtype fails here, named, before any estimate sees it
+                # (with skip_bad_frames it is left out; the compositor lists it).
+                if out is not None and not kinds.fits(i, next(iter(out.values())).shape[2], dtype):
+                    out = dtype = None
                 self.frames[i], self.dtypes[i] = out, dtype
                 if progress is not None and (n % 20 == 0 or n == len(order)):
                     progress(n / len(order), f"reading frames: {n}/{len(order)}")
@@ -586,8 +591,7 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     which, nbins = _altitude_bins(alts, max_bins, per_bin)
     centres = np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
     phi = _poly_terms(np.asarray(u, np.float64)[keep] / W * 2 - 1, np.asarray(v, np.float64)[keep] / H * 2 - 1)
-    wb = _bin_weights(heights, centres)[frame]
-    basis = (wb[:, :, None] * phi[:, None, :]).reshape(len(frame), -1)
+    basis = _SurfaceBasis(_bin_weights(heights, centres)[frame], phi)
     gw = 24  # the surfaces on a grid over the frame, for the gauges
     gh = max(2, gw * H // W)
     on_grid = _poly_terms(*np.meshgrid((np.arange(gw) + 0.5) / gw * 2 - 1, (np.arange(gh) + 0.5) / gh * 2 - 1))
@@ -612,6 +616,31 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
                 best = trial
         coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], *best[:3], sweeps=inner)
     return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
+
+
+class _SurfaceBasis:
+    """The surfaces' design matrix (samples, bins x 8), never built whole.
+
+    Row ``s`` is ``kron(bin weights of s, poly terms of s)``: two bins' terms
+    at most are non-zero. Dense it would be 32 float64 per sample (410 MB on
+    1.6 million samples, 3,000 LUSTRE frames); kept as its two factors,
+    ``basis @ coef`` costs one (samples, bins) product, and ``basis[rows]`` is
+    dense only for the few tens of thousands of rows the surfaces are fitted on.
+    """
+
+    def __init__(self, weights, terms):
+        self.weights, self.terms = weights, terms
+
+    def __len__(self):
+        return len(self.weights)
+
+    def __getitem__(self, rows):
+        w, t = self.weights[rows], self.terms[rows]
+        return (w[:, :, None] * t[:, None, :]).reshape(len(w), -1)
+
+    def __matmul__(self, coef):
+        coef = np.asarray(coef, np.float64).reshape(self.weights.shape[1], -1)
+        return np.einsum("sb,sb->s", self.weights, self.terms @ coef.T)
 
 
 class _LampFit:

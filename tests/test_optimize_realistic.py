@@ -142,3 +142,30 @@ def test_level_seafloor_model_names_relief_as_a_warning(relief):
           f"(planes: {1e3 * np.median(err_planes):.0f} mm)")
     assert numbers["sloped_frames"] is None and numbers["seafloor_slope_max_deg"] is None
     assert any(line.startswith("warning: the flat-seafloor model") for line in level.summary())
+
+
+@pytest.fixture(scope="module")
+def relief_03(tmp_path_factory):
+    survey = make_survey(tmp_path_factory.mktemp("relief03"), realistic_options(**SURVEY, relief=0.3))
+    out = tmp_path_factory.mktemp("relief03_opt")
+    return survey, run(survey, out), out
+
+
+def test_absolute_error_within_110_mm_at_0_3_m_relief(relief_03):
+    """The issue's target on the flat survey's poses over 0.3 m of relief: absolute error median <= 110 mm.
+
+    The level seafloor, solved again on the same registrations, absorbs the relief as attitude and
+    shifts the whole survey (135 mm on the benchmark's 384 x 256 frames of the same poses).
+    """
+    survey, result, out = relief_03
+    mis, err, _ = errors(survey, read_navigation(out / "nav_opt.txt"))
+    alignment = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints,
+                            motion=result.motion)
+    nav = result.survey.nav.subset(np.arange(len(result.survey)))
+    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
+        setattr(nav, name, getattr(alignment, name))
+    _, err_level, _ = errors(survey, nav)
+    print(f"\n  relief 0.3 m: position error median {1e3 * np.median(err):.0f} mm (level seafloor "
+          f"{1e3 * np.median(err_level):.0f} mm), misalignment p95 {1e3 * np.percentile(mis, 95):.1f} mm")
+    assert np.median(err) <= 0.110
+    assert np.median(err) < np.median(err_level)
