@@ -257,56 +257,47 @@ def _read(survey, i, skip):
 
 
 class ReducedFrames:
-    """Frames decoded once each and kept only reduced, for the estimates that read the whole survey.
+    """Every frame of a survey decoded once and kept only reduced, for the lamp correction's samples.
 
-    The lamp correction's samples (:func:`overlap_samples`, :func:`fit_lamp`)
-    and :func:`estimate_lamp` want every frame (or a sample) at a few dozen
-    pixels across: reducing as each frame is decoded, and undistorting the
-    reduced frame, is most of what planning saves. :meth:`decode` takes ``{(width, height): positions}``; :meth:`get`
-    returns a frame at one of those sizes: float32 (rows, cols, bands), the
+    :func:`overlap_samples` (and so :func:`fit_lamp`) wants each frame at a
+    few dozen pixels across: reducing as each frame is decoded, and
+    undistorting the reduced frame, is most of what planning saves.
+    :meth:`get` returns a frame at ``size``: float32 (rows, cols, bands), the
     sensor's pixels area-averaged (nothing corrected or undistorted), or None
     for a frame that could not be read with ``skip_bad_frames``.
     """
 
-    def __init__(self, survey, workers=None, skip_bad_frames=False):
-        self.survey, self.workers, self.skip = survey, workers, skip_bad_frames
-        self.frames, self.dtypes = {}, {}
+    def __init__(self, survey, size, workers=None, skip_bad_frames=False):
+        self.survey, self.size, self.workers, self.skip = survey, (int(size[0]), int(size[1])), workers, skip_bad_frames
+        self.frames = {}
 
-    def decode(self, wanted: dict, progress=None) -> "ReducedFrames":
-        """Decode the frames of ``wanted`` (``{(width, height): positions}``), each once."""
-        sizes = {}
-        for size, positions in wanted.items():
-            for i in positions:
-                sizes.setdefault(int(i), []).append((int(size[0]), int(size[1])))
-        order = sorted(sizes)
+    def decode(self, progress=None) -> "ReducedFrames":
+        """Decode every frame of the survey, once."""
+        order = range(len(self.survey))
 
         def load(i):
             image = _read(self.survey, i, self.skip)
             if image is None:
-                return i, None, None
-            f = image.astype(np.float32)
-            out = {}
-            for w, h in sizes[i]:
-                small = cv2.resize(f, (w, h), interpolation=cv2.INTER_AREA)
-                out[(w, h)] = small if small.ndim == 3 else small[:, :, None]
-            return i, out, image.dtype
+                return None, None
+            small = cv2.resize(image.astype(np.float32), self.size, interpolation=cv2.INTER_AREA)
+            return (small if small.ndim == 3 else small[:, :, None]), image.dtype
 
         kinds = _Kinds(self.survey, self.skip)
         with concurrent.futures.ThreadPoolExecutor(self.workers or os.cpu_count() or 1) as pool:
-            for n, (i, out, dtype) in enumerate(pool.map(load, order), start=1):
+            for n, (small, dtype) in enumerate(pool.map(load, order), start=1):
+                i = n - 1
                 # A frame of other bands or dtype fails here, named, before any estimate sees it
                 # (with skip_bad_frames it is left out; the compositor lists it).
-                if out is not None and not kinds.fits(i, next(iter(out.values())).shape[2], dtype):
-                    out = dtype = None
-                self.frames[i], self.dtypes[i] = out, dtype
+                if small is not None and not kinds.fits(i, small.shape[2], dtype):
+                    small = None
+                self.frames[i] = small
                 if progress is not None and (n % 20 == 0 or n == len(order)):
                     progress(n / len(order), f"reading frames: {n}/{len(order)}")
         return self
 
-    def get(self, i, size):
-        """Frame ``i`` at ``size`` (width, height), or None (unreadable, skipped)."""
-        out = self.frames[int(i)]
-        return None if out is None else out[(int(size[0]), int(size[1]))]
+    def get(self, i):
+        """Frame ``i`` at :attr:`size`, or None (unreadable, skipped)."""
+        return self.frames[int(i)]
 
 
 def _lamp_size(camera, size):
@@ -386,8 +377,7 @@ class _Kinds:
 
 
 def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, per_bin: int = 15, workers=None,
-                  skip_bad_frames=False, progress=None, veil: bool = False, veil_percentile: float = 2.0,
-                  frames: ReducedFrames | None = None) -> LampModel:
+                  skip_bad_frames=False, progress=None, veil: bool = False, veil_percentile: float = 2.0) -> LampModel:
     """The survey's lamp fall-off: a flat field per altitude bin, fitted across the survey.
 
     Lamps beside the camera light the seafloor less evenly the lower the
@@ -400,9 +390,6 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     only), and binned by altitude into quantile bins of at least ``per_bin``
     frames (at most ``max_bins``; one bin when the altitude varies by less
     than 5 %). Each bin's per-pixel median is fitted by a smooth surface.
-
-    ``frames``, a :class:`ReducedFrames` holding the sample at that size,
-    saves decoding them again.
 
     Returns
     -------
@@ -420,9 +407,6 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
     heights = np.asarray(survey.centres[:, 2], dtype=np.float64)
 
     def load(i):
-        if frames is not None:  # decoded and reduced already (:class:`ReducedFrames`)
-            small = frames.get(i, (sw, sh))
-            return None if small is None else (small, frames.dtypes[int(i)])
         image = _read(survey, int(i), skip_bad_frames)
         if image is None:
             return None
@@ -845,7 +829,7 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
 
     def one(i):
         if frames is not None:
-            small = frames.get(i, size)
+            small = frames.get(i)
             if small is None:
                 return None
             small = small[:, :, 0] if small.shape[2] == 1 else small
@@ -1034,8 +1018,8 @@ def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, p
 
     # Each frame decoded once and reduced at once, then undistorted at its reduced size
     # (a sample is an area average over a grid cell either way).
-    frames = ReducedFrames(survey, workers, skip_bad_frames).decode(
-        {gain_frame_size(survey, points_across): range(len(survey))}, progress=stage(0.0, 0.9))
+    frames = ReducedFrames(survey, gain_frame_size(survey, points_across), workers,
+                           skip_bad_frames).decode(progress=stage(0.0, 0.9))
     point, frame, value, u, v = overlap_samples(survey, points_across=points_across, workers=workers,
                                                 skip_bad_frames=skip_bad_frames, progress=stage(0.9, 0.1),
                                                 per_channel=True, positions=True, frames=frames)

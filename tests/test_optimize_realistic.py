@@ -55,6 +55,14 @@ def read_layer(path, layer) -> dict:
     return dict(zip(meta["fields"], columns))
 
 
+def solved_nav(result, alignment):
+    """The survey's navigation with the poses of ``alignment`` (a re-solve of ``result``'s registrations)."""
+    nav = result.survey.nav.subset(np.arange(len(result.survey)))
+    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
+        setattr(nav, name, getattr(alignment, name))
+    return nav
+
+
 def errors(survey, nav):
     camera = read_camera(survey["camera"])
     truth = read_navigation(survey["navigation_true"])
@@ -70,9 +78,7 @@ def test_no_frame_falls_out_on_a_flat_realistic_survey(flat):
     sift = np.asarray(result.links["method"]) == "sift"
     alone = align_poses(result.survey.camera, dataclasses.replace(result.priors, position_sigma=None),
                         result.matches.select(sift), result.fix_constraints)
-    nav_alone = result.survey.nav.subset(np.arange(len(result.survey)))
-    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
-        setattr(nav_alone, name, getattr(alone, name))
+    nav_alone = solved_nav(result, alone)
     mis_alone, _, _ = errors(survey, nav_alone)
     print(f"\n  {len(pairs)} overlapping pairs; misalignment median {1e3 * np.median(mis):.1f} mm, "
           f"p95 {1e3 * np.percentile(mis, 95):.1f} mm, max {1e3 * mis.max():.0f} mm (without relative motion: "
@@ -131,9 +137,7 @@ def test_level_seafloor_model_names_relief_as_a_warning(relief):
     # The same registrations solved again with a level seafloor (registration is the slow part).
     alignment = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints,
                             motion=result.motion)
-    nav = result.survey.nav.subset(np.arange(len(result.survey)))
-    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
-        setattr(nav, name, getattr(alignment, name))
+    nav = solved_nav(result, alignment)
     level = dataclasses.replace(result, alignment=alignment, optimised=result.survey.moved(nav))
     numbers = level.numbers()
     _, err, _ = errors(survey, nav)
@@ -161,9 +165,7 @@ def test_absolute_error_within_110_mm_at_0_3_m_relief(relief_03):
     mis, err, _ = errors(survey, read_navigation(out / "nav_opt.txt"))
     alignment = align_poses(result.survey.camera, result.priors, result.matches, result.fix_constraints,
                             motion=result.motion)
-    nav = result.survey.nav.subset(np.arange(len(result.survey)))
-    for name in ("x", "y", "altitude", "heading", "pitch", "roll"):
-        setattr(nav, name, getattr(alignment, name))
+    nav = solved_nav(result, alignment)
     _, err_level, _ = errors(survey, nav)
     print(f"\n  relief 0.3 m: position error median {1e3 * np.median(err):.0f} mm (level seafloor "
           f"{1e3 * np.median(err_level):.0f} mm), misalignment p95 {1e3 * np.percentile(mis, 95):.1f} mm")
