@@ -1,4 +1,4 @@
-"""Process state lsgis sets, in one place: GDAL's cache and threads, OpenCV's log.
+"""Process state lsgis sets, in one place: GDAL's cache and threads, OpenCV's log, BLAS's threads.
 
 Nothing here acts on import. Each setting is made for the duration of a call
 (a context manager) and undone after it, so a program that imports lsgis
@@ -135,3 +135,30 @@ def effective_cache_bytes() -> int:
     from rasterio.env import get_gdal_config
 
     return int(get_gdal_config("GDAL_CACHEMAX"))
+
+
+#: BLAS threads while lsgis runs its own threads. lsgis parallelises over frames and tiles itself;
+#: OpenBLAS's threads on top of them spin against those (and anything else on the machine): on a
+#: 2-core machine under load, a (40,000 x 64) Gram matrix took 89 ms with 2 BLAS threads against
+#: 8.7 ms with 1, and the lamp fit 1.8 s against 0.6 s (docs/benchmarks.md).
+BLAS_THREADS = 1
+
+
+@contextmanager
+def blas_threads(threads: int | None = None):
+    """BLAS (OpenBLAS, MKL, BLIS) limited to ``threads`` (default :data:`BLAS_THREADS`) while the block runs.
+
+    Through threadpoolctl, which finds the BLAS libraries loaded in the
+    process and sets their thread count, then restores it on exit.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=int(BLAS_THREADS if threads is None else threads), user_api="blas"):
+        yield
+
+
+def limit_blas_threads(threads: int | None = None) -> None:
+    """:func:`blas_threads` for the rest of the process's life: for processes lsgis owns (its workers)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=int(BLAS_THREADS if threads is None else threads), user_api="blas")

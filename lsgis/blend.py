@@ -276,20 +276,41 @@ class BandSplit:
         ``4.39 tau`` of score difference. ``D`` is the median distance to a
         frame's ``neighbours``-th nearest frame (along and across the track).
         """
-        from scipy.spatial import cKDTree
-
         centres = np.asarray(centres, dtype=np.float64)
         f = float(np.sqrt(camera.fx * camera.fy))
         if len(centres) > 1:
             k = min(int(neighbours), len(centres) - 1)
-            dist, _ = cKDTree(centres[:, :2]).query(centres[:, :2], k=k + 1)
-            d = dist[:, k] / np.maximum(centres[:, 2], 1e-6) * f  # metres at altitude -> frame pixels
+            which = _spread(len(centres), TAU_QUERIES)
+            dist = _kth_distance(centres[which, :2], centres[:, :2], k)
+            d = dist / np.maximum(centres[which, 2], 1e-6) * f  # metres at altitude -> frame pixels
             spacing = float(np.median(d))
         else:
             spacing = 0.0
         spacing = max(spacing, 1.0)
         gradient = 2.0 * spacing / f ** 2
         return tuple(max(w * gradient / 4.39, 1e-9) for w in self.widths)
+
+
+#: :meth:`BandSplit.taus` takes the median spacing over at most this many frames, evenly spread
+#: along the survey (all of them up to this size).
+TAU_QUERIES = 256
+
+
+def _spread(n: int, most: int) -> np.ndarray:
+    """Up to ``most`` positions evenly spread over ``range(n)``."""
+    return np.unique(np.linspace(0, n - 1, min(n, most)).astype(np.int64))
+
+
+def _kth_distance(queries: np.ndarray, points: np.ndarray, k: int, chunk: int = 64) -> np.ndarray:
+    """Distance from each query to its ``k``-th nearest point, the query itself (when among
+    ``points``) counting as the 0th. Exact, by brute force in chunks: a KD-tree's library
+    (``scipy.spatial``) takes longer to import than this takes on 20,000 frames."""
+    out = np.empty(len(queries))
+    for s in range(0, len(queries), chunk):
+        q = queries[s:s + chunk]
+        d2 = (q[:, None, 0] - points[None, :, 0]) ** 2 + (q[:, None, 1] - points[None, :, 1]) ** 2
+        out[s:s + chunk] = np.sqrt(np.partition(d2, k, axis=1)[:, k])
+    return out
 
 
 #: The ``multiband`` mode's split (see :class:`BandSplit`).

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._env import limit_blas_threads
 from .errors import BadFrameWarning, ImageError, OptionError
 from .grid import MosaicGrid
 from .pyramid import PyramidWriter, reduce_for_pyramid
@@ -58,6 +59,8 @@ class Job:
     illumination: object = None
     #: Vectorise the labels into seamline pieces (off only to measure what they cost).
     seamlines: bool = True
+    #: Frames the planning pass decoded, read instead of decoding them again (lsgis.framestore).
+    store: object = None
 
 
 def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART) -> list:
@@ -112,7 +115,7 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
     seams = PartSeamlines() if job.seamlines else None
     with _PART_LOCK:
         compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
-                                job.illumination)
+                                job.illumination, job.store)
 
         def finish(part):
             nonlocal writer
@@ -185,6 +188,8 @@ _JOB = None
 def _init_worker(job):
     global _JOB
     _JOB = job
+    # The worker's whole life is lsgis's own parallel work (lsgis._env.blas_threads).
+    limit_blas_threads()
     # A worker must not outlive its parent: a killed run (SIGKILL) would
     # otherwise leave workers writing into the folder a --resume reads.
     if sys.platform.startswith("linux"):

@@ -30,6 +30,7 @@ where vignetting lives). The mosaic pipeline calls it in ``_FrameCache._load``.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -87,6 +88,14 @@ class Illumination:
         if not self.active:
             return image
         dtype = image.dtype
+        if self.lamp is not None and not (self.clahe or self.flat is not None or (gain and self.gains is not None)):
+            maps = self.lamp.affine(position, image.shape)
+            if maps is not None:
+                # The lamp correction alone is ``frame * scale - offset``: two OpenCV passes, the second
+                # rounding and saturating into the frame's dtype (4x the float pipeline below).
+                scale, offset = maps
+                depth = cv2.CV_8U if dtype == np.uint8 else cv2.CV_16U
+                return cv2.subtract(cv2.multiply(image, scale, dtype=cv2.CV_32F), offset, dtype=depth)
         top = float(np.iinfo(dtype).max)
         f = image.astype(np.float32)
         if self.flat is not None:
@@ -168,14 +177,46 @@ class LampModel:
             f = luma_guided_chroma(f, self.chroma)
         return f / self.flat(position, f.shape)
 
-    def _surface(self, position, shape, coefs, normalise=False):
+    def affine(self, position: int, shape):
+        """``(scale, offset)``, float32 arrays shaped like the frame, with :meth:`correct` equal to
+        ``frame * scale - offset``; None where it is not that (no gains; luma-guided chroma).
+
+        Both are formed on the surfaces' coarse grid and resized once each, so
+        they are the surfaces' ratios interpolated, where :meth:`correct`
+        interpolates the surfaces and divides (the same to well under 0.1 DN:
+        the surfaces are 8-term polynomials over the frame).
+        """
+        colour = len(shape) == 3 and shape[2] == 3
+        if self.gains is None or (self.chroma > 0 and colour):
+            return None
+        g = np.asarray(self.gains[position], dtype=np.float32)
+        flat = np.maximum(self._small(position, self.coefs), np.float32(self.floor))
+        if len(shape) == 2:
+            g, flat = g.mean(), flat.mean(axis=2)  # a grey frame of a colour model: as correct() does
+        scale = 1.0 / (g * flat)
+        offset = None
+        if self.veils is not None:
+            veil = self._small(position, self.veils)
+            offset = (veil if len(shape) == 3 else veil.mean(axis=2)) / flat
+        size = (shape[1], shape[0])
+        scale = cv2.resize(scale, size, interpolation=cv2.INTER_LINEAR)
+        offset = np.zeros_like(scale) if offset is None else cv2.resize(offset, size, interpolation=cv2.INTER_LINEAR)
+        if len(shape) == 3 and scale.ndim == 2:  # one band: cv2.resize drops the axis
+            scale, offset = scale[:, :, None], offset[:, :, None]
+        return scale, offset
+
+    def _small(self, position, coefs):
+        """A surface of ``coefs`` at survey position ``position``, (sh, sw, bands) float32 on the coarse grid."""
         W, H = self.size
         # Evaluated on a coarse grid and resized: the surface is smooth, and
         # 8 terms at every pixel of every frame would cost more than the frame's decoding.
         sw = min(W, 96)
         sh = max(2, int(round(H * sw / W)))
         coef = self.coefficients(float(self.frame_altitudes[position]), coefs)
-        small = _evaluate_surface(coef, sw, sh).astype(np.float32)
+        return (_surface_terms(sw, sh) @ coef).astype(np.float32)
+
+    def _surface(self, position, shape, coefs, normalise=False):
+        small = self._small(position, coefs)
         if normalise:
             small /= small.reshape(-1, small.shape[-1]).mean(0)
         full = cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
@@ -267,8 +308,9 @@ class ReducedFrames:
     for a frame that could not be read with ``skip_bad_frames``.
     """
 
-    def __init__(self, survey, size, workers=None, skip_bad_frames=False):
+    def __init__(self, survey, size, workers=None, skip_bad_frames=False, store=None):
         self.survey, self.size, self.workers, self.skip = survey, (int(size[0]), int(size[1])), workers, skip_bad_frames
+        self.store = store  # a lsgis.framestore.FrameStore: each decoded frame kept for the compositor
         self.frames = {}
 
     def decode(self, progress=None) -> "ReducedFrames":
@@ -279,6 +321,8 @@ class ReducedFrames:
             image = _read(self.survey, i, self.skip)
             if image is None:
                 return None, None
+            if self.store is not None:
+                self.store.put(i, image)
             small = cv2.resize(image.astype(np.float32), self.size, interpolation=cv2.INTER_AREA)
             return (small if small.ndim == 3 else small[:, :, None]), image.dtype
 
@@ -718,9 +762,17 @@ class _LampFit:
 
 
 def _evaluate_surface(coef, width, height):
+    return _surface_terms(width, height) @ coef
+
+
+@functools.lru_cache(maxsize=8)
+def _surface_terms(width, height):
+    """:func:`_poly_terms` at the pixel centres of a ``width x height`` grid (read-only: cached)."""
     us = (np.arange(width) + 0.5) / width * 2 - 1
     vs = (np.arange(height) + 0.5) / height * 2 - 1
-    return _poly_terms(*np.meshgrid(us, vs)) @ coef
+    terms = _poly_terms(*np.meshgrid(us, vs))
+    terms.setflags(write=False)
+    return terms
 
 
 def _surface_coefficients(small):
@@ -948,7 +1000,7 @@ def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prio
 
 def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignetting: bool = False,
                       lamp: bool = False, sample: int = 200, clip_limit: float = 2.0, tile_grid=(8, 8), points_across: int = 24,
-                      workers=None, skip_bad_frames: bool = False, progress=None) -> Illumination:
+                      workers=None, skip_bad_frames: bool = False, progress=None, store=None) -> Illumination:
     """Plan the illumination corrections of a survey (decodes frames only for what needs them).
 
     Parameters
@@ -976,6 +1028,9 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
         compositor reports them) instead of raising.
     progress : callable, optional
         ``progress(fraction, message)``.
+    store : lsgis.framestore.FrameStore, optional
+        Where the lamp correction keeps every frame it decodes, for the
+        compositor to read instead of decoding it again.
 
     Returns
     -------
@@ -991,7 +1046,7 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
         raise OptionError(f"vignetting sample: must be at least 1 frame, got {sample!r}")
     illum = Illumination(clahe=bool(clahe), clip_limit=float(clip_limit), tile_grid=tuple(tile_grid))
     if lamp:
-        return _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress)
+        return _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress, store)
     share = {"v": 0.3 if vignetting else 0.0, "g": 0.7 if gain else 0.0}
     total = sum(share.values()) or 1.0
 
@@ -1011,7 +1066,7 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
     return illum
 
 
-def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress):
+def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress, store=None):
     """The lamp correction: flat field, veil and gains from one pass of coarse samples of the raw frames."""
     def stage(offset, weight):
         return None if progress is None else (lambda f, msg: progress(offset + weight * f, msg))
@@ -1019,7 +1074,7 @@ def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, p
     # Each frame decoded once and reduced at once, then undistorted at its reduced size
     # (a sample is an area average over a grid cell either way).
     frames = ReducedFrames(survey, gain_frame_size(survey, points_across), workers,
-                           skip_bad_frames).decode(progress=stage(0.0, 0.9))
+                           skip_bad_frames, store).decode(progress=stage(0.0, 0.9))
     point, frame, value, u, v = overlap_samples(survey, points_across=points_across, workers=workers,
                                                 skip_bad_frames=skip_bad_frames, progress=stage(0.9, 0.1),
                                                 per_channel=True, positions=True, frames=frames)
@@ -1033,7 +1088,7 @@ def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, p
 
 def plan_correction(survey, correction: str = "lamp", clahe: bool = False, normalise_gain: bool = False,
                     vignetting: bool = False, workers=None, skip_bad_frames: bool = False,
-                    progress=None) -> Illumination | None:
+                    progress=None, store=None) -> Illumination | None:
     """The corrections a mosaic applies: ``correction`` unless older, explicit ones are asked for.
 
     Parameters
@@ -1044,6 +1099,9 @@ def plan_correction(survey, correction: str = "lamp", clahe: bool = False, norma
     clahe, normalise_gain, vignetting : bool
         The earlier, separate corrections; any of them replaces ``correction``
         (so they keep giving exactly what they gave before the lamp model).
+    store : lsgis.framestore.FrameStore, optional
+        Filled with every frame the lamp correction decodes
+        (:func:`plan_illumination`).
 
     Returns
     -------
@@ -1062,4 +1120,5 @@ def plan_correction(survey, correction: str = "lamp", clahe: bool = False, norma
                                  skip_bad_frames=skip_bad_frames, progress=progress)
     if correction == "none":
         return None
-    return plan_illumination(survey, lamp=True, workers=workers, skip_bad_frames=skip_bad_frames, progress=progress)
+    return plan_illumination(survey, lamp=True, workers=workers, skip_bad_frames=skip_bad_frames, progress=progress,
+                             store=store)

@@ -8,6 +8,7 @@ only the frames of the current strip stay decoded.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import math
 import os
@@ -21,7 +22,8 @@ import rasterio.errors
 import shapely
 from rasterio.windows import Window
 
-from ._env import gdal_threads
+from ._env import blas_threads, gdal_threads
+from .framestore import FrameStore
 from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
 from .cog import cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
@@ -238,15 +240,18 @@ def reach_frames(survey: Survey, grid: MosaicGrid, index: dict, margin: int) -> 
 class _FrameCache:
     """Decoded (and undistorted) frames of the current strip, and the next one's on the way."""
 
-    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None, split=None, coarse=None):
+    def __init__(self, survey, warper, skip_bad_frames, pool, illumination=None, split=None, coarse=None,
+                 store=None):
         self.survey, self.warper, self.skip, self.pool = survey, warper, skip_bad_frames, pool
-        self.illumination, self.split, self.coarse = illumination, split, coarse
+        self.illumination, self.split, self.coarse, self.store = illumination, split, coarse, store
         self.images, self.bad, self.pending = {}, {}, {}
         self.kind = None  # (bands, dtype) of the first frame: every frame must match
 
     def _load(self, i):
         nav = self.survey.nav
-        image = read_frame(nav.paths[i], self.survey.camera, where=nav.location(i, "image"))
+        image = None if self.store is None else self.store.get(i)
+        if image is None:
+            image = read_frame(nav.paths[i], self.survey.camera, where=nav.location(i, "image"))
         if self.illumination is not None:
             # vignetting is a sensor-plane effect: corrected before undistortion
             image = self.illumination.apply(image, i)
@@ -299,7 +304,7 @@ class Compositor:
 
     def __init__(self, survey: Survey, grid: MosaicGrid, blend: str = "nadir",
                  skip_bad_frames: bool = False, workers: int | None = None, index: dict | None = None,
-                 illumination=None):
+                 illumination=None, store=None):
         if blend not in BLEND_METHODS:
             raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
         self.survey, self.grid = survey, grid
@@ -311,6 +316,7 @@ class Compositor:
         self.skip_bad_frames = skip_bad_frames
         self.index = tile_frames(survey, grid) if index is None else index
         self.illumination = illumination
+        self.store = store  # frames decoded before (lsgis.framestore.FrameStore), read instead of decoding
         self.cache = None
         self.reach = self.index
         if self.split is not None:
@@ -402,7 +408,7 @@ class Compositor:
         pool = concurrent.futures.ThreadPoolExecutor(self.workers)
         try:
             self.cache = _FrameCache(self.survey, self.warper, self.skip_bad_frames, pool, self.illumination,
-                                     self.split, self._coarse)
+                                     self.split, self._coarse, self.store)
             if rows:
                 self.cache.prefetch(needed[rows[0]])
             if progress is not None:
@@ -487,11 +493,12 @@ DEFAULT_BLEND = "multiband"
 DEFAULT_CORRECTION = "lamp"
 
 
+@blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS)
 def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend=DEFAULT_BLEND,
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
                  vignetting=False, correction=DEFAULT_CORRECTION, progress=None,
-                 seamlines=True) -> MosaicResult:
+                 seamlines=True, keep_frames=True) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -537,6 +544,10 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     seamlines : bool
         Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.seamlines`);
         False only to measure what it costs.
+    keep_frames : bool
+        Keep the frames the lamp correction decodes (raw, in a hidden folder
+        beside the mosaic, removed at the end: :mod:`lsgis.framestore`) so the
+        compositor does not decode them again; False only to measure what it saves.
 
     Returns
     -------
@@ -577,68 +588,77 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     corrections = clahe or normalise_gain or vignetting or correction != "none"
     stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
                                "frames": 2 if frames_dir else 0})
-    illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
-                                   vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
-                                   progress=stages.stage("illumination"))
-    index = tile_frames(survey, grid)
-    parts = engine.plan_parts(index, grid)
-    folder = engine.work_folder(mosaic_path)
-    job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination,
-                     seamlines=seamlines)
-    nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
-    try:
-        done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
-    except OSError as exc:
-        engine.remove_folder(folder)
-        raise write_error(folder, exc) from None
-
-    keep_folder = False
-    try:
-        with OutputSet() as out:
-            tmp_mosaic = out.add(mosaic_path)
-            tmp_gpkg = out.add(gpkg_path)
-            try:
-                summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
-            except KeyboardInterrupt:
-                keep_folder = True  # finished parts stay for --resume
-                raise
-            except LsgisError:
-                raise
-            except (OSError, rasterio.errors.RasterioError) as exc:  # the parts' files (frames raise ImageError)
-                raise write_error(folder, exc) from None
-            bad = {int(k): v for s in summaries for k, v in s["bad"].items()}
-            for k in sorted(bad):
-                warnings.warn(bad[k], BadFrameWarning, stacklevel=2)
-            kind = engine.check_kinds(summaries, survey)
-            if kind is None:
-                raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic" if bad else
-                                 "no frame left a pixel on the mosaic: is the camera's distortion right?")
-            bands, dtype = kind
-            writers = [PyramidWriter(engine.part_stem(folder, s["rows"]), grid, bands, dtype, crs, s["rows"])
-                       for s in summaries if s["written"]]
-            stages.report("cog", 0.0, "writing COG")
-            try:
-                pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder)
-            except (OSError, rasterio.errors.RasterioError) as exc:
-                raise write_error(folder, exc) from None
-            write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
-            stages.report("cog", 1.0, "COG written")
-            used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
-            seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
-            try:
-                write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
-                           coverage_cell=coverage_cell, progress=stages.stage("gpkg"), seamlines=seams)
-            except OutputError as exc:
-                raise write_error(gpkg_path, exc) from None  # says when the disk is full
-    finally:
-        if not keep_folder:
+    # The lamp correction decodes every frame: kept, the compositor need not decode them again.
+    lamp = correction == "lamp" and not (clahe or normalise_gain or vignetting)
+    with contextlib.ExitStack() as cleanup:
+        store = None
+        if keep_frames and lamp:
+            store = FrameStore.beside(mosaic_path)
+            cleanup.callback(store.remove)
+        illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
+                                       vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
+                                       progress=stages.stage("illumination"), store=store)
+        index = tile_frames(survey, grid)
+        parts = engine.plan_parts(index, grid)
+        folder = engine.work_folder(mosaic_path)
+        job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index,
+                         illumination=illumination, seamlines=seamlines, store=store)
+        nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
+        try:
+            done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+        except OSError as exc:
             engine.remove_folder(folder)
-    if frames_dir is not None:
-        write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
-    if progress is not None:
-        progress(1.0, "done")
-    return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
-                        Path(frames_dir) if frames_dir else None, is_default)
+            raise write_error(folder, exc) from None
+
+        keep_folder = False
+        try:
+            with OutputSet() as out:
+                tmp_mosaic = out.add(mosaic_path)
+                tmp_gpkg = out.add(gpkg_path)
+                try:
+                    summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
+                except KeyboardInterrupt:
+                    keep_folder = True  # finished parts stay for --resume
+                    raise
+                except LsgisError:
+                    raise
+                except (OSError, rasterio.errors.RasterioError) as exc:  # the parts' files (frames raise ImageError)
+                    raise write_error(folder, exc) from None
+                if store is not None:
+                    store.remove()  # its disk back as soon as the frames are composited
+                bad = {int(k): v for s in summaries for k, v in s["bad"].items()}
+                for k in sorted(bad):
+                    warnings.warn(bad[k], BadFrameWarning, stacklevel=2)
+                kind = engine.check_kinds(summaries, survey)
+                if kind is None:
+                    raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic" if bad else
+                                     "no frame left a pixel on the mosaic: is the camera's distortion right?")
+                bands, dtype = kind
+                writers = [PyramidWriter(engine.part_stem(folder, s["rows"]), grid, bands, dtype, crs, s["rows"])
+                           for s in summaries if s["written"]]
+                stages.report("cog", 0.0, "writing COG")
+                try:
+                    pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder)
+                except (OSError, rasterio.errors.RasterioError) as exc:
+                    raise write_error(folder, exc) from None
+                write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
+                stages.report("cog", 1.0, "COG written")
+                used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
+                seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
+                try:
+                    write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
+                               coverage_cell=coverage_cell, progress=stages.stage("gpkg"), seamlines=seams)
+                except OutputError as exc:
+                    raise write_error(gpkg_path, exc) from None  # says when the disk is full
+        finally:
+            if not keep_folder:
+                engine.remove_folder(folder)
+        if frames_dir is not None:
+            write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
+        if progress is not None:
+            progress(1.0, "done")
+        return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
+                            Path(frames_dir) if frames_dir else None, is_default)
 
 
 def footprint_attributes(survey: Survey) -> dict:

@@ -227,3 +227,16 @@ def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
     report(capsys, "uniform", result)
     # Measured: 1.1 % raw, 1.3 % with the lamp correction (7.8 % with the median frame's flat field).
     assert result["lamp"][1] <= result["raw"][1] + 0.5, result
+
+
+def test_kth_neighbour_distance_by_hand():
+    """:meth:`BandSplit.taus`' spacing: the distance to the k-th nearest frame (the frame itself the 0th)."""
+    from lsgis.blend import _kth_distance
+
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [6.0, 0.0], [10.0, 0.0]])
+    assert np.allclose(_kth_distance(xy, xy, 1), [1, 1, 2, 3, 4])
+    assert np.allclose(_kth_distance(xy, xy, 2), [3, 2, 3, 4, 7])
+    # across a chunk boundary, and against points that are not the queries
+    grid = np.stack(np.meshgrid(np.arange(12.0), np.arange(12.0)), -1).reshape(-1, 2) * [3.0, 4.0]
+    assert np.allclose(_kth_distance(grid, grid, 1, chunk=5), 3.0)  # the along-x neighbour
+    assert np.allclose(_kth_distance(np.array([[1.5, 0.0]]), grid, 0), 1.5)

@@ -99,3 +99,31 @@ def test_opencv_is_quiet_only_inside_and_nests():
         assert get() == warning
     finally:
         set_(before)
+
+
+def _blas_threads():
+    from threadpoolctl import threadpool_info
+
+    return sorted({lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"})
+
+
+def test_blas_threads_limited_inside_and_restored_after():
+    before = _blas_threads()
+    assert before, "numpy's BLAS not found by threadpoolctl"
+    with _env.blas_threads():
+        assert _blas_threads() == [_env.BLAS_THREADS]
+    assert _blas_threads() == before
+
+
+def test_the_mosaic_fits_its_lamp_model_with_one_blas_thread(small_survey, tmp_path, monkeypatch):
+    """lsgis's own threads do the parallel work; BLAS's on top of them spun against them."""
+    import lsgis.illumination as illumination
+    from lsgis.mosaic import mosaic_from_files
+
+    seen = []
+    real = illumination.fit_lamp
+    monkeypatch.setattr(illumination, "fit_lamp", lambda *a, **k: seen.append(_blas_threads()) or real(*a, **k))
+    before = _blas_threads()
+    d = small_survey["dir"]
+    mosaic_from_files(d / "navigation.txt", tmp_path / "m.tif", "EPSG:32625", camera_path=d / "camera.json")
+    assert seen == [[1]] and _blas_threads() == before

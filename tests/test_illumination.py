@@ -284,3 +284,32 @@ def test_luma_guided_chroma_restores_a_dim_channels_detail(tmp_path):
     assert before[0] > 0.1 * 30.0  # JPEG leaves red more than 10 % wrong
     assert after[0] < 0.5 * before[0], (before, after)
     assert np.all(after[1:] <= before[1:] * 1.1), (before, after)
+
+
+def test_lamp_correction_in_opencv_matches_the_float_formula(lamp_lit):
+    """:meth:`Illumination.apply` computes the lamp correction as ``frame * scale - offset`` in two OpenCV
+    passes (:meth:`LampModel.affine`); it must give what :meth:`LampModel.correct`'s formula
+    ``(frame / gain - veil) / flat``, rounded and clipped, gives: on colour frames, on grey ones, and
+    with a frame's light so strong that pixels saturate."""
+    import dataclasses
+
+    from lsgis.illumination import fit_lamp, overlap_samples
+
+    paths, survey = lamp_lit
+    samples = overlap_samples(survey, workers=2, per_channel=True, positions=True)
+    # chroma 0: the luma-guided chroma of JPEG frames is not affine (apply takes the float path there)
+    lamp = dataclasses.replace(fit_lamp(*samples, survey.centres[:, 2], survey.camera.size), chroma=0.0)
+    assert lamp.affine(0, (H, W, 3)) is not None and np.abs(lamp.veils).max() > 0
+    illum = Illumination(lamp=lamp)
+    worst, differ = 0, []
+    for k in (0, 9, 30, 59):
+        rgb = read_frame(survey.nav.paths[k])
+        for image in (rgb, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), np.clip(rgb.astype(int) * 3, 0, 255).astype(np.uint8)):
+            want = np.clip(np.rint(lamp.correct(image.astype(np.float32), k)), 0, 255)
+            got = illum.apply(image, k)
+            assert got.dtype == np.uint8 and got.shape == image.shape
+            worst = max(worst, int(np.abs(got - want).max()))
+            differ.append(float((got != want).mean()))
+    # The fast path interpolates the surfaces' ratios, the formula divides interpolated surfaces:
+    # measured 1 DN at most, on under 1 % of the pixels.
+    assert worst <= 1 and max(differ) < 0.01, (worst, max(differ))
