@@ -6,7 +6,8 @@ from pathlib import Path
 
 from qgis.core import QgsApplication
 from qgis.PyQt.QtGui import QIcon
-from qgis.PyQt.QtWidgets import QAction
+
+from .compat import QAction
 
 from .processing.provider import LsgisProvider
 

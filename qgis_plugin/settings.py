@@ -11,7 +11,7 @@ MODE = "LSGIS_MODE"
 EXECUTABLE = "LSGIS_EXECUTABLE"
 
 
-def log(message, level=Qgis.Info):
+def log(message, level=Qgis.MessageLevel.Info):
     """To the "lsgis" tab of the Log Messages panel."""
     QgsMessageLog.logMessage(message, "lsgis", level)
 

@@ -10,10 +10,11 @@ import sqlite3
 from pathlib import Path
 
 from qgis.core import (QgsColorRampShader, QgsFillSymbol, QgsLineSymbol, QgsMarkerSymbol, QgsPalLayerSettings,
-                       QgsProject, QgsRasterBandStats, QgsRasterLayer, QgsRasterShader,
-                       QgsSingleBandPseudoColorRenderer, QgsSingleSymbolRenderer, QgsStyle, QgsTextFormat,
-                       QgsVectorLayer, QgsVectorLayerSimpleLabeling)
+                       QgsProject, QgsRasterLayer, QgsRasterShader, QgsSingleBandPseudoColorRenderer,
+                       QgsSingleSymbolRenderer, QgsStyle, QgsTextFormat, QgsVectorLayer, QgsVectorLayerSimpleLabeling)
 from qgis.PyQt.QtGui import QColor
+
+from . import compat
 
 #: Custom-property prefix on layers the plugin made. The map tool reads the
 #: survey inputs back from the footprints layer (saved with the project).
@@ -60,7 +61,7 @@ def style_footprints(layer: QgsVectorLayer):
         "outline_width_unit": "MM"})))
     label = QgsPalLayerSettings()
     label.fieldName = "index"
-    label.placement = QgsPalLayerSettings.Placement.OverPoint
+    label.placement = compat.LABEL_OVER_POINT
     text = QgsTextFormat()
     text.setSize(7)
     text.setColor(QColor(120, 60, 0))
@@ -112,7 +113,7 @@ def style_coverage(layer: QgsRasterLayer):
     provider = layer.dataProvider()
     maximum = coverage_maximum(layer)
     if maximum is None:  # not an lsgis GeoPackage coverage: GDAL's statistics
-        maximum = provider.bandStatistics(1, QgsRasterBandStats.Stats.Max).maximumValue
+        maximum = provider.bandStatistics(1, compat.STATISTIC_MAX).maximumValue
     top = max(1, min(int(maximum), MAX_COVERAGE_CLASSES))
     ramp = QgsStyle.defaultStyle().colorRamp("Viridis")
     items = []
@@ -122,7 +123,7 @@ def style_coverage(layer: QgsRasterLayer):
         label = f"{k} frame" + ("s" if k > 1 else "") + ("+" if k == top and top == MAX_COVERAGE_CLASSES else "")
         items.append(QgsColorRampShader.ColorRampItem(k + 0.5 if k < top else float("inf"), colour, label))
     shader = QgsColorRampShader(1, top)
-    shader.setColorRampType(QgsColorRampShader.Type.Discrete)
+    shader.setColorRampType(compat.SHADER_DISCRETE)
     # Discrete: each item colours the values up to its bound; 0 (no frame) stays transparent below.
     zero = QgsColorRampShader.ColorRampItem(0.5, QColor(0, 0, 0, 0), "0")
     shader.setColorRampItemList([zero] + items)

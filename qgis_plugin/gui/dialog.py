@@ -40,7 +40,7 @@ class MosaicTask(QgsTask):
         except Exception as exc:  # noqa: BLE001  a bug: one line to the user, the traceback to the log
             import traceback
 
-            QgsMessageLog.logMessage(traceback.format_exc(), "lsgis", Qgis.Critical)
+            QgsMessageLog.logMessage(traceback.format_exc(), "lsgis", Qgis.MessageLevel.Critical)
             self.error = f"internal error: {type(exc).__name__}: {exc}"
         return False
 
@@ -259,7 +259,7 @@ class MosaicDialog(QDialog):
         """The one-line message, in the dialog, the message bar and the log; never a traceback."""
         self.status.setText(f"error: {message}")
         self.iface.messageBar().pushCritical("lsgis", message)
-        QgsMessageLog.logMessage(message, "lsgis", Qgis.Critical)
+        QgsMessageLog.logMessage(message, "lsgis", Qgis.MessageLevel.Critical)
 
     def reject(self):
         if self.task is not None:

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from qgis.core import (Qgis, QgsCoordinateTransform, QgsGeometry, QgsMapLayerType, QgsMessageLog, QgsProject,
-                       QgsRasterLayer, QgsWkbTypes)
+from qgis.core import Qgis, QgsCoordinateTransform, QgsGeometry, QgsMessageLog, QgsProject, QgsRasterLayer
 from qgis.gui import QgsMapToolEmitPoint
 from qgis.PyQt.QtCore import QSize, Qt, pyqtSignal
 from qgis.PyQt.QtGui import QCursor, QIcon, QImageReader, QPixmap
 from qgis.PyQt.QtWidgets import (QApplication, QDockWidget, QLabel, QListWidget, QListWidgetItem, QVBoxLayout,
                                  QWidget)
 
-from .. import settings
+from .. import compat, settings
 from ..backend import LsgisRunError
 from ..styles import survey_of
 
@@ -24,7 +23,7 @@ def footprint_layers(project=None) -> list:
     """Footprint layers the plugin made (tagged with the survey), in layer-tree order."""
     project = project or QgsProject.instance()
     layers = [node.layer() for node in project.layerTreeRoot().findLayers()]
-    return [lyr for lyr in layers if lyr is not None and lyr.type() == QgsMapLayerType.VectorLayer
+    return [lyr for lyr in layers if lyr is not None and lyr.type() == compat.LAYER_VECTOR
             and survey_of(lyr) is not None]
 
 
@@ -123,7 +122,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
     def choose_layer(self):
         """The active layer when it is a tagged footprints layer, else the first one in the project."""
         active = self.iface.activeLayer()
-        if active is not None and active.type() == QgsMapLayerType.VectorLayer and survey_of(active):
+        if active is not None and active.type() == compat.LAYER_VECTOR and survey_of(active):
             return active
         layers = footprint_layers()
         return layers[0] if layers else None
@@ -152,7 +151,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
             self._fail(str(exc))
             return []
         self.layer, self.frames, self.source = layer, frames, source_frame(frames)
-        p = geometry.asPoint() if geometry.type() == QgsWkbTypes.GeometryType.PointGeometry else point
+        p = geometry.asPoint() if geometry.type() == compat.GEOMETRY_POINT else point
         self.ensure_panel().show_frames(frames, f"({p.x():.2f}, {p.y():.2f})")
         return frames
 
@@ -188,7 +187,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
 
     def _fail(self, message):
         self.iface.messageBar().pushCritical("lsgis", message)
-        QgsMessageLog.logMessage(message, "lsgis", Qgis.Critical)
+        QgsMessageLog.logMessage(message, "lsgis", Qgis.MessageLevel.Critical)
 
     def unload(self):
         if self.panel is not None:

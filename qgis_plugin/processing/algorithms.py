@@ -9,19 +9,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature, QgsFeatureSink,
-                       QgsField, QgsFields, QgsGeometry, QgsProcessing, QgsProcessingAlgorithm,
-                       QgsProcessingContext, QgsProcessingException, QgsProcessingLayerPostProcessorInterface,
-                       QgsProcessingOutputRasterLayer, QgsProcessingOutputVectorLayer,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterCrs, QgsProcessingParameterDefinition,
+from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature, QgsFeatureSink, QgsField,
+                       QgsFields, QgsGeometry, QgsProcessingAlgorithm, QgsProcessingContext, QgsProcessingException,
+                       QgsProcessingLayerPostProcessorInterface, QgsProcessingOutputRasterLayer,
+                       QgsProcessingOutputVectorLayer, QgsProcessingParameterBoolean, QgsProcessingParameterCrs,
                        QgsProcessingParameterEnum, QgsProcessingParameterExtent, QgsProcessingParameterFeatureSink,
                        QgsProcessingParameterFeatureSource, QgsProcessingParameterFile,
                        QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
-                       QgsProcessingParameterRasterDestination, QgsProcessingUtils, QgsRasterLayer, QgsVectorLayer,
-                       QgsWkbTypes)
-from qgis.PyQt.QtCore import QCoreApplication, QVariant
+                       QgsProcessingParameterRasterDestination, QgsProcessingUtils, QgsRasterLayer, QgsVectorLayer)
+from qgis.PyQt.QtCore import QCoreApplication
 
-from .. import settings
+from .. import compat, settings
 from ..backend import LsgisRunError, RunCancelled
 from ..styles import STYLES, layer_uris, tag_footprints
 
@@ -98,7 +96,7 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         for name, label in ((self.HFOV, "Horizontal field of view, degrees (instead of a camera file)"),
                             (self.VFOV, "Vertical field of view, degrees (instead of a camera file)")):
             self.addParameter(QgsProcessingParameterNumber(
-                name, self.tr(label), QgsProcessingParameterNumber.Type.Double, optional=True,
+                name, self.tr(label), compat.NUMBER_DOUBLE, optional=True,
                 minValue=0.1, maxValue=179.0))
         if crs:
             self.addParameter(QgsProcessingParameterCrs(
@@ -106,20 +104,20 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         for name, label in ((self.DEGREES, "Navigation angles are degrees (default radians)"),
                             (self.SKIP_BAD_FRAMES, "Skip bad frames instead of failing")):
             param = QgsProcessingParameterBoolean(name, self.tr(label), defaultValue=False)
-            param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
             self.addParameter(param)
         if not coverage:
             return
         param = QgsProcessingParameterNumber(self.COVERAGE_CELL, self.tr("Coverage raster cell, m"),
-                                             QgsProcessingParameterNumber.Type.Double, defaultValue=0.1,
+                                             compat.NUMBER_DOUBLE, defaultValue=0.1,
                                              minValue=0.001)
-        param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+        param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
         self.addParameter(param)
 
     def add_gpkg_outputs(self):
         self.addOutput(QgsProcessingOutputVectorLayer(self.FOOTPRINTS, self.tr("Footprints"),
-                                                      QgsProcessing.SourceType.TypeVectorPolygon))
-        self.addOutput(QgsProcessingOutputVectorLayer(self.TRACK, self.tr("Track"), QgsProcessing.SourceType.TypeVectorLine))
+                                                      compat.SOURCE_POLYGON))
+        self.addOutput(QgsProcessingOutputVectorLayer(self.TRACK, self.tr("Track"), compat.SOURCE_LINE))
         self.addOutput(QgsProcessingOutputRasterLayer(self.COVERAGE, self.tr("Coverage")))
 
     def checkParameterValues(self, parameters, context):  # noqa: N802
@@ -192,7 +190,7 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
 
 def crs_string(crs: QgsCoordinateReferenceSystem) -> str:
     """What lsgis's ``--crs`` takes: the authority id when there is one, else WKT."""
-    return crs.authid() if crs.authid() else crs.toWkt(QgsCoordinateReferenceSystem.WktVariant.WKT2_2019)
+    return crs.authid() if crs.authid() else crs.toWkt(compat.CRS_WKT2_2019)
 
 
 class BuildMosaicAlgorithm(LsgisAlgorithm):
@@ -221,7 +219,7 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
         self.add_survey_parameters()
         self.addParameter(QgsProcessingParameterNumber(
             self.PIXEL_SIZE, self.tr("Pixel size, m (empty: median ground sampling distance)"),
-            QgsProcessingParameterNumber.Type.Double, optional=True, minValue=0.0))
+            compat.NUMBER_DOUBLE, optional=True, minValue=0.0))
         self.addParameter(QgsProcessingParameterEnum(self.BLEND, self.tr("Blend"), options=BLEND_MODES,
                                                      defaultValue=0))
         self.addParameter(QgsProcessingParameterBoolean(
@@ -232,7 +230,7 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             optional=True, createByDefault=True))
         self.add_gpkg_outputs()
         self.addOutput(QgsProcessingOutputVectorLayer(self.SEAMLINES, self.tr("Seamlines"),
-                                                      QgsProcessing.SourceType.TypeVectorPolygon))
+                                                      compat.SOURCE_POLYGON))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         survey = self.survey_inputs(parameters, context)
@@ -297,10 +295,10 @@ class FindFramesAlgorithm(LsgisAlgorithm):
 
     GPKG, INPUT, EXTENT, LIMIT, OUTPUT = "GPKG", "INPUT", "EXTENT", "LIMIT", "OUTPUT"
 
-    FIELDS = (("query_id", QVariant.LongLong), ("rank", QVariant.Int), ("frame_index", QVariant.Int),
-              ("image", QVariant.String), ("path", QVariant.String), ("distance_m", QVariant.Double),
-              ("x", QVariant.Double), ("y", QVariant.Double), ("altitude", QVariant.Double),
-              ("heading", QVariant.Double), ("taken_from", QVariant.Bool))
+    FIELDS = (("query_id", compat.FIELD_LONGLONG), ("rank", compat.FIELD_INT), ("frame_index", compat.FIELD_INT),
+              ("image", compat.FIELD_STRING), ("path", compat.FIELD_STRING), ("distance_m", compat.FIELD_DOUBLE),
+              ("x", compat.FIELD_DOUBLE), ("y", compat.FIELD_DOUBLE), ("altitude", compat.FIELD_DOUBLE),
+              ("heading", compat.FIELD_DOUBLE), ("taken_from", compat.FIELD_BOOL))
 
     def name(self):
         return "findframes"
@@ -318,16 +316,16 @@ class FindFramesAlgorithm(LsgisAlgorithm):
                                                      fileFilter="GeoPackage (*.gpkg)"))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.INPUT, self.tr("Points or polygons"),
-            [QgsProcessing.SourceType.TypeVectorPoint, QgsProcessing.SourceType.TypeVectorPolygon], optional=True))
+            [compat.SOURCE_POINT, compat.SOURCE_POLYGON], optional=True))
         self.addParameter(QgsProcessingParameterExtent(self.EXTENT, self.tr("Or an extent"), optional=True))
         self.addParameter(QgsProcessingParameterFile(
             self.NAV, self.tr("Navigation file (to resolve image paths; default: beside the GeoPackage)"),
             optional=True, fileFilter=NAV_FILTER))
         self.addParameter(QgsProcessingParameterNumber(
             self.LIMIT, self.tr("At most this many frames per feature (0: all)"),
-            QgsProcessingParameterNumber.Type.Integer, defaultValue=0, minValue=0))
+            compat.NUMBER_INTEGER, defaultValue=0, minValue=0))
         self.addParameter(QgsProcessingParameterFeatureSink(self.OUTPUT, self.tr("Frames"),
-                                                            QgsProcessing.SourceType.TypeVector))
+                                                            compat.SOURCE_VECTOR))
 
     def checkParameterValues(self, parameters, context):  # noqa: N802
         ok, message = QgsProcessingAlgorithm.checkParameterValues(self, parameters, context)
@@ -361,7 +359,7 @@ class FindFramesAlgorithm(LsgisAlgorithm):
         fields = QgsFields()
         for name, kind in self.FIELDS:
             fields.append(QgsField(name, kind))
-        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields, QgsWkbTypes.Type.NoGeometry,
+        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields, compat.WKB_NO_GEOMETRY,
                                           QgsCoordinateReferenceSystem())
         if sink is None:
             raise QgsProcessingException(self.invalidSinkError(parameters, self.OUTPUT))
@@ -369,7 +367,7 @@ class FindFramesAlgorithm(LsgisAlgorithm):
             if feedback.isCanceled():
                 break
             # Multi-part points (what many point layers hold) query as their single point.
-            if geometry.type() == QgsWkbTypes.GeometryType.PointGeometry and geometry.isMultipart() and \
+            if geometry.type() == compat.GEOMETRY_POINT and geometry.isMultipart() and \
                     len(geometry.asMultiPoint()) == 1:
                 geometry = QgsGeometry.fromPointXY(geometry.asMultiPoint()[0])
             found = self.run_backend("find_frames", feedback, gpkg=gpkg, wkt=geometry.asWkt(17),

@@ -11,11 +11,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from qgis.core import (QgsProcessing, QgsProcessingOutputNumber, QgsProcessingOutputVectorLayer,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterDefinition, QgsProcessingParameterEnum,
-                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
+from qgis.core import (QgsProcessingOutputNumber, QgsProcessingOutputVectorLayer, QgsProcessingParameterBoolean,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
                        QgsProcessingParameterNumber)
 
+from .. import compat
 from ..styles import REPORT_STYLES, tag_footprints
 from .algorithms import LsgisAlgorithm, feedback_progress
 from .toolkit import StyleWith, load_on_completion
@@ -29,7 +29,7 @@ TEXT_FILTER = "Text (*.txt *.csv);;All files (*.*)"
 
 def advanced(param):
     """``param`` flagged advanced (folded away in the dialog)."""
-    param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+    param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
     return param
 
 
@@ -50,7 +50,7 @@ class AlignmentAlgorithm(LsgisAlgorithm):
         self.addParameter(QgsProcessingParameterEnum(self.DETECTOR, self.tr("Features for registration"),
                                                      options=DETECTORS, defaultValue=0))
         self.addParameter(advanced(QgsProcessingParameterNumber(
-            self.WORKERS, self.tr("Registration threads (0: all cores)"), QgsProcessingParameterNumber.Type.Integer,
+            self.WORKERS, self.tr("Registration threads (0: all cores)"), compat.NUMBER_INTEGER,
             defaultValue=0, minValue=0)))
 
     def registration_inputs(self, parameters, context) -> dict:
@@ -68,11 +68,11 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
     OUTPUT_REPORT = "OUTPUT_REPORT"
     TRIED, ACCEPTED, RMS_BEFORE, RMS_AFTER = "TRIED", "ACCEPTED", "RMS_BEFORE", "RMS_AFTER"
     #: The report's layers: their outputs, labels and geometry.
-    REPORT_OUTPUTS = {"links": ("LINKS", "Report: matched pairs", QgsProcessing.SourceType.TypeVectorLine),
+    REPORT_OUTPUTS = {"links": ("LINKS", "Report: matched pairs", compat.SOURCE_LINE),
                       "footprints": ("OPTIMISED_FOOTPRINTS", "Report: optimised footprints",
-                                     QgsProcessing.SourceType.TypeVectorPolygon),
-                      "fixes": ("FIX_POINTS", "Report: fixes", QgsProcessing.SourceType.TypeVectorPoint),
-                      "fiducials": ("FIDUCIAL_POINTS", "Report: fiducials", QgsProcessing.SourceType.TypeVectorPoint)}
+                                     compat.SOURCE_POLYGON),
+                      "fixes": ("FIX_POINTS", "Report: fixes", compat.SOURCE_POINT),
+                      "fiducials": ("FIDUCIAL_POINTS", "Report: fiducials", compat.SOURCE_POINT)}
 
     def name(self):
         return "optimize"
@@ -102,7 +102,7 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
             self.FIDUCIALS, self.tr("Fiducials (rows 'landmark NAME x y sigma_m', 'seen NAME image u v')"),
             optional=True, fileFilter=TEXT_FILTER))
         self.add_registration_parameters()
-        double = QgsProcessingParameterNumber.Type.Double
+        double = compat.NUMBER_DOUBLE
         for name, label, default, minimum in (
                 (self.NAV_SIGMA, "Navigation x/y sigma, m", 2.0, 0.001),
                 (self.HEADING_SIGMA, "Heading sigma, degrees (0: do not trust the compass)", 5.0, 0.0),
@@ -114,7 +114,7 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
                                                                     defaultValue=default, minValue=minimum)))
         self.addParameter(advanced(QgsProcessingParameterNumber(
             self.ROUNDS, self.tr("Rounds of overlap prediction, registration and solving, at most"),
-            QgsProcessingParameterNumber.Type.Integer, defaultValue=4, minValue=1)))
+            compat.NUMBER_INTEGER, defaultValue=4, minValue=1)))
         self.addParameter(advanced(QgsProcessingParameterBoolean(
             self.FORCE, self.tr("Write the result even if it fits worse than the navigation"), defaultValue=False)))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("Optimised navigation"),
@@ -195,9 +195,9 @@ class HeadingAlgorithm(AlignmentAlgorithm):
         self.add_survey_parameters(coverage=False, crs=False)
         self.addParameter(QgsProcessingParameterNumber(
             self.WINDOW, self.tr("Consecutive frames per set fitted to the track (empty: lsgis's default)"),
-            QgsProcessingParameterNumber.Type.Integer, optional=True, minValue=2))
+            compat.NUMBER_INTEGER, optional=True, minValue=2))
         self.add_registration_parameters()
-        integer = QgsProcessingParameterNumber.Type.Integer
+        integer = compat.NUMBER_INTEGER
         self.addParameter(advanced(QgsProcessingParameterNumber(
             self.STEP, self.tr("A set starts every this many frames"), integer, defaultValue=1, minValue=1)))
         self.addParameter(advanced(QgsProcessingParameterEnum(

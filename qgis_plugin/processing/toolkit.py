@@ -11,16 +11,17 @@ import math
 import os
 from pathlib import Path
 
-from qgis.core import (QgsPalettedRasterRenderer, QgsProcessing, QgsProcessingAlgorithm, QgsProcessingContext,
+from qgis.core import (QgsPalettedRasterRenderer, QgsProcessingAlgorithm, QgsProcessingContext,
                        QgsProcessingException, QgsProcessingLayerPostProcessorInterface, QgsProcessingOutputNumber,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterCrs, QgsProcessingParameterDefinition,
-                       QgsProcessingParameterExtent, QgsProcessingParameterFeatureSource, QgsProcessingParameterFile,
+                       QgsProcessingParameterBoolean, QgsProcessingParameterCrs, QgsProcessingParameterExtent,
+                       QgsProcessingParameterFeatureSource, QgsProcessingParameterFile,
                        QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
                        QgsProcessingParameterRasterDestination, QgsProcessingParameterRasterLayer,
                        QgsProcessingParameterString, QgsProcessingUtils, QgsProviderRegistry, QgsFeature, QgsFields,
                        QgsVectorFileWriter, QgsWkbTypes)
 from qgis.PyQt.QtGui import QColor
 
+from .. import compat
 from .algorithms import NAV_FILTER, LsgisAlgorithm, crs_string, feedback_progress
 
 EXPORT_FILTER = "GeoTIFF (*.tif *.tiff);;PNG (*.png);;JPEG (*.jpg *.jpeg)"
@@ -97,11 +98,11 @@ class ExportAreaAlgorithm(LsgisAlgorithm):
         self.addParameter(QgsProcessingParameterExtent(self.EXTENT, self.tr("Extent"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.POLYGON, self.tr("Or polygons (pixels outside them are masked)"),
-            [QgsProcessing.SourceType.TypeVectorPolygon], optional=True))
+            [compat.SOURCE_POLYGON], optional=True))
         param = QgsProcessingParameterNumber(self.QUALITY, self.tr("JPEG quality"),
-                                             QgsProcessingParameterNumber.Type.Integer, defaultValue=90,
+                                             compat.NUMBER_INTEGER, defaultValue=90,
                                              minValue=1, maxValue=100)
-        param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+        param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
         self.addParameter(param)
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("Exported area"),
                                                                 EXPORT_FILTER))
@@ -192,7 +193,7 @@ class SelectFramesAlgorithm(LsgisAlgorithm):
         self.add_survey_parameters(coverage=False)
         self.addParameter(QgsProcessingParameterNumber(
             self.MAX_OVERLAP, self.tr("Largest fraction of a frame the kept earlier frames may cover"),
-            QgsProcessingParameterNumber.Type.Double, defaultValue=0.05, minValue=0.0, maxValue=1.0))
+            compat.NUMBER_DOUBLE, defaultValue=0.05, minValue=0.0, maxValue=1.0))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("Selected navigation"),
                                                                 "Navigation (*.txt)"))
         self.addOutput(QgsProcessingOutputNumber(self.SELECTED, self.tr("Frames kept")))
@@ -237,16 +238,16 @@ class CompareMosaicsAlgorithm(LsgisAlgorithm):
         self.addParameter(QgsProcessingParameterRasterLayer(self.B, self.tr("Mosaic B (later survey)")))
         self.addParameter(QgsProcessingParameterNumber(
             self.K_SIGMA, self.tr("Changed where |B - A| exceeds this many robust standard deviations"),
-            QgsProcessingParameterNumber.Type.Double, defaultValue=4.0, minValue=0.0))
+            compat.NUMBER_DOUBLE, defaultValue=4.0, minValue=0.0))
         param = QgsProcessingParameterNumber(
             self.THRESHOLD, self.tr("Or an absolute |B - A| threshold (instead of K sigma)"),
-            QgsProcessingParameterNumber.Type.Double, optional=True, minValue=0.0)
-        param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            compat.NUMBER_DOUBLE, optional=True, minValue=0.0)
+        param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
         self.addParameter(param)
         param = QgsProcessingParameterNumber(
             self.CLEAN, self.tr("Drop isolated changed pixels: opening radius, px (0 keeps all)"),
-            QgsProcessingParameterNumber.Type.Integer, defaultValue=1, minValue=0)
-        param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            compat.NUMBER_INTEGER, defaultValue=1, minValue=0)
+        param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
         self.addParameter(param)
         self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT_DIFF, self.tr("Difference")))
         self.addParameter(QgsProcessingParameterRasterDestination(
@@ -316,7 +317,7 @@ class WriteGmmlAlgorithm(LsgisAlgorithm):
         self.add_survey_parameters(coverage=False)
         self.addParameter(QgsProcessingParameterNumber(
             self.PIXEL_SIZE, self.tr("Pixel size, m (empty: median ground sampling distance)"),
-            QgsProcessingParameterNumber.Type.Double, optional=True, minValue=0.0))
+            compat.NUMBER_DOUBLE, optional=True, minValue=0.0))
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("GMML file"),
                                                                 "GMML (*.gmml);;XML (*.xml)"))
         self.addOutput(QgsProcessingOutputNumber(self.FRAMES, self.tr("Frames (nodes)")))
@@ -360,7 +361,7 @@ class JoinNavigationAlgorithm(LsgisAlgorithm):
             self.NAV, self.tr("Navigation time series (CSV with a header)"), fileFilter=NAV_FILTER))
         self.addParameter(QgsProcessingParameterFile(
             self.IMAGES, self.tr("Folder of images (times from their names)"),
-            behavior=QgsProcessingParameterFile.Behavior.Folder, optional=True))
+            behavior=compat.FILE_FOLDER, optional=True))
         self.addParameter(QgsProcessingParameterFile(
             self.IMAGE_LIST, self.tr("Or an image list file ('path [time]' per line)"), optional=True,
             fileFilter="Image list (*.txt *.csv *.lst);;All files (*.*)"))
@@ -371,7 +372,7 @@ class JoinNavigationAlgorithm(LsgisAlgorithm):
             self.CRS, self.tr("CRS for a lon/lat series (empty: UTM zone of the median position)"), optional=True))
         self.addParameter(QgsProcessingParameterNumber(
             self.MAX_GAP, self.tr("No interpolation across gaps in the series longer than, s"),
-            QgsProcessingParameterNumber.Type.Double, defaultValue=5.0, minValue=0.001))
+            compat.NUMBER_DOUBLE, defaultValue=5.0, minValue=0.001))
         self.addParameter(QgsProcessingParameterBoolean(
             self.DEGREES, self.tr("The series' heading, pitch, roll are degrees (default radians)"),
             defaultValue=False))
@@ -386,7 +387,7 @@ class JoinNavigationAlgorithm(LsgisAlgorithm):
             QgsProcessingParameterBoolean(self.SKIP_BAD_FRAMES, self.tr("Leave out images with no pose instead "
                                                                         "of failing"), defaultValue=False)]
         for param in advanced:
-            param.setFlags(param.flags() | QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+            param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
             self.addParameter(param)
         self.addParameter(QgsProcessingParameterFileDestination(self.OUTPUT, self.tr("Navigation file"),
                                                                 "Navigation (*.txt)"))

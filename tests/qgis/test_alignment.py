@@ -14,6 +14,7 @@ from qgis.core import QgsApplication, QgsProcessingException, QgsProcessingFeedb
 
 from lsgis.navigation import read_navigation
 from lsgis.synth import SynthOptions, make_survey
+from qgis_plugin import compat
 from qgis_plugin.backend import Backend
 from qgis_plugin.styles import survey_of
 
@@ -60,8 +61,6 @@ def heading_errors_deg(nav, truth):
 
 
 def test_alignment_algorithms_registered(plugin):
-    from qgis.core import QgsProcessingParameterDefinition
-
     registry = QgsApplication.processingRegistry()
     optimize, heading = registry.algorithmById("lsgis:optimize"), registry.algorithmById("lsgis:heading")
     assert optimize.displayName() == "Optimise navigation (global alignment)"
@@ -71,7 +70,7 @@ def test_alignment_algorithms_registered(plugin):
     params = {p.name(): p for p in optimize.parameterDefinitions()}
     assert {"NAV", "CAMERA", "HFOV", "VFOV", "CRS", "FIXES", "FIDUCIALS", "DETECTOR", "OUTPUT",
             "OUTPUT_REPORT"} <= set(params)
-    advanced = QgsProcessingParameterDefinition.Flag.FlagAdvanced
+    advanced = compat.PARAMETER_ADVANCED
     for name in ("NAV_SIGMA", "HEADING_SIGMA", "ATTITUDE_SIGMA", "ALTITUDE_SIGMA", "MOTION_SIGMA", "ROUNDS", "WORKERS",
                  "FORCE"):
         assert params[name].flags() & advanced, name

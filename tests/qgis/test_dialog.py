@@ -88,7 +88,7 @@ def test_run_adds_styled_results(mode, dialog, survey, tmp_path, qgis_iface):
     assert footprints.customProperty("lsgis/navigation") == str(survey["navigation"])
     assert float(footprints.customProperty("lsgis/pixel_size")) == pytest.approx(mosaic.rasterUnitsPerPixelX())
     assert dialog.progress.value() == 100
-    assert qgis_iface.messageBar().get_messages(Qgis.Success)
+    assert qgis_iface.messageBar().get_messages(Qgis.MessageLevel.Success)
 
 
 def test_field_of_view_and_pixel_size(plugin, dialog, survey, tmp_path):
@@ -123,7 +123,7 @@ def test_bad_navigation_shows_the_one_line_error(mode, dialog, survey, tmp_path,
     fill(dialog, survey, tmp_path)
     dialog.navigation.setFilePath(str(bad))
     task = run(dialog)
-    [message] = qgis_iface.messageBar().get_messages(Qgis.Critical)
+    [message] = qgis_iface.messageBar().get_messages(Qgis.MessageLevel.Critical)
     assert task.error and task.error in message
     assert message.count("\n") == 0 and "Traceback" not in message
     assert f"{bad}, line 2, field 'altitude'" in task.error
@@ -136,7 +136,7 @@ def test_missing_input_is_said_before_running(dialog, qgis_iface):
     dialog.run_button.click()
     assert dialog.task is None
     assert dialog.status.text() == "error: choose the navigation file"
-    assert qgis_iface.messageBar().get_messages(Qgis.Critical)
+    assert qgis_iface.messageBar().get_messages(Qgis.MessageLevel.Critical)
 
 
 def test_screenshot(dialog, survey, tmp_path):

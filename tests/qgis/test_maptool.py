@@ -38,9 +38,9 @@ def click(canvas, tool, x, y):
     """A left click at map point (x, y), delivered to the tool as Qt would."""
     pixel = canvas.getCoordinateTransform().transform(QgsPointXY(x, y))
     pos = QPoint(round(pixel.x()), round(pixel.y()))
-    for kind, handler in ((QEvent.MouseButtonPress, tool.canvasPressEvent),
-                          (QEvent.MouseButtonRelease, tool.canvasReleaseEvent)):
-        handler(QgsMapMouseEvent(canvas, kind, pos, Qt.LeftButton, Qt.LeftButton))
+    for kind, handler in ((QEvent.Type.MouseButtonPress, tool.canvasPressEvent),
+                          (QEvent.Type.MouseButtonRelease, tool.canvasReleaseEvent)):
+        handler(QgsMapMouseEvent(canvas, kind, pos, Qt.MouseButton.LeftButton, Qt.MouseButton.LeftButton))
     return tool.toMapCoordinates(pos)
 
 
@@ -52,8 +52,8 @@ def test_click_lists_frames_nearest_nadir_first_with_thumbnails(mode, plugin, lo
     expected = find_frames(mosaic["gpkg"], shapely.Point(at.x(), at.y()), base_dir=survey["dir"])
     panel = plugin.tool.panel
     items = [panel.list.item(i) for i in range(panel.list.count())]
-    assert [it.data(Qt.UserRole)["index"] for it in items] == [f["index"] for f in expected]
-    assert items[0].data(Qt.UserRole)["index"] == frame
+    assert [it.data(Qt.ItemDataRole.UserRole)["index"] for it in items] == [f["index"] for f in expected]
+    assert items[0].data(Qt.ItemDataRole.UserRole)["index"] == frame
     assert len(items) >= 2  # overlapping neighbours
     assert all(not it.icon().isNull() for it in items)  # thumbnails of the PNG frames
     sizes = items[0].icon().availableSizes()
@@ -70,7 +70,7 @@ def test_click_names_the_frame_the_mosaic_pixel_came_from(mode, plugin, loaded, 
     panel = plugin.tool.panel
     items = [panel.list.item(i) for i in range(panel.list.count())]
     marked = [it for it in items if "mosaic pixel" in it.text()]
-    assert len(marked) == 1 and marked[0].data(Qt.UserRole)["index"] == 11 and marked[0].font().bold()
+    assert len(marked) == 1 and marked[0].data(Qt.ItemDataRole.UserRole)["index"] == 11 and marked[0].font().bold()
     assert "the mosaic pixel came from frame 11" in panel.header.text()
 
 
@@ -126,7 +126,7 @@ def test_double_click_adds_the_frame_georeferenced(mode, plugin, loaded, survey,
 def test_no_footprints_layer_is_a_warning(plugin, qgis_iface, qgis_canvas):
     qgis_canvas.setDestinationCrs(QgsCoordinateReferenceSystem("EPSG:32625"))
     assert plugin.tool.identify(QgsPointXY(564300, 4127100)) == []
-    [warning] = qgis_iface.messageBar().get_messages(Qgis.Warning)
+    [warning] = qgis_iface.messageBar().get_messages(Qgis.MessageLevel.Warning)
     assert "no lsgis footprints layer" in warning
 
 

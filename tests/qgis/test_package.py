@@ -1,11 +1,14 @@
 """``make plugin``: the zip Plugin Manager installs, loaded the way QGIS loads it."""
 
 import configparser
+import importlib.util
 import re
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
+
+from qgis.core import QgsApplication
 
 from ._fixtures import EXECUTABLE, ROOT
 
@@ -14,7 +17,7 @@ import sys
 from qgis.core import QgsApplication
 app = QgsApplication([], False)
 app.initQgis()
-sys.path.append("/usr/share/qgis/python/plugins")
+sys.path.append(QgsApplication.pkgDataPath() + "/python/plugins")  # Processing's own plugin folder
 from processing.core.Processing import Processing
 Processing.initialize()
 import qgis.utils
@@ -32,6 +35,34 @@ assert registry.providerById("lsgis") is None
 app.exitQgis()
 """
 
+#: Prints the profile folder qgis_process uses: it names itself as below (QGIS3 or QGIS4 in the path).
+PROFILE = r"""
+from qgis.core import QgsApplication
+from qgis.PyQt.QtCore import QCoreApplication
+QCoreApplication.setOrganizationName(QgsApplication.QGIS_ORGANIZATION_NAME)
+QCoreApplication.setApplicationName(QgsApplication.QGIS_APPLICATION_NAME)
+app = QgsApplication([], False)
+app.initQgis()
+print(QgsApplication.qgisSettingsDirPath())
+app.exitQgis()
+"""
+
+
+def profile_folder(env) -> Path:
+    """The default profile of a QGIS run with ``env`` (its HOME), from QGIS's API."""
+    run = subprocess.run([sys.executable, "-c", PROFILE], env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return Path(run.stdout.strip().splitlines()[-1])
+
+
+def _installer_version_compare():
+    """QGIS's pyplugin_installer/version_compare.py, loaded alone (its package imports the GUI)."""
+    path = Path(QgsApplication.pkgDataPath()) / "python" / "pyplugin_installer" / "version_compare.py"
+    spec = importlib.util.spec_from_file_location("lsgis_test_version_compare", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 def test_plugin_zip_installs_and_loads(tmp_path):
     built = subprocess.run(["make", "-s", "-f", "mk/qgis.mk", "plugin"], cwd=ROOT, capture_output=True, text=True)
@@ -48,6 +79,12 @@ def test_plugin_zip_installs_and_loads(tmp_path):
     general = meta["general"]
     assert general["version"] == version
     assert general["qgisMinimumVersion"] == "3.22"
+    # The Plugin Manager's own test of the range: QGIS 3.22 to every QGIS 4.
+    accepts = _installer_version_compare().isCompatible
+    for version, ok in (("3.22.0", True), ("3.40.6", True), ("4.0.0", True), ("4.4.1", True), ("3.20.3", False),
+                        ("5.0.0", False)):
+        assert accepts(version, general["qgisMinimumVersion"], general["qgisMaximumVersion"]) is ok, version
+    assert general["supportsQt6"] == "True"  # what QGIS 3's Qt 6 builds ask for
     assert general["hasProcessingProvider"] == "yes"
     assert (tmp_path / "lsgis_qgis" / general["icon"]).is_file()
     # A fresh QGIS in its own process, so this copy does not meet the session's provider.
@@ -72,12 +109,13 @@ def test_qgis_process_runs_the_installed_plugin_headless(tmp_path, survey):
     archive = ROOT / "dist" / f"lsgis-qgis-plugin-{version}.zip"
     if not archive.is_file():
         assert subprocess.run(["make", "-s", "-f", "mk/qgis.mk", "plugin"], cwd=ROOT).returncode == 0
-    plugins = tmp_path / "home" / ".local/share/QGIS/QGIS3/profiles/default/python/plugins"
+    env = {"HOME": str(tmp_path / "home"), "QT_QPA_PLATFORM": "offscreen",
+           "PATH": f"{Path(EXECUTABLE).parent}:{Path(sys.executable).parent}:/usr/bin:/bin"}
+    plugins = profile_folder(env) / "python" / "plugins"
+    assert plugins.is_relative_to(tmp_path / "home")
     plugins.mkdir(parents=True)
     with zipfile.ZipFile(archive) as z:
         z.extractall(plugins)
-    env = {"HOME": str(tmp_path / "home"), "QT_QPA_PLATFORM": "offscreen",
-           "PATH": f"{Path(EXECUTABLE).parent}:{Path(sys.executable).parent}:/usr/bin:/bin"}
     enable = subprocess.run(["qgis_process.bin", "plugins", "enable", "lsgis_qgis"], env=env, capture_output=True,
                             text=True, timeout=120)
     assert enable.returncode == 0, enable.stderr[-2000:]

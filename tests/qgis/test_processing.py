@@ -10,9 +10,10 @@ import numpy as np
 import processing
 import pytest
 from qgis.core import (QgsApplication, QgsFeature, QgsGeometry, QgsPointXY, QgsProcessingException,
-                       QgsProcessingFeedback, QgsProject, QgsRaster, QgsRasterLayer, QgsVectorLayer)
+                       QgsProcessingFeedback, QgsProject, QgsRasterLayer, QgsVectorLayer)
 from qgis.PyQt.QtCore import Qt
 
+from qgis_plugin import compat
 from qgis_plugin.backend import Backend, LsgisRunError, child_environment, make_backend
 
 from ._fixtures import EXECUTABLE
@@ -39,7 +40,7 @@ class CancelAtFirstProgress(QgsProcessingFeedback):
 
     def __init__(self):
         super().__init__()
-        self.progressChanged.connect(lambda value: value > 0 and self.cancel(), Qt.DirectConnection)
+        self.progressChanged.connect(lambda value: value > 0 and self.cancel(), Qt.ConnectionType.DirectConnection)
 
 
 def test_plugin_registers_provider_and_algorithms(plugin):
@@ -62,8 +63,8 @@ def test_buildmosaic_outputs_are_valid_layers(mode, survey, tmp_path):
     assert mosaic.crs().authid() == "EPSG:32625"
     # One grey band, and QGIS's GDAL provider exposes the COG's validity mask as a second, alpha band.
     assert mosaic.bandCount() == 2
-    assert mosaic.dataProvider().colorInterpretation(1) == QgsRaster.GrayIndex
-    assert mosaic.dataProvider().colorInterpretation(2) == QgsRaster.AlphaBand
+    assert mosaic.dataProvider().colorInterpretation(1) == compat.RASTER_GRAY
+    assert mosaic.dataProvider().colorInterpretation(2) == compat.RASTER_ALPHA
     e = mosaic.extent()
     # The grid covers every footprint and overhangs by less than one pixel (-tap snapping).
     px = mosaic.rasterUnitsPerPixelX()
@@ -292,9 +293,12 @@ def test_cancel_leaves_no_file(mode, survey, tmp_path):
 
 # -- the executable backend itself -------------------------------------------------
 
+#: What QGIS puts on its Python's PYTHONPATH (its own python folder).
+QGIS_PYTHON = QgsApplication.pkgDataPath() + "/python"
+
 
 def test_child_environment_drops_qgis_python_gdal_proj():
-    env = child_environment({"PATH": "/bin", "PYTHONPATH": "/usr/share/qgis/python", "PYTHONHOME": "/x",
+    env = child_environment({"PATH": "/bin", "PYTHONPATH": QGIS_PYTHON, "PYTHONHOME": "/x",
                              "GDAL_DATA": "/usr/share/gdal", "PROJ_DATA": "/usr/share/proj",
                              "PROJ_LIB": "/usr/share/proj", "HOME": "/root"})
     assert env == {"PATH": "/bin", "HOME": "/root"}
@@ -317,7 +321,7 @@ sys.exit(1)
 
 
 def test_executable_gets_clean_env_progress_and_one_line_error(fake_lsgis, tmp_path, monkeypatch):
-    monkeypatch.setenv("PYTHONPATH", "/usr/share/qgis/python")
+    monkeypatch.setenv("PYTHONPATH", QGIS_PYTHON)
     monkeypatch.setenv("PROJ_DATA", "/usr/share/proj")
     monkeypatch.setenv("GDAL_DATA", "/usr/share/gdal")
     logged, seen = [], []
