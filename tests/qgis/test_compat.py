@@ -64,10 +64,10 @@ def test_the_chosen_values_are_what_the_api_takes():
 
 
 def test_no_qgis_enum_the_plugin_names_was_moved_into_qgis_without_compat():
-    """Every ``QgsX.Enum.Member`` in the plugin: if this QGIS has moved ``QgsX.Enum`` into ``Qgis``
-    (the old one is then an alias), the plugin must go through compat (which names both)."""
+    """Every ``QgsX.Enum.Member`` in the plugin and its tests: if this QGIS has moved ``QgsX.Enum`` into
+    ``Qgis`` (the old one is then an alias), they must go through compat (which names both)."""
     chains = set()
-    for path in PLUGIN.rglob("*.py"):
+    for path in [*PLUGIN.rglob("*.py"), *(ROOT / "tests" / "qgis").rglob("*.py")]:
         if path.name == "compat.py":
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
