@@ -4,19 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from qgis.core import (Qgis, QgsCoordinateTransform, QgsGeometry, QgsMapLayerType, QgsMessageLog, QgsProject,
-                       QgsRasterLayer, QgsWkbTypes)
+from qgis.core import Qgis, QgsCoordinateTransform, QgsGeometry, QgsMessageLog, QgsProject, QgsRasterLayer
 from qgis.gui import QgsMapToolEmitPoint
-from qgis.PyQt.QtCore import QSize, Qt, pyqtSignal
-from qgis.PyQt.QtGui import QCursor, QIcon, QImageReader, QPixmap
-from qgis.PyQt.QtWidgets import (QApplication, QDockWidget, QLabel, QListWidget, QListWidgetItem, QVBoxLayout,
-                                 QWidget)
+from qgis.PyQt.QtCore import Qt
+from qgis.PyQt.QtGui import QCursor
+from qgis.PyQt.QtWidgets import QApplication
 
-from .. import settings
+from .. import compat, settings
 from ..backend import LsgisRunError
 from ..styles import survey_of
+from .frames_panel import FramesPanel, source_frame
 
-THUMBNAIL = 112
 FRAMES_GROUP = "lsgis frames"
 
 
@@ -24,79 +22,13 @@ def footprint_layers(project=None) -> list:
     """Footprint layers the plugin made (tagged with the survey), in layer-tree order."""
     project = project or QgsProject.instance()
     layers = [node.layer() for node in project.layerTreeRoot().findLayers()]
-    return [lyr for lyr in layers if lyr is not None and lyr.type() == QgsMapLayerType.VectorLayer
+    return [lyr for lyr in layers if lyr is not None and lyr.type() == compat.LAYER_VECTOR
             and survey_of(lyr) is not None]
 
 
 def gpkg_of(layer) -> str:
     """The GeoPackage file behind an OGR layer ("path|layername=footprints")."""
     return layer.source().split("|", 1)[0]
-
-
-def thumbnail(path, size=THUMBNAIL):
-    """A small QIcon of an image file, decoded at thumbnail size (None if Qt cannot read it)."""
-    if not path:
-        return None
-    reader = QImageReader(str(path))
-    full = reader.size()
-    if full.isValid() and full.width() > 0:
-        reader.setScaledSize(full.scaled(QSize(size, size), Qt.AspectRatioMode.KeepAspectRatio))
-    image = reader.read()
-    return None if image.isNull() else QIcon(QPixmap.fromImage(image))
-
-
-def source_frame(frames) -> dict | None:
-    """The frame the mosaic took the clicked pixel from (``taken_from``), or None.
-
-    None also for a GeoPackage without seamlines (``lsgis footprints``, older runs).
-    """
-    return next((f for f in frames if f.get("taken_from")), None)
-
-
-class FramesPanel(QDockWidget):
-    """The frames found at the last click: thumbnails, nearest nadir first; double-click adds one."""
-
-    frameActivated = pyqtSignal(dict)  # noqa: N815
-
-    def __init__(self, parent=None):
-        super().__init__("lsgis: source frames", parent)
-        self.setObjectName("lsgisFramesPanel")
-        body = QWidget()
-        layout = QVBoxLayout(body)
-        self.header = QLabel("Click the map with “Identify source frames”.")
-        self.header.setWordWrap(True)
-        self.list = QListWidget()
-        self.list.setIconSize(QSize(THUMBNAIL, THUMBNAIL))
-        self.list.itemDoubleClicked.connect(lambda item: self.frameActivated.emit(item.data(Qt.ItemDataRole.UserRole)))
-        layout.addWidget(self.header)
-        layout.addWidget(self.list)
-        self.setWidget(body)
-
-    def show_frames(self, frames, where: str):
-        self.list.clear()
-        source = source_frame(frames)
-        self.header.setText((f"{len(frames)} frame(s) see {where}"
-                             + (f"; the mosaic pixel came from frame {source['index']}" if source else "")
-                             + "; double-click one to add it to the map.")
-                            if frames else f"No frame sees {where}.")
-        for f in frames:
-            text = f"frame {f['index']}   {f['distance_m']:.2f} m from nadir"
-            if f is source:
-                text += "   ◀ mosaic pixel"
-            text += f"\n{f['image']}"
-            if not f["path"]:
-                text += "  (image not found)"
-            item = QListWidgetItem(text)
-            if f is source:
-                font = item.font()
-                font.setBold(True)
-                item.setFont(font)
-            icon = thumbnail(f["path"])
-            if icon is not None:
-                item.setIcon(icon)
-            item.setToolTip(f["path"] or f["image"])
-            item.setData(Qt.ItemDataRole.UserRole, f)
-            self.list.addItem(item)
 
 
 class IdentifyFramesTool(QgsMapToolEmitPoint):
@@ -123,7 +55,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
     def choose_layer(self):
         """The active layer when it is a tagged footprints layer, else the first one in the project."""
         active = self.iface.activeLayer()
-        if active is not None and active.type() == QgsMapLayerType.VectorLayer and survey_of(active):
+        if active is not None and active.type() == compat.LAYER_VECTOR and survey_of(active):
             return active
         layers = footprint_layers()
         return layers[0] if layers else None
@@ -152,7 +84,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
             self._fail(str(exc))
             return []
         self.layer, self.frames, self.source = layer, frames, source_frame(frames)
-        p = geometry.asPoint() if geometry.type() == QgsWkbTypes.GeometryType.PointGeometry else point
+        p = geometry.asPoint() if geometry.type() == compat.GEOMETRY_POINT else point
         self.ensure_panel().show_frames(frames, f"({p.x():.2f}, {p.y():.2f})")
         return frames
 
@@ -188,7 +120,7 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
 
     def _fail(self, message):
         self.iface.messageBar().pushCritical("lsgis", message)
-        QgsMessageLog.logMessage(message, "lsgis", Qgis.Critical)
+        QgsMessageLog.logMessage(message, "lsgis", Qgis.MessageLevel.Critical)
 
     def unload(self):
         if self.panel is not None:
