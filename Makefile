@@ -8,6 +8,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test setup clean benchmark
 
 include mk/qgis.mk
+include mk/web.mk
 
 # Debian's python3 lacks venv/ensurepip until python3-venv is installed.
 $(STAMP): pyproject.toml
@@ -36,8 +37,9 @@ demo: $(STAMP)
 	@echo "Open them in QGIS: Layer > Add Layer > Add Raster Layer... for mosaic.tif, and"
 	@echo "drag mosaic.gpkg onto the map for its layers (or: qgis $(DEMO)/mosaic.tif $(DEMO)/mosaic.gpkg)."
 
-# Every suite: the library and CLI here, then the QGIS plugin in a real QGIS (mk/qgis.mk).
-test: $(STAMP)
+# Every suite: the library and CLI here (the web viewer in headless Chromium: mk/web.mk), then the
+# QGIS plugin in a real QGIS (mk/qgis.mk).
+test: $(STAMP) web-deps
 	$(PY) -m pytest -q --ignore=tests/qgis
 	$(MAKE) test-qgis
 

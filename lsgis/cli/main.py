@@ -14,6 +14,7 @@ from .navjoin import navjoin
 from .compare import compare
 from .heading import heading
 from .optimize import optimize
+from .web import web
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -33,6 +34,7 @@ cli.add_command(select)
 cli.add_command(export)
 cli.add_command(heading)
 cli.add_command(optimize)
+cli.add_command(web)
 
 if __name__ == "__main__":
     cli()
