@@ -121,8 +121,7 @@ def _check_mosaic(path: Path) -> dict:
             if not src.crs.is_projected:
                 raise InputError(path, f"CRS {crs_name(src.crs)} is not projected")
             block_h, block_w = src.block_shapes[0]
-            tiled = block_w < src.width or block_h < src.height or src.width <= 512
-            if not tiled:
+            if not src.profile.get("tiled", False) and max(src.width, src.height) > 512:
                 raise InputError(path, "not tiled: the browser would read whole strips; "
                                        "write it with lsgis cog (a Cloud-Optimized GeoTIFF)")
             if max(src.width, src.height) > 2 * max(block_w, block_h) and not src.overviews(1):

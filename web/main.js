@@ -35,6 +35,9 @@ const selectedStyle = new Style({
 const nadirStyle = new Style({
   image: new Circle({radius: 4, fill: new Fill({color: '#00e5ff'}), stroke: new Stroke({color: '#003', width: 1})}),
 });
+const clickStyle = new Style({
+  image: new Circle({radius: 5, stroke: new Stroke({color: '#ff3df5', width: 2})}),
+});
 const trackStyle = new Style({stroke: new Stroke({color: 'rgba(255, 80, 80, 0.9)', width: 1.5})});
 
 const mosaic = new TileLayer({
@@ -100,6 +103,9 @@ function showFrames(coordinate) {
     ? `${hits.length} frame${hits.length > 1 ? 's' : ''} at ${createStringXY(site.decimals)(coordinate)}`
     : `No frame sees ${createStringXY(site.decimals)(coordinate)}`;
   panel.append(head);
+  const here = new Feature(new Point(coordinate));
+  here.setStyle(clickStyle);
+  source.addFeature(here);
   hits.forEach((hit, rank) => {
     const outline = new Feature(hit.feature.getGeometry());
     outline.setStyle(selectedStyle);

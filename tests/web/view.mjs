@@ -1,6 +1,7 @@
 // Drives the lsgis web viewer in headless Chromium (playwright-core, Debian's chromium) for tests/test_web.py.
 // Usage: node view.mjs JOB.json   JOB: {url, node_modules, chromium, out_dir, width, height, clicks: [[x, y]],
-//                                      screenshot: optional path of a full-page picture after the clicks}
+//                                      screenshot: optional path of a full-page picture after the clicks,
+//                                      view: optional {center, resolution} for it}
 // Prints one JSON object: the view's extent and size, the pictures taken, and per click the frames listed.
 import {createRequire} from 'node:module';
 import fs from 'node:fs';
@@ -80,6 +81,15 @@ try {
     out.clicks.push(listed);
   }
   if (job.screenshot) {
+    if (job.view) {
+      // Closer than the first view (job.view: {center, resolution}), keeping the click's panel.
+      await page.evaluate((v) => new Promise((resolve) => {
+        const {map} = window.lsgis;
+        map.getView().setCenter(v.center);
+        map.getView().setResolution(v.resolution);
+        map.once('rendercomplete', resolve);
+      }), job.view);
+    }
     await page.screenshot({path: job.screenshot});
     out.screenshot = job.screenshot;
   }
