@@ -29,12 +29,15 @@ try {
   await page.goto(job.url, {waitUntil: 'load'});
   await page.waitForFunction(() => window.lsgis !== undefined, null, {timeout: 30000});
   // The first view: wait until the map has drawn every tile it asked for and the vectors are in.
-  await page.evaluate(() => new Promise((resolve) => {
+  // A render is asked for each time: the first one may have completed before this listens.
+  await page.evaluate(() => new Promise((resolve, reject) => {
     const {map, layers} = window.lsgis;
     const ready = () => layers.footprints.getSource().getState() === 'ready' &&
       layers.footprints.getSource().getFeatures().length > 0;
-    const check = () => { if (ready()) resolve(); else map.once('rendercomplete', check); map.render(); };
+    const check = () => { if (ready()) resolve(); else { map.once('rendercomplete', check); map.render(); } };
+    setTimeout(() => reject(new Error('the first view did not complete in 90 s')), 90000);
     map.once('rendercomplete', check);
+    map.render();
   }));
   const view = await page.evaluate(() => {
     const {map} = window.lsgis;
