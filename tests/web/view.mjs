@@ -47,26 +47,21 @@ try {
   });
   Object.assign(out, view);
   // The mosaic alone, on a transparent page: what the COG shows, and nothing where it has no pixel.
-  await page.evaluate(() => new Promise((resolve) => {
+  const mosaicAlone = (alone) => page.evaluate((hide) => new Promise((resolve) => {
     const {map, layers} = window.lsgis;
-    layers.footprints.setVisible(false);
-    layers.track.setVisible(false);
-    document.querySelectorAll('.ol-control, .ol-scale-bar, .ol-scale-line').forEach((e) => { e.style.display = 'none'; });
-    document.body.style.background = 'transparent';
+    layers.footprints.setVisible(!hide);
+    layers.track.setVisible(!hide);
+    document.querySelectorAll('.ol-control, .ol-scale-bar, .ol-scale-line').forEach((e) => {
+      e.style.display = hide ? 'none' : '';
+    });
+    document.body.style.background = hide ? 'transparent' : '';
     map.once('rendercomplete', resolve);
     map.render();
-  }));
+  }), alone);
+  await mosaicAlone(true);
   out.mosaic_png = path.join(job.out_dir, 'mosaic-view.png');
   await page.locator('#map').screenshot({path: out.mosaic_png, omitBackground: true});
-  await page.evaluate(() => new Promise((resolve) => {
-    const {map, layers} = window.lsgis;
-    layers.footprints.setVisible(true);
-    layers.track.setVisible(true);
-    document.querySelectorAll('.ol-control, .ol-scale-bar, .ol-scale-line').forEach((e) => { e.style.display = ''; });
-    document.body.style.background = '';
-    map.once('rendercomplete', resolve);
-    map.render();
-  }));
+  await mosaicAlone(false);
   // Clicks as a person makes them: the mouse on the map pixel of each coordinate, then the panel read back.
   const box = await page.locator('#map').boundingBox();
   for (const coordinate of job.clicks) {
