@@ -36,6 +36,7 @@ import shutil
 import threading
 import uuid
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -213,7 +214,7 @@ def _page(site: dict) -> str:
 
 
 def _check_out_dir(out_dir: Path, inputs) -> bool:
-    """Whether ``out_dir`` holds an earlier site to replace; fails on a folder that is not one."""
+    """Whether ``out_dir`` holds an earlier site to replace; fails on a folder that is neither one nor empty."""
     for item in inputs:
         if item is not None and Path(item).resolve().is_relative_to(out_dir.resolve()):
             raise OutputError(f"{out_dir}: the site folder holds the input {item}")
@@ -228,10 +229,11 @@ def _check_out_dir(out_dir: Path, inputs) -> bool:
         return False
     if not out_dir.is_dir():
         raise OutputError(f"{out_dir}: exists and is not a folder")
-    if any(out_dir.iterdir()) and not (out_dir / MANIFEST).is_file():
+    earlier = (out_dir / MANIFEST).is_file()
+    if any(out_dir.iterdir()) and not earlier:
         raise OutputError(f"{out_dir}: a folder that is not an lsgis web site (no {MANIFEST}); "
                           "give a new or empty folder")
-    return True
+    return earlier
 
 
 def _commit(tmp: Path, out_dir: Path) -> None:
@@ -328,15 +330,16 @@ def write_site(mosaic, gpkg, out_dir, images=None, thumbnails=True, title=None, 
         n = len(polygons)
         if thumbnails and n:
             (tmp / "thumbs").mkdir()
-            for k in range(n):
-                index, image = int(columns["index"][k]), str(columns["image"][k])
-                found = _image_path(image, base)
-                if found is None:
-                    missing += 1
-                    continue
-                write_thumbnail(found, tmp / "thumbs" / f"{index}.jpg")
-                thumbs[index] = f"thumbs/{index}.jpg"
-                stages.report("thumbnails", (k + 1) / n, "thumbnails")
+            found = {int(i): _image_path(str(image), base) for i, image in zip(columns["index"], columns["image"])}
+            missing = sum(f is None for f in found.values())
+            jobs = {i: f for i, f in found.items() if f is not None}
+            # OpenCV decodes and encodes without the GIL: a few threads go that many times faster.
+            with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+                done = pool.map(lambda item: write_thumbnail(item[1], tmp / "thumbs" / f"{item[0]}.jpg"),
+                                jobs.items())
+                for k, _ in enumerate(done):
+                    stages.report("thumbnails", (k + 1) / max(len(jobs), 1), "thumbnails")
+            thumbs = {i: f"thumbs/{i}.jpg" for i in jobs}
             if images is not None and not thumbs:
                 raise InputError(images, f"holds none of the {n} frames' images "
                                          f"(the first is {columns['image'][0]})")
@@ -462,16 +465,16 @@ class RangeRequestHandler(http.server.SimpleHTTPRequestHandler):
 
     def copyfile(self, source, outputfile):
         left = None if self._span is None else self._span[1] - self._span[0]
-        sent = 0
         while left is None or left > 0:
             chunk = source.read(1 << 16 if left is None else min(1 << 16, left))
             if not chunk:
                 break
+            # Counted before it is written: a client holding the whole body finds it counted.
+            self.server.count(self.path, len(chunk))
             outputfile.write(chunk)
-            sent += len(chunk)
             if left is not None:
                 left -= len(chunk)
-        self.server.count(self.path, sent)
+        self.server.requests.append((self.path.split("?", 1)[0], self._span))
 
     def log_message(self, format, *args):  # noqa: A002 - http.server's signature
         if self.server.log is not None:
@@ -482,7 +485,8 @@ class SiteServer(http.server.ThreadingHTTPServer):
     """Serves one folder on a loopback address; counts the body bytes sent per URL path.
 
     ``bytes_sent`` maps a URL path (query string dropped) to the bytes sent
-    for it, so a test can tell how much of the mosaic a view read.
+    for it, so a test can tell how much of the mosaic a view read;
+    ``requests`` lists each file sent as ``(path, (start, stop) or None)``.
     """
 
     daemon_threads = True
@@ -513,10 +517,10 @@ class SiteServer(http.server.ThreadingHTTPServer):
         return f"http://{host}:{port}/"
 
     def count(self, path: str, sent: int) -> None:
+        """Add ``sent`` body bytes to ``path``'s count."""
         key = path.split("?", 1)[0]
         with self._lock:
             self.bytes_sent[key] = self.bytes_sent.get(key, 0) + sent
-            self.requests.append((key, sent))
 
     def reset_counts(self) -> None:
         """Forget the bytes counted so far."""
