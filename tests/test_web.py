@@ -283,6 +283,9 @@ def test_viewer_in_chromium(survey_site, tmp_path):
         assert listed["frames"] == expected_frames, (x, y, listed, expected_frames)
         assert listed["frames"] == sorted(listed["frames"], key=lambda i: d[i])
         assert listed["thumbs_loaded"] == len(listed["frames"])
+        # The pointer's coordinates, shown in the survey's CRS (metres), are the place clicked.
+        shown_xy = [float(v) for v in listed["pointer"].split(",")]
+        assert np.allclose(shown_xy, (x, y), atol=1.5 * view["resolution"]), (listed["pointer"], x, y)
     assert len(view["clicks"][0]["frames"]) >= 2 and view["clicks"][0]["frames"][0] == 2
     assert view["clicks"][1]["frames"][0] == 12
 

@@ -73,6 +73,7 @@ try {
     await page.waitForFunction(() => [...document.querySelectorAll('#frames img')].every((i) => i.complete));
     const listed = await page.evaluate(() => {
       return {heading: document.querySelector('#frames h2').textContent,
+        pointer: document.getElementById('position').textContent,
         frames: [...document.querySelectorAll('#frames .frame')].map((f) => Number(f.dataset.index)),
         thumbs_loaded: [...document.querySelectorAll('#frames img')].filter((i) => i.naturalWidth > 0).length};
     });
