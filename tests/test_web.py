@@ -197,6 +197,25 @@ def test_cli_json(survey_site, tmp_path):
     assert res.exit_code == 1 and "give MOSAIC and GPKG" in res.output
 
 
+def test_cli_serve_answers_ranges_until_interrupted(survey_site):
+    import signal
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "lsgis.cli.main", "web", "--serve", "-o", str(survey_site["site"]),
+                             "--port", "0"], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stderr.readline()
+        assert line.startswith("serving ") and "http://127.0.0.1:" in line, line
+        url = line.split(" at ")[1].split()[0]
+        status, _, body = _get(url + "mosaic.tif", {"Range": "bytes=0-3"})
+        assert (status, body) == (206, survey_site["mosaic"].read_bytes()[:4])
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=20)
+    assert code == 0
+
+
 # --- the page in a browser ----------------------------------------------------------------------
 
 def _browser_missing():
