@@ -20,6 +20,9 @@ become the GeoPackage's ``seamlines``.
 
 from __future__ import annotations
 
+import threading
+
+import cv2
 import numpy as np
 
 
@@ -30,10 +33,15 @@ class TileAccumulator:
         full = shape if bands == 1 else shape + (bands,)
         self.dtype = np.dtype(dtype)
         soft = taus is not None
-        self.data = np.zeros(full, dtype=np.float32 if mean or soft else dtype)
-        self.best = np.full(shape, np.inf, dtype=np.float32)
+        if soft:  # arrays that never leave the tile (result() returns new ones): reused, thread by thread
+            self.data = scratch("data", full, np.float32, 0.0)
+            self.best = scratch("best", shape, np.float32, np.inf)
+        else:
+            self.data = np.zeros(full, dtype=np.float32 if mean else dtype)
+            self.best = np.full(shape, np.inf, dtype=np.float32)
         self.count = np.zeros(shape, dtype=np.uint16) if mean else None
         self.label = np.full(shape, -1, dtype=np.int32)
+        self.highs = []  # multiband: (window, BandWarp, frame) of each nadir frame's part (blend_multiband)
         # multiband: per soft band, the softmin-weighted sum and the weights' sum, on the band's grid
         self.taus = tuple(taus) if soft else ()
         self.row0, self.col0 = origin
@@ -61,14 +69,23 @@ class TileAccumulator:
                     band += upsample(acc, coarser.row0, coarser.col0, coarser.factor // lv.factor, lv.row0, lv.col0,
                                      *lv.den.shape)
                 acc, coarser = band, lv
-            if coarser.factor > 1:
-                acc = upsample(acc, coarser.row0, coarser.col0, coarser.factor, self.row0, self.col0, *self.best.shape)
-            out = self.data
-            out += acc
-            out[~self.valid] = 0  # the coarse bands reach a little beyond the frames
+            # Each pixel: its nadir frame's high band plus the soft sum, I - up(L_0) + up(S), summed as
+            # I + up(S - L_0) on the nadir frame's part of the tile: one upsampling per frame, not two,
+            # and pixels no frame sees are never written (the soft bands reach a little beyond the frames).
+            out, q = self.data, coarser.factor
+            for (r, c, rows, cols), data, frame in self.highs:
+                # the coarse pixels the upsampling reads (the window itself on the full grid)
+                if q == 1:
+                    (r0, r1), (c0, c1) = (r, r + rows), (c, c + cols)
+                else:
+                    (r0, r1), (c0, c1) = cover(r, rows, q), cover(c, cols, q)
+                soft = acc[r0 - coarser.row0:r1 - coarser.row0, c0 - coarser.col0:c1 - coarser.col0]
+                rest = upsample(soft - data.low(0, q, r0, c0, r1 - r0, c1 - c0), r0, c0, q, r, c, rows, cols)
+                value = cv2.add(data.image(r, c, rows, cols), rest, dtype=cv2.CV_32F)
+                won = self.label[r - self.row0:r - self.row0 + rows, c - self.col0:c - self.col0 + cols] == frame
+                sub = out[r - self.row0:r - self.row0 + rows, c - self.col0:c - self.col0 + cols]
+                np.copyto(sub, value, where=_expand(won, value))
             if self.dtype == np.uint8:  # OpenCV's saturating, rounding conversion: 4x numpy's
-                import cv2
-
                 return cv2.convertScaleAbs(np.maximum(out, 0, out=out))
             top = float(np.iinfo(self.dtype).max)
             return np.clip(np.rint(out), 0, top).astype(self.dtype)
@@ -78,6 +95,28 @@ class TileAccumulator:
         if self.data.ndim == 3:
             count = count[:, :, None]
         return np.rint(self.data / count).astype(self.dtype)
+
+
+_SCRATCH = threading.local()
+
+
+def scratch(name, shape, dtype, fill) -> np.ndarray:
+    """An array of this thread's, filled with ``fill``, reused by every tile the thread composites.
+
+    Memory fresh from the system costs a page fault per 4 KiB the first time it
+    is written (measured here: ``np.full`` of a 512 x 512 float32 tile took
+    0.42 ms fresh, 0.03 ms reused). The caller must be done with it before the
+    thread asks for the same ``name`` and shape again (the next tile).
+    """
+    pool = getattr(_SCRATCH, "pool", None)
+    if pool is None or len(pool) > 64:  # tile shapes are few (edge tiles); bound it all the same
+        pool = _SCRATCH.pool = {}
+    key = (name, tuple(shape), np.dtype(dtype).str)
+    arr = pool.get(key)
+    if arr is None:
+        arr = pool[key] = np.empty(shape, dtype)
+    arr.fill(fill)
+    return arr
 
 
 #: Coarse band grids reach this many of their pixels beyond the tile: enough that the pixels the
@@ -106,14 +145,15 @@ class Level:
         m = MARGIN if f > 1 else 0
         self.row0, self.col0 = tile.row0 // f - m, tile.col0 // f - m
         shape = (-(-(tile.row0 + rows) // f) + m - self.row0, -(-(tile.col0 + cols) // f) + m - self.col0)
-        self.num = np.zeros(shape if bands == 1 else shape + (bands,), dtype=np.float32)
-        self.den = np.zeros(shape, dtype=np.float32)
+        level = len(tile.levels)
+        self.num = scratch(("num", level), shape if bands == 1 else shape + (bands,), np.float32, 0.0)
+        self.den = scratch(("den", level), shape, np.float32, 0.0)
         self.first = same is None
         if not self.first:
             self.best, self.scores = same.best, same.scores
             return
         # coarse grids: unseen is the largest float, not inf, so that score - best is never NaN
-        self.best = tile.best if f == 1 else np.full(shape, np.finfo(np.float32).max, dtype=np.float32)
+        self.best = tile.best if f == 1 else scratch(("best", level), shape, np.float32, np.finfo(np.float32).max)
         self.scores = {}
 
     def slices(self, bbox, pad: int):
@@ -137,8 +177,6 @@ def upsample(coarse: np.ndarray, row0: int, col0: int, q: int, row: int, col: in
     fine ``i`` at coarse ``(i + 0.5) / q - 0.5``), so any window of the finer
     grid gets the same values for the same pixels.
     """
-    import cv2
-
     if q == 1:
         return coarse[row - row0:row - row0 + rows, col - col0:col - col0 + cols]
     (r0, r1), (c0, c1) = cover(row, rows, q), cover(col, cols, q)
@@ -160,8 +198,6 @@ def cover(start: int, count: int, q: int) -> tuple:
 
 def _extend(score: np.ndarray) -> np.ndarray:
     """A frame's coarse score, ``EXTEND`` pixels beyond its edge (the lowest score nearby)."""
-    import cv2
-
     k = 2 * EXTEND + 1
     grown = cv2.erode(score, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE)
     return np.where(np.isfinite(score), score, grown)
@@ -247,8 +283,6 @@ class BandSplit:
 
     def split(self, image: np.ndarray) -> list:
         """The blurred frames ``L_k`` (float32, reduced by ``factors[k]``), sharpest first."""
-        import cv2
-
         f = image.astype(np.float32)
         h, w = f.shape[:2]
         out, done, scale = [], 0.0, 1
@@ -324,8 +358,6 @@ CUTOFF = 9.0
 
 def _box(mask):
     """The (row, col) slices bounding ``mask``'s true pixels, or None."""
-    import cv2
-
     x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))  # one pass, in C
     if not w:
         return None
@@ -416,13 +448,8 @@ def blend_multiband(tile, data, score, window, frame):
         np.exp(weight, out=weight)
         lv.den[box][sub] += weight
         lv.num[box][sub] += band * (weight[:, :, None] if band.ndim == 3 else weight)  # band may be a cached warp
-    if win is None:
-        return
-    r, c, rows, cols = win
-    won = tile.label[r - tile.row0:r - tile.row0 + rows, c - tile.col0:c - tile.col0 + cols] == frame
-    high = data.image(r, c, rows, cols).astype(np.float32) - data.upsampled(0, levels[0], 1, r, c, rows, cols)
-    sub = tile.data[r - tile.row0:r - tile.row0 + rows, c - tile.col0:c - tile.col0 + cols]
-    np.copyto(sub, high, where=_expand(won, high))
+    if win is not None:  # the high band, where this frame is the nadir one: added once the soft sum is known
+        tile.highs.append((win, data, frame))
 
 
 blend_multiband.rank = rank_nadir
