@@ -309,21 +309,27 @@ def lustre_cost(frames: int, repeats: int = 3):
     import run as bench
 
     survey, _, _ = bench.ensure_survey("lustre", bench.LUSTRE, frames, truth=False)
-    settings = (("old default: --blend nadir --no-correction", bench.NADIR_RAW), ("new default", []))
-    out = {name: {"walls": [], "rss": []} for name, _ in settings}
+    settings = (("old default: --blend nadir --no-correction", "old", bench.NADIR_RAW), ("new default", "new", []),
+                (NO_STORE, "nostore", None))
+    out = {name: {"walls": [], "rss": [], "cpu": []} for name, _, _ in settings}
     commands = []
     load = [os.getloadavg()[0]]
     for r in range(repeats):
-        for name, extra in settings:
-            out_dir = DATA / "runs" / f"imagery-lustre-{frames}-{'old' if extra else 'new'}"
+        for name, key, extra in settings:
+            out_dir = DATA / "runs" / f"imagery-lustre-{frames}-{key}"
             if out_dir.exists():
                 shutil.rmtree(out_dir)
             out_dir.mkdir(parents=True)
-            cmd = bench.lsgis_cog_cmd(survey, out_dir, extra=extra)
+            if extra is None:  # the library's keep_frames=False, which has no CLI flag: what the store saves
+                cmd = [sys.executable, "-c", NO_STORE_SCRIPT, str(survey), str(out_dir / "mosaic.tif"), bench.CRS,
+                       str(bench.PIXEL)]
+            else:
+                cmd = bench.lsgis_cog_cmd(survey, out_dir, extra=extra)
             log(f"LUSTRE layout, {frames} frames, run {r + 1}/{repeats}: {name} (load {os.getloadavg()[0]:.1f})")
             m = bench.check(bench.run_measured(cmd), "lsgis cog")
             out[name]["walls"].append(m.wall)
             out[name]["rss"].append(m.rss_bytes)
+            out[name]["cpu"].append(m.cpu)
             if r == 0:
                 commands.append((name, bench.fmt_cmd(cmd)))
             log(f"  {m.wall:.1f} s, peak RSS {bench.mib(m.rss_bytes)} MiB")
@@ -332,19 +338,30 @@ def lustre_cost(frames: int, repeats: int = 3):
     return out, commands, load
 
 
+#: The third setting of :func:`lustre_cost`: the new default with every frame decoded twice.
+NO_STORE = "new default, frames decoded twice (keep_frames=False)"
+NO_STORE_SCRIPT = (
+    "import sys; from pathlib import Path; from lsgis.mosaic import mosaic_from_files; "
+    "d = Path(sys.argv[1]); mosaic_from_files(d / 'navigation.txt', sys.argv[2], sys.argv[3], "
+    "camera_path=d / 'camera.json', pixel_size=float(sys.argv[4]), keep_frames=False)")
+
+
 def cost_table(frames: int, cost: dict, load) -> list:
-    """Markdown lines: each setting's median wall, its runs, peak RSS, and the ratio of medians."""
-    (old_name, old), (new_name, new) = cost.items()
+    """Markdown lines: each setting's median wall and CPU, its runs, peak RSS, and the ratios of medians."""
+    old_name = next(iter(cost))
     med = {name: float(np.median(c["walls"])) for name, c in cost.items()}
-    runs = len(old["walls"])
+    cpu = {name: float(np.median(c["cpu"])) if c.get("cpu") else float("nan") for name, c in cost.items()}
+    runs = len(cost[old_name]["walls"])
     lines = ["", f"LUSTRE layout (`benchmarks/run.py`'s survey), {frames:,} frames, `lsgis cog` (default workers) in "
-             f"the same run, the two settings interleaved, {runs} runs each; load average (1 min) "
-             f"{load[0]:.1f} before, {load[1]:.1f} after (a shared machine):", "",
-             "| run | median wall s | runs s | peak RSS MiB | x old |", "|---|---:|---:|---:|---:|"]
-    for name, c in ((old_name, old), (new_name, new)):
+             f"the same run, the settings interleaved, {runs} runs each; load average (1 min) "
+             f"{load[0]:.1f} before, {load[1]:.1f} after. CPU is user + system seconds of the whole process "
+             f"(less sensitive than the wall time to what else the machine runs):", "",
+             "| run | median wall s | runs s | x old (wall) | median CPU s | x old (CPU) | peak RSS MiB |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, c in cost.items():
         walls = ", ".join(f"{w:.1f}" for w in c["walls"])
-        lines.append(f"| {name} | {med[name]:.1f} | {walls} | {max(c['rss']) / 2**20:,.0f} | "
-                     f"{med[name] / med[old_name]:.2f} |")
+        lines.append(f"| {name} | {med[name]:.1f} | {walls} | {med[name] / med[old_name]:.2f} | {cpu[name]:.1f} | "
+                     f"{cpu[name] / cpu[old_name]:.2f} | {max(c['rss']) / 2**20:,.0f} |")
     return lines
 
 

@@ -86,10 +86,11 @@ def fmt_cmd(cmd) -> str:
 class Measured:
     """One child process: wall time, peak RSS (its own, from ``os.wait4``), exit code, output."""
 
-    def __init__(self, cmd, wall, maxrss_kib, returncode, stdout, stderr, events=None):
+    def __init__(self, cmd, wall, maxrss_kib, returncode, stdout, stderr, events=None, cpu=None):
         self.cmd, self.wall, self.maxrss_kib = cmd, wall, maxrss_kib
         self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
         self.events = events or {}
+        self.cpu = cpu  # user + system CPU seconds of the child (and of children it waited for)
 
     @property
     def rss_bytes(self) -> int:
@@ -126,7 +127,8 @@ def run_measured(cmd, on_stderr_line=None, cwd=None) -> Measured:
     proc.returncode = os.waitstatus_to_exitcode(status)
     for r in readers:
         r.join()
-    return Measured(cmd, wall, usage.ru_maxrss, proc.returncode, "".join(out), "".join(err))
+    return Measured(cmd, wall, usage.ru_maxrss, proc.returncode, "".join(out), "".join(err),
+                    cpu=usage.ru_utime + usage.ru_stime)
 
 
 def check(m: Measured, what: str) -> Measured:

@@ -593,8 +593,12 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     with contextlib.ExitStack() as cleanup:
         store = None
         if keep_frames and lamp:
-            store = FrameStore.beside(mosaic_path)
-            cleanup.callback(store.remove)
+            try:
+                store = FrameStore.beside(mosaic_path)
+            except OSError:
+                pass  # the store only saves time: without it, the compositor decodes the frames again
+            else:
+                cleanup.callback(store.remove)
         illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
                                        vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
                                        progress=stages.stage("illumination"), store=store)
