@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup clean benchmark
+.PHONY: demo test test-matrix setup clean benchmark
 
 include mk/qgis.mk
 include mk/web.mk
@@ -38,10 +38,16 @@ demo: $(STAMP)
 	@echo "drag mosaic.gpkg onto the map for its layers (or: qgis $(DEMO)/mosaic.tif $(DEMO)/mosaic.gpkg)."
 
 # Every suite: the library and CLI here (the web viewer in headless Chromium: mk/web.mk), then the
-# QGIS plugin in a real QGIS (mk/qgis.mk).
+# QGIS plugin in a real QGIS (mk/qgis.mk). TESTS narrows the library suite (pytest arguments, e.g.
+# TESTS="-x tests/test_geometry.py"), QGIS_TESTS the plugin's (default tests/qgis).
+TESTS ?=
 test: $(STAMP) web-deps
-	$(PY) -m pytest -q --ignore=tests/qgis
+	LSGIS_WEB_NODE_MODULES=$(abspath $(WEB_CACHE)) $(PY) -m pytest -q --ignore=tests/qgis $(TESTS)
 	$(MAKE) test-qgis
+
+# Root: `make test` on Debian 12 and 13, the other release in a chroot (mk/matrix.sh; cached in .cache/).
+test-matrix:
+	mk/matrix.sh test
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/run.py

@@ -2,6 +2,7 @@
 # Included by the main Makefile; also runs alone: make -f mk/qgis.mk test-qgis
 #
 #   test-qgis        install QGIS if missing (root on Debian), make .venv-qgis, run tests/qgis
+#                    (QGIS_TESTS: other pytest arguments, e.g. QGIS_TESTS="-x tests/qgis/test_package.py")
 #   test-qgis-matrix the same on Debian 12 and 13: this machine's release, and the other in a chroot
 #   plugin           dist/lsgis-qgis-plugin-<version>.zip (Plugin Manager > Install from ZIP)
 #   qgis-screenshot  re-render docs/img/qgis-dialog.png from the dialog (offscreen)
@@ -27,6 +28,7 @@ comma := ,
 QGIS_PINS = $(if $(filter 1,$(QGIS_NUMPY_MAJOR)),'numpy<2' 'opencv-python-headless<4.12',$(if $(QGIS_NUMPY_MAJOR),'numpy>=$(QGIS_NUMPY_MAJOR)$(comma)<$(QGIS_NUMPY_NEXT)'))
 QGIS_PIP_PACKAGES = pytest 'pytest-qgis>=5,<6' $(QGIS_PINS) 'attrs>=23.1'
 QGIS_TEST_ENV := LSGIS_QGIS_SUITE=1 QT_QPA_PLATFORM=offscreen
+QGIS_TESTS ?= tests/qgis
 PLUGIN_NAME := lsgis_qgis
 PLUGIN_VERSION = $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' pyproject.toml | head -n 1)
 PLUGIN_ZIP = dist/lsgis-qgis-plugin-$(PLUGIN_VERSION).zip
@@ -55,11 +57,11 @@ $(QGIS_STAMP): pyproject.toml mk/qgis.mk | qgis-system
 	@touch $(QGIS_STAMP)
 
 test-qgis: qgis-system $(QGIS_STAMP)
-	$(QGIS_TEST_ENV) $(QGIS_PY) -m pytest tests/qgis -q
+	$(QGIS_TEST_ENV) $(QGIS_PY) -m pytest $(QGIS_TESTS) -q
 
-# Root: debootstrap and chroot (mk/qgis-matrix.sh; chroots cached in .cache/, git-ignored).
+# Root: debootstrap and chroot (mk/matrix.sh; chroots cached in .cache/, git-ignored).
 test-qgis-matrix:
-	mk/qgis-matrix.sh
+	mk/matrix.sh test-qgis
 
 qgis-screenshot: qgis-system $(QGIS_STAMP)
 	$(QGIS_TEST_ENV) LSGIS_SCREENSHOT_DIR=docs/img $(QGIS_PY) -m pytest tests/qgis/test_dialog.py -q -k screenshot

@@ -18,7 +18,7 @@ WEB_PY ?= .venv/bin/python
 
 # Only what is missing: a Node from elsewhere (nodesource) ships its own npm, which Debian's npm conflicts with.
 web-system:
-	@missing=""; command -v chromium >/dev/null || missing="chromium"; \
+	@missing=""; command -v chromium >/dev/null || missing=" chromium"; \
 	command -v node >/dev/null || missing="$$missing nodejs"; command -v npm >/dev/null || missing="$$missing npm"; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && [ -f /etc/debian_version ] && command -v apt-get >/dev/null; then \
