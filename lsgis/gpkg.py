@@ -30,10 +30,12 @@ from rasterio._err import CPLE_BaseError
 from rasterio.enums import MergeAlg
 from rasterio.errors import RasterioError
 from rasterio.features import rasterize
+from lxml import etree
 from rasterio.windows import Window
 
 from ._env import gdal_config
 from .errors import LsgisError, OutputError
+from .stats import statistics_tags, tile_histogram
 
 #: Coverage is computed and written in full-width strips this many cells
 #: tall: a multiple of the 256-cell GPKG tile (LUSTRE'96 at 0.1 m: 24 MB of
@@ -60,7 +62,7 @@ _SIDECARS = ("-journal", "-wal", "-shm")
 
 
 def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, progress=None,
-               seamlines=None) -> None:
+               seamlines=None) -> np.ndarray:
     """Write the survey GeoPackage: ``footprints``, ``track``, ``coverage`` and maybe ``seamlines``.
 
     Parameters
@@ -93,6 +95,12 @@ def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, pr
         ``area_m2``) and ``metadata`` (layer metadata, str to str).  None:
         no ``seamlines`` layer (no mosaic).
 
+    Returns
+    -------
+    ndarray, (1, 65536)
+        The exact histogram of the coverage counts (:mod:`lsgis.stats`), for
+        :func:`write_coverage_tif`.
+
     Raises
     ------
     OutputError
@@ -119,9 +127,10 @@ def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, pr
             report(0.15, "writing seamlines")
             write_seamlines(path, srs, seamlines)
         report(0.2, "writing coverage")
-        write_coverage(path, srs, polygons, footprints, coverage_cell,
-                       lambda f: report(0.2 + 0.75 * f, "writing coverage"))
+        histogram = write_coverage(path, srs, polygons, footprints, coverage_cell,
+                                   lambda f: report(0.2 + 0.75 * f, "writing coverage"))
         report(1.0, "GeoPackage written")
+        return histogram
     except BaseException:
         # Keep the original error: a failed cleanup must not replace it.
         with contextlib.suppress(OutputError):
@@ -354,11 +363,13 @@ def count_window(polygons, bounds, transform, window) -> np.ndarray:
     return np.minimum(counts, MAX_COUNT).astype(np.uint16)
 
 
-def write_coverage(path, srs, polygons, footprints, cell, progress):
+def write_coverage(path, srs, polygons, footprints, cell, progress) -> np.ndarray:
     """Append raster table ``coverage`` (UInt16 frame counts) to the GeoPackage.
 
     ``progress(fraction)`` is called outside the GDAL error handling, so what
-    it raises reaches the caller unchanged.
+    it raises reaches the caller unchanged. The band gets GDAL's
+    ``STATISTICS_*`` over all its cells (0 is a count here, not nodata), from
+    the exact histogram of the counts as they are written, which is returned.
     """
     bounds = np.column_stack([footprints[..., 0].min(1), footprints[..., 1].min(1),
                               footprints[..., 0].max(1), footprints[..., 1].max(1)])
@@ -379,8 +390,8 @@ def write_coverage(path, srs, polygons, footprints, cell, progress):
     what = "raster 'coverage'"
     # A bounded block cache (bytes): GDAL's default (5% of RAM) holds every written tile.
     with gdal_config():
-        _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
-                                progress)
+        return _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons,
+                                       bounds, progress)
 
 
 def _write_coverage_windows(path, what, crs, transform, width, height, options, windows, polygons, bounds,
@@ -388,15 +399,85 @@ def _write_coverage_windows(path, what, crs, transform, width, height, options, 
     with gdal_errors(path, what):
         dst = rasterio.open(path, "w", driver="GPKG", width=width, height=height, count=1,
                             dtype="uint16", crs=crs, transform=transform, **options)
+    histogram = np.zeros((1, MAX_COUNT + 1), np.int64)
     try:
         done = 0.0
         for i, window in enumerate(windows, 1):
+            counts = count_window(polygons, bounds, transform, window)
+            histogram += tile_histogram(counts)
             with gdal_errors(path, what):
-                dst.write(count_window(polygons, bounds, transform, window), 1, window=window)
+                dst.write(counts, 1, window=window)
             # A handful of reports, not one per window of a large survey.
             if i == len(windows) or i / len(windows) >= done + 0.1:
                 done = i / len(windows)
                 progress(done)
+        with gdal_errors(path, what):
+            dst.update_tags(1, **statistics_tags(histogram, width * height)[0])
     finally:
         with gdal_errors(path, what):
             dst.close()  # flushes the last tiles: may fail too (disk full)
+    return histogram
+
+
+def coverage_tif_path(gpkg_path) -> Path:
+    """Where the coverage COG goes beside a GeoPackage: ``survey.gpkg`` -> ``survey.coverage.tif``."""
+    gpkg_path = Path(gpkg_path)
+    return gpkg_path.with_name(gpkg_path.stem + ".coverage.tif")
+
+
+#: The coverage COG's nodata: cells no footprint contains. ArcGIS and QGIS then draw only the
+#: surveyed area, and the statistics (a count's mean, minimum) are over the covered cells.
+COVERAGE_NODATA = 0
+
+
+def write_coverage_tif(gpkg_path, tif_path, histogram, threads=None) -> None:
+    """Copy the GeoPackage's ``coverage`` raster to a UInt16 COG, nodata 0, with statistics.
+
+    Parameters
+    ----------
+    gpkg_path : path-like
+        A GeoPackage :func:`write_gpkg` wrote (possibly under a temporary name).
+    tif_path : path-like
+        The COG to write, used as given (callers pass a temporary name).
+    histogram : ndarray, (1, 65536)
+        What :func:`write_gpkg` returned: the counts' exact histogram, so the
+        statistics (over covered cells) cost no second read.
+
+    The copy is DEFLATE with the horizontal predictor (2, integers) in
+    512-cell tiles, overviews averaging the covered cells; same grid, CRS and
+    counts as the GeoPackage's table.
+
+    Raises
+    ------
+    OutputError
+    """
+    from .cog import cog_profile, write_cog
+    from .output import temporary_name
+
+    gpkg_path, tif_path = Path(gpkg_path), Path(tif_path)
+    source = f"GPKG:{gpkg_path.resolve()}:coverage"
+    with gdal_errors(gpkg_path, "raster 'coverage'"), rasterio.open(source) as src:
+        width, height, crs, transform = src.width, src.height, src.crs, src.transform
+    covered = histogram.copy()
+    covered[:, COVERAGE_NODATA] = 0
+    tags = statistics_tags(covered, width * height)[0]
+    # A VRT naming the nodata and the statistics: the COG driver copies both into the COG.
+    root = etree.Element("VRTDataset", rasterXSize=str(width), rasterYSize=str(height))
+    etree.SubElement(root, "SRS").text = crs.to_wkt()
+    etree.SubElement(root, "GeoTransform").text = ", ".join(repr(v) for v in transform.to_gdal())
+    band = etree.SubElement(root, "VRTRasterBand", dataType="UInt16", band="1")
+    etree.SubElement(band, "NoDataValue").text = str(COVERAGE_NODATA)
+    etree.SubElement(band, "Description").text = "frames"
+    md = etree.SubElement(band, "Metadata")
+    for key, value in tags.items():
+        etree.SubElement(md, "MDI", key=key).text = value
+    src_el = etree.SubElement(band, "SimpleSource")
+    etree.SubElement(src_el, "SourceFilename", relativeToVRT="0").text = source
+    etree.SubElement(src_el, "SourceBand").text = "1"
+    vrt = temporary_name(tif_path.with_suffix(".vrt"))
+    try:
+        vrt.write_bytes(etree.tostring(root))
+        write_cog(vrt, tif_path, cog_profile("DEFLATE", predictor=2), threads=threads)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            vrt.unlink()

@@ -32,7 +32,7 @@ from .output import OutputSet, check_writable, refuse_inputs, write_error
 from .progress import Stages
 from .results import grid_dict, plain, skipped_dicts
 from . import engine
-from .pyramid import PyramidWriter, assemble_pyramid
+from .pyramid import MASK_MODES, PyramidWriter, assemble_pyramid
 from .seamlines import mosaic_seamlines
 from .survey import Survey
 from .warp import BandWarp, CoarseBands, FrameWarper
@@ -49,10 +49,14 @@ class MosaicResult:
     skipped: list = field(default_factory=list)
     frames_dir: Path | None = None
     pixel_size_default: bool = False
+    coverage_tif: Path | None = None
+    stac: Path | None = None
+    mask: str = "internal"
 
     def to_dict(self) -> dict:
         """``lsgis cog --json``: the outputs, the grid (px, m, map units) and the frames (docs/json.md)."""
-        return plain({"mosaic": self.mosaic, "gpkg": self.gpkg, "frames_dir": self.frames_dir,
+        return plain({"mosaic": self.mosaic, "gpkg": self.gpkg, "coverage_tif": self.coverage_tif,
+                      "stac": self.stac, "mask": self.mask, "frames_dir": self.frames_dir,
                       **grid_dict(self.grid), "pixel_size_default": self.pixel_size_default,
                       "frames_used": self.frames_used, "skipped": skipped_dicts(self.skipped)})
 
@@ -64,10 +68,12 @@ class FootprintsResult:
     gpkg: Path
     survey: Survey
     layers: tuple = ("footprints", "track", "coverage")
+    coverage_tif: Path | None = None
 
     def to_dict(self) -> dict:
         """``lsgis footprints --json`` (docs/json.md)."""
-        return plain({"gpkg": self.gpkg, "layers": self.layers, "frames": len(self.survey),
+        return plain({"gpkg": self.gpkg, "coverage_tif": self.coverage_tif, "layers": self.layers,
+                      "frames": len(self.survey),
                       "skipped": skipped_dicts(self.survey.skipped)})
 
 
@@ -491,7 +497,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
                  vignetting=False, correction=DEFAULT_CORRECTION, progress=None,
-                 seamlines=True) -> MosaicResult:
+                 seamlines=True, mask="internal", statistics=True, coverage_tif=True,
+                 stac=False) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -537,6 +544,18 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     seamlines : bool
         Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.seamlines`);
         False only to measure what it costs.
+    mask : str
+        How the COG marks pixels no frame saw (:data:`lsgis.pyramid.MASK_MODES`):
+        ``"internal"`` (default) a TIFF internal mask, ``"alpha"`` an alpha
+        band, ``"nodata"`` nodata 0 with valid zeros written as 1.
+    statistics : bool
+        Write GDAL's ``STATISTICS_*`` over the valid pixels into the COG's
+        bands (:mod:`lsgis.stats`); False only to measure what it costs.
+    coverage_tif : bool
+        Also write the coverage counts as a COG beside the GeoPackage
+        (:func:`lsgis.gpkg.coverage_tif_path`).
+    stac : bool
+        Also write a STAC Item beside the mosaic (:mod:`lsgis.stac`).
 
     Returns
     -------
@@ -548,7 +567,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Subclasses naming the file, line and field of bad input. Nothing is
         left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
     """
-    from .gpkg import write_gpkg
+    from .gpkg import coverage_tif_path, write_coverage_tif, write_gpkg
+    from .stac import stac_path
 
     mosaic_path = Path(mosaic_path)
     gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
@@ -558,13 +578,19 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     if gpkg_path.resolve() == mosaic_path.resolve():
         raise OptionError(f"--gpkg: {gpkg_path} is the mosaic's own path")
     frames = [str(p) for p in survey.nav.paths]
-    refuse_inputs(mosaic_path, frames, "frame")
-    refuse_inputs(gpkg_path, frames, "frame")
+    coverage_path, item_path = coverage_tif_path(gpkg_path), stac_path(mosaic_path)
+    extras = [p for p, wanted in ((coverage_path, coverage_tif), (item_path, stac)) if wanted]
+    for path in [mosaic_path, gpkg_path, *extras]:
+        refuse_inputs(path, frames, "frame")
+    for path in extras:
+        check_writable(path, inputs=[nav_source, mosaic_path, gpkg_path])
     if frames_dir is not None:
         check_writable(Path(frames_dir) / "frame.tif")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise OptionError(f"--workers: 1 (one thread) or more (processes), got {workers!r}")
     profile = cog_profile(compress)
+    if mask not in MASK_MODES:
+        raise OptionError(f"--mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
     check_coverage_cell(survey, coverage_cell)
@@ -597,6 +623,9 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         with OutputSet() as out:
             tmp_mosaic = out.add(mosaic_path)
             tmp_gpkg = out.add(gpkg_path)
+            # An earlier run's coverage COG beside this GeoPackage would describe another survey.
+            tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
+            tmp_item = out.add(item_path) if stac else None
             try:
                 summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
             except KeyboardInterrupt:
@@ -618,7 +647,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                        for s in summaries if s["written"]]
             stages.report("cog", 0.0, "writing COG")
             try:
-                pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder)
+                pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder, mask, statistics)
             except (OSError, rasterio.errors.RasterioError) as exc:
                 raise write_error(folder, exc) from None
             write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
@@ -626,10 +655,16 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
             used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
             seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
             try:
-                write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used), used.centres[:, :2],
-                           coverage_cell=coverage_cell, progress=stages.stage("gpkg"), seamlines=seams)
+                histogram = write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used),
+                                       used.centres[:, :2], coverage_cell=coverage_cell,
+                                       progress=stages.stage("gpkg"), seamlines=seams)
+                if coverage_tif:
+                    write_coverage_tif(tmp_gpkg, tmp_coverage, histogram, threads=gdal_threads(workers))
             except OutputError as exc:
                 raise write_error(gpkg_path, exc) from None  # says when the disk is full
+            if stac:
+                write_survey_item(tmp_item, item_path, used, crs, grid, mosaic_path, gpkg_path,
+                                  coverage_path if coverage_tif else None)
     finally:
         if not keep_folder:
             engine.remove_folder(folder)
@@ -638,7 +673,21 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     if progress is not None:
         progress(1.0, "done")
     return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
-                        Path(frames_dir) if frames_dir else None, is_default)
+                        Path(frames_dir) if frames_dir else None, is_default,
+                        coverage_path if coverage_tif else None, item_path if stac else None, mask)
+
+
+def write_survey_item(tmp_path, item_path, survey: Survey, crs, grid: MosaicGrid, mosaic_path, gpkg_path,
+                      coverage_path=None) -> None:
+    """The STAC Item of a mosaic's outputs (:mod:`lsgis.stac`), written to ``tmp_path``."""
+    from .gpkg import footprint_polygons
+    from .stac import stac_item, write_stac_item
+
+    assets = {"mosaic": (mosaic_path, "cog", ("data", "visual"), "Seafloor mosaic"),
+              "gpkg": (gpkg_path, "gpkg", ("metadata",), "Footprints, track, seamlines and coverage"),
+              "coverage": (coverage_path, "cog", ("metadata", "coverage"), "Frames seeing each cell")}
+    write_stac_item(tmp_path, stac_item(item_path, footprint_polygons(survey.footprints), crs, grid,
+                                        survey.nav.time, assets))
 
 
 def footprint_attributes(survey: Survey) -> dict:
@@ -686,24 +735,33 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
                           degrees=False, skip_bad_frames=False, coverage_cell=0.1,
-                          progress=None) -> FootprintsResult:
+                          progress=None, coverage_tif=True) -> FootprintsResult:
     """The survey GeoPackage (footprints, track, coverage) without a mosaic.
 
     Decodes no frame (except the first, for a --fov/--resolution camera), so
     it previews a 20k-frame survey in seconds. Returns the GeoPackage's path
-    and the survey it holds.
+    and the survey it holds. ``coverage_tif``: also the coverage counts as a
+    COG beside it (:func:`lsgis.gpkg.write_coverage_tif`).
     """
-    from .gpkg import write_gpkg
+    from .gpkg import coverage_tif_path, write_coverage_tif, write_gpkg
 
     gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
+    coverage_path = coverage_tif_path(gpkg_path)
     refuse_inputs(gpkg_path, [str(p) for p in survey.nav.paths], "frame")
+    if coverage_tif:
+        refuse_inputs(coverage_path, [str(p) for p in survey.nav.paths], "frame")
+        check_writable(coverage_path, inputs=[navigation, camera_path])
     check_coverage_cell(survey, coverage_cell)
     with OutputSet() as out:
+        tmp_gpkg = out.add(gpkg_path)
+        tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
         try:
-            write_gpkg(out.add(gpkg_path), crs, survey.footprints, footprint_attributes(survey),
-                       survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+            histogram = write_gpkg(tmp_gpkg, crs, survey.footprints, footprint_attributes(survey),
+                                   survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+            if coverage_tif:
+                write_coverage_tif(tmp_gpkg, tmp_coverage, histogram)
         except OutputError as exc:
             raise write_error(gpkg_path, exc) from None  # says when the disk is full
-    return FootprintsResult(Path(gpkg_path), survey)
+    return FootprintsResult(Path(gpkg_path), survey, coverage_tif=coverage_path if coverage_tif else None)

@@ -172,6 +172,7 @@ class OutputSet:
 
     def __init__(self):
         self._pairs = []
+        self._obsolete = []
 
     def add(self, path) -> Path:
         """Register a final path; returns the temporary path to write instead."""
@@ -183,6 +184,11 @@ class OutputSet:
         tmp = temporary_name(final)
         self._pairs.append((tmp, final))
         return tmp
+
+    def obsolete(self, path) -> None:
+        """Register a file an earlier run left that this set replaces with nothing (an output not asked
+        for again, e.g. ``--no-coverage-tif``): removed, with its sidecars, only when the set commits."""
+        self._obsolete.append(Path(path))
 
     def __enter__(self):
         return self
@@ -202,7 +208,11 @@ class OutputSet:
             self.discard()
             raise OutputError(f"cannot move output into place: {exc}") from None
         finals = {final for _, final in self._pairs}
-        for _, final in self._pairs:
+        for old in self._obsolete:
+            if old not in finals:
+                with contextlib.suppress(FileNotFoundError):
+                    old.unlink()
+        for _, final in self._pairs + [(None, old) for old in self._obsolete]:
             for suffix in STALE_SIDECARS:
                 sidecar = final.with_name(final.name + suffix)
                 if sidecar not in finals:

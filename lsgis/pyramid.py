@@ -23,6 +23,7 @@ from rasterio.windows import Window
 
 from ._env import gdal_config
 from .grid import MosaicGrid
+from .stats import histogram_bins, statistics_tags, tile_histogram, zeros_to_one
 
 
 def overview_count(width: int, height: int, block: int = 512) -> int:
@@ -122,6 +123,9 @@ class PyramidWriter:
         self._env = gdal_config(GDAL_TIFF_INTERNAL_MASK=True)
         self._datasets = {}
         self._memory = {}
+        # Exact per-band histogram of the valid full-resolution pixels (lsgis.stats), saved with the
+        # small levels so a resumed run's parts keep theirs.
+        self.histogram = np.zeros((bands, histogram_bins(self.dtype)), np.int64)
         # Finer levels are gathered for one strip (tile row) and written as runs
         # of adjacent tiles: rasterio's per-call cost dwarfs a 128-px copy.
         self._strip = None
@@ -167,6 +171,7 @@ class PyramidWriter:
         local = Window(window.col_off, window.row_off - self.row0, window.width, window.height)
         self._datasets[0].write(data, window=local)
         self._datasets[0].write_mask(mask, window=local)
+        self.histogram += tile_histogram(data, mask > 0)
         if self._strip is not None and self._strip["row_off"] != window.row_off:
             self._flush_strip()
         if self._strip is None:
@@ -217,6 +222,7 @@ class PyramidWriter:
             arrays = {}
             for k, (d, v) in self._memory.items():
                 arrays[f"data{k}"], arrays[f"valid{k}"] = d, v
+            arrays["histogram"] = self.histogram
             np.savez(self.small_path, **arrays)
             self._memory = None
 
@@ -260,7 +266,8 @@ def _source(band_el, path, source_band, row_off, rows, cols):
     etree.SubElement(src, "DstRect", xOff="0", yOff=str(row_off), xSize=str(cols), ySize=str(rows))
 
 
-def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, folder) -> Path:
+def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, folder, mask: str = "internal",
+                     statistics: bool = True) -> Path:
     """One VRT of the whole mosaic from its parts, the overview levels listed as overviews.
 
     Parameters
@@ -269,11 +276,21 @@ def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, fold
         Closed writers covering the mosaic's tile rows that hold data, in any order.
     folder : path-like
         Where the level VRTs, the small levels' GeoTIFFs and ``mosaic.vrt`` go.
+    mask : str
+        How the COG copied from the VRT marks unseen pixels, a key of
+        :data:`MASK_MODES`: ``"internal"`` (a mask band), ``"alpha"`` (an
+        alpha band) or ``"nodata"`` (0, valid zeros written as 1).
+    statistics : bool
+        Give the top VRT's bands GDAL's ``STATISTICS_*`` metadata over the
+        valid pixels (:mod:`lsgis.stats`), which the COG driver copies into
+        the COG; False only to measure what it costs.
 
     Returns
     -------
     Path of the top VRT.
     """
+    if mask not in MASK_MODES:
+        raise ValueError(f"mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
     folder = Path(folder)
     parts = sorted(parts, key=lambda p: p.rows[0])
     first = parts[0]
@@ -320,10 +337,88 @@ def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, fold
                 overview_paths.append(path)
             else:
                 overview_paths.append(_level_vrt(parts, grid, k, bands, dtype, crs, folder / f"level{k}.vrt"))
-    return _level_vrt(parts, grid, 0, bands, dtype, crs, folder / "mosaic.vrt", overview_paths, colours)
+    metadata = None
+    if statistics:
+        histogram = sum(_part_histogram(p) for p in parts)
+        if mask == "nodata":
+            histogram = zeros_to_one(histogram)
+        total = grid.width * grid.height
+        if mask == "alpha":
+            # The alpha band is all valid: 255 where seen, 0 elsewhere (else a client computes it, .aux.xml).
+            alpha = np.zeros((1, 256), np.int64)
+            alpha[0, 255] = histogram[0].sum()
+            alpha[0, 0] = total - alpha[0, 255]
+        metadata = statistics_tags(histogram, total) + (statistics_tags(alpha, total) if mask == "alpha" else [])
+    if mask == "internal":
+        return _level_vrt(parts, grid, 0, bands, dtype, crs, folder / "mosaic.vrt", overview_paths, colours,
+                          metadata)
+    # The other marks wrap each level's VRT (or GeoTIFF) in one more VRT: no pixel is copied twice.
+    base = _level_vrt(parts, grid, 0, bands, dtype, crs, folder / "level0.vrt", overview_paths, colours)
+    wrapped = []
+    for k in range(1, levels + 1):
+        wrapped.append(_marked_vrt(overview_paths[k - 1], grid, k, bands, dtype, crs, folder / f"{mask}{k}.vrt",
+                                   mask, colours=colours))
+    return _marked_vrt(base, grid, 0, bands, dtype, crs, folder / "mosaic.vrt", mask, wrapped, colours, metadata)
 
 
-def _level_vrt(parts, grid, k, bands, dtype, crs, path, overviews=(), colours=None) -> Path:
+def _part_histogram(part) -> np.ndarray:
+    with np.load(part.small_path) as z:
+        return z["histogram"]
+
+
+def _metadata(band_el, tags):
+    if tags:
+        md = etree.SubElement(band_el, "Metadata")
+        for key, value in tags.items():
+            etree.SubElement(md, "MDI", key=key).text = value
+
+
+def _nodata_source(band_el, path, source_band, rows, cols, dtype):
+    """A source writing only the valid pixels (the rest stay the band's nodata 0), zeros as 1."""
+    src = etree.SubElement(band_el, "ComplexSource")
+    etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
+    etree.SubElement(src, "SourceBand").text = source_band
+    etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    etree.SubElement(src, "DstRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    top = np.iinfo(dtype).max
+    # Linear between the points: 0 -> 1, and every other value onto itself.
+    etree.SubElement(src, "LUT").text = f"0:1,1:1,{top}:{top}"
+    etree.SubElement(src, "UseMaskBand").text = "true"
+
+
+#: How the COG marks the pixels no frame saw (``--mask``): the bands the marked VRT adds or changes.
+#: ``internal``: a per-dataset mask band (TIFF internal mask), the default; ``alpha``: one more band,
+#: colour interpretation alpha (PHOTOMETRIC=RGB or MINISBLACK, ExtraSamples = unassociated alpha);
+#: ``nodata``: no mask, the nodata value 0 (valid zeros are written as 1).
+MASK_MODES = {"internal": None, "alpha": "mask,1", "nodata": 0}
+
+
+def _marked_vrt(src, grid, k, bands, dtype, crs, path, mask, overviews=(), colours=None, metadata=None) -> Path:
+    """Level ``k`` of ``src`` (a dataset with a mask band) with its mask as an alpha band or as nodata."""
+    root = _vrt_root(grid, k, crs)
+    rows, cols = level_shape(grid, k)
+    names = list(colours or [None] * bands) + (["Alpha"] if mask == "alpha" else [])
+    for b, colour in enumerate(names):
+        el = etree.SubElement(root, "VRTRasterBand", dataType=_gdal_type(dtype if b < bands else "uint8"),
+                              band=str(b + 1))
+        if colour:
+            etree.SubElement(el, "ColorInterp").text = colour
+        if mask == "nodata":
+            etree.SubElement(el, "NoDataValue").text = str(MASK_MODES["nodata"])
+            _nodata_source(el, src, str(b + 1), rows, cols, dtype)
+        else:
+            _source(el, src, str(b + 1) if b < bands else MASK_MODES["alpha"], 0, rows, cols)
+        for ov in overviews:
+            o = etree.SubElement(el, "Overview")
+            etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())
+            etree.SubElement(o, "SourceBand").text = str(b + 1)
+        if metadata is not None:
+            _metadata(el, metadata[b])
+    path.write_bytes(etree.tostring(root, pretty_print=True))
+    return path
+
+
+def _level_vrt(parts, grid, k, bands, dtype, crs, path, overviews=(), colours=None, metadata=None) -> Path:
     """A VRT of level ``k`` mosaicking the parts' files, with its mask (and overviews)."""
     root = _vrt_root(grid, k, crs)
     cols = level_shape(grid, k)[1]
@@ -345,6 +440,8 @@ def _level_vrt(parts, grid, k, bands, dtype, crs, path, overviews=(), colours=No
             ci = etree.Element("ColorInterp")
             ci.text = colours[b]
             el.insert(0, ci)
+        if metadata is not None:
+            _metadata(el, metadata[b])
     band(etree.SubElement(root, "MaskBand"), "mask,1", "Byte")
     path.write_bytes(etree.tostring(root, pretty_print=True))
     return path

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run, survey_options
+from .options import (coverage_tif_option, json_option, progress_option, quiet_option, report, run,
+                      survey_options)
 
 
 @click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
@@ -26,6 +27,11 @@ from .options import json_option, progress_option, quiet_option, report, run, su
 @click.option("--compress", default="DEFLATE", show_default=True,
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
+@click.option("--mask", "mask", default="internal", show_default=True, type=click.Choice(["internal", "alpha", "nodata"]),
+              help="How the COG marks pixels no frame saw: internal = a TIFF internal mask; alpha = an alpha band; "
+                   "nodata = nodata 0, valid zeros written as 1 (docs/arcgis.md says which to pick).")
+@coverage_tif_option
+@click.option("--stac", is_flag=True, help="Also write a STAC Item beside the mosaic (<mosaic stem>.stac.json).")
 @click.option("--frames-dir", type=click.Path(file_okay=False), help="Also write each frame as a GeoTIFF here.")
 @click.option("--workers", type=int,
               help="Worker processes (N >= 2), or 1 for one thread [default: one process, a thread per core]; "
@@ -46,8 +52,8 @@ from .options import json_option, progress_option, quiet_option, report, run, su
 @quiet_option
 @progress_option
 def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
-        max_overlap, output, gpkg, blend, compress, coverage_cell, frames_dir, workers, scheduler, no_correction, clahe, normalise_gain,
-        vignetting, resume, as_json, quiet, progress_mode):
+        max_overlap, output, gpkg, blend, compress, coverage_cell, mask, no_coverage_tif, stac, frames_dir, workers,
+        scheduler, no_correction, clahe, normalise_gain, vignetting, resume, as_json, quiet, progress_mode):
     """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE."""
     from ..errors import OptionError
     from ..gmml import mosaic_from_gmml
@@ -58,7 +64,8 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
                       coverage_cell=coverage_cell, frames_dir=frames_dir, skip_bad_frames=skip_bad_frames,
                       workers=workers, scheduler=scheduler, resume=resume, max_overlap=max_overlap,
                       clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting,
-                      correction="none" if no_correction else "lamp", progress=progress)
+                      correction="none" if no_correction else "lamp", mask=mask,
+                      coverage_tif=not no_coverage_tif, stac=stac, progress=progress)
         if (navigation is None) == (gmml_path is None):
             raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
                               "give NAVIGATION or --gmml FILE")
@@ -82,5 +89,9 @@ def _human(result):
     click.echo(f"mosaic: {result.mosaic} ({g.width} x {g.height} px, {g.pixel_size:.6g} m, "
                f"{result.frames_used} frames)")
     click.echo(f"gpkg:   {result.gpkg} (layers footprints, track, coverage, seamlines)")
+    if result.coverage_tif:
+        click.echo(f"coverage: {result.coverage_tif}")
+    if result.stac:
+        click.echo(f"stac:   {result.stac}")
     if result.frames_dir:
         click.echo(f"frames: {result.frames_dir}/")

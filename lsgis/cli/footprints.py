@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run, survey_options
+from .options import coverage_tif_option, json_option, progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Footprints, track and coverage of a survey (no mosaic).")
@@ -12,17 +12,19 @@ from .options import json_option, progress_option, quiet_option, report, run, su
 @survey_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="GeoPackage path.")
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
+@coverage_tif_option
 @json_option
 @quiet_option
 @progress_option
 def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output,
-               coverage_cell, as_json, quiet, progress_mode):
+               coverage_cell, no_coverage_tif, as_json, quiet, progress_mode):
     """Write the footprints, track and coverage of NAVIGATION to a GeoPackage."""
     from ..mosaic import footprints_from_files
 
     result = run(lambda progress: footprints_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-        degrees=degrees, skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell, progress=progress),
+        degrees=degrees, skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell,
+        coverage_tif=not no_coverage_tif, progress=progress),
         quiet, progress_mode, as_json)
     report(result, as_json, lambda r: click.echo(f"gpkg: {output} ({len(r.survey)} footprints; "
                                                  "layers footprints, track, coverage)"))

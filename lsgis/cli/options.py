@@ -29,6 +29,11 @@ json_option = click.option("--json", "as_json", is_flag=True,
                                 '{"error": {...}} (docs/json.md).')
 
 
+coverage_tif_option = click.option(
+    "--no-coverage-tif", is_flag=True,
+    help="Do not write the coverage counts as a COG beside the GeoPackage (<gpkg stem>.coverage.tif).")
+
+
 def survey_options(f):
     """The options that say how to read a survey: camera, CRS, angle unit."""
     for option in reversed([
