@@ -58,6 +58,8 @@ class Job:
     illumination: object = None
     #: Vectorise the labels into seamline pieces (off only to measure what they cost).
     seamlines: bool = True
+    #: Histogram the valid pixels for the COG's statistics (off only to measure what they cost).
+    statistics: bool = True
 
 
 def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART) -> list:
@@ -139,7 +141,7 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
                         current = parts[parts.index(current) + 1] if current is not None else parts[0]
                     if writer is None:
                         writer = PyramidWriter(part_stem(job.folder, part), job.grid, data.shape[0], data.dtype,
-                                               job.crs, part).__enter__()
+                                               job.crs, part, histogram=job.statistics).__enter__()
                     writer.write(window, data, mask, levels)
                     if seams is not None:
                         seams.add(window, labels)
@@ -204,7 +206,7 @@ def job_fingerprint(job: Job, navigation_bytes: bytes) -> str:
     for arr in (survey.H, survey.index):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(repr((survey.camera, job.grid, job.crs.to_wkt(), job.blend, job.skip_bad_frames,
-                   ROWS_PER_PART, __version__, job.seamlines)).encode())
+                   ROWS_PER_PART, __version__, job.seamlines, job.statistics)).encode())
     h.update(pickle.dumps(job.illumination))  # its arrays in full (repr would elide them)
     from .blend import BLEND_METHODS  # a multiband split's bands and seam widths are options too
 

@@ -610,7 +610,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     parts = engine.plan_parts(index, grid)
     folder = engine.work_folder(mosaic_path)
     job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index, illumination=illumination,
-                     seamlines=seamlines)
+                     seamlines=seamlines, statistics=statistics)
     nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
     try:
         done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)

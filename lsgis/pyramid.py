@@ -106,7 +106,7 @@ class PyramidWriter:
     thread.
     """
 
-    def __init__(self, path, grid: MosaicGrid, bands: int, dtype, crs, rows=None):
+    def __init__(self, path, grid: MosaicGrid, bands: int, dtype, crs, rows=None, histogram=True):
         self.path = Path(path)
         self.grid = grid
         ntr = grid.tiles_shape[0]
@@ -125,7 +125,7 @@ class PyramidWriter:
         self._memory = {}
         # Exact per-band histogram of the valid full-resolution pixels (lsgis.stats), saved with the
         # small levels so a resumed run's parts keep theirs.
-        self.histogram = np.zeros((bands, histogram_bins(self.dtype)), np.int64)
+        self.histogram = np.zeros((bands, histogram_bins(self.dtype)), np.int64) if histogram else None
         # Finer levels are gathered for one strip (tile row) and written as runs
         # of adjacent tiles: rasterio's per-call cost dwarfs a 128-px copy.
         self._strip = None
@@ -171,7 +171,8 @@ class PyramidWriter:
         local = Window(window.col_off, window.row_off - self.row0, window.width, window.height)
         self._datasets[0].write(data, window=local)
         self._datasets[0].write_mask(mask, window=local)
-        self.histogram += tile_histogram(data, mask > 0)
+        if self.histogram is not None:
+            self.histogram += tile_histogram(data, mask > 0)
         if self._strip is not None and self._strip["row_off"] != window.row_off:
             self._flush_strip()
         if self._strip is None:
@@ -222,7 +223,8 @@ class PyramidWriter:
             arrays = {}
             for k, (d, v) in self._memory.items():
                 arrays[f"data{k}"], arrays[f"valid{k}"] = d, v
-            arrays["histogram"] = self.histogram
+            if self.histogram is not None:
+                arrays["histogram"] = self.histogram
             np.savez(self.small_path, **arrays)
             self._memory = None
 
@@ -344,10 +346,10 @@ def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, fold
             histogram = zeros_to_one(histogram)
         total = grid.width * grid.height
         if mask == "alpha":
-            # The alpha band is all valid: 255 where seen, 0 elsewhere (else a client computes it, .aux.xml).
-            alpha = np.zeros((1, 256), np.int64)
-            alpha[0, 255] = histogram[0].sum()
-            alpha[0, 0] = total - alpha[0, 255]
+            # The alpha band is all valid: opaque where seen, 0 elsewhere (else a client computes it, .aux.xml).
+            alpha = np.zeros((1, histogram.shape[1]), np.int64)
+            alpha[0, -1] = histogram[0].sum()
+            alpha[0, 0] = total - alpha[0, -1]
         metadata = statistics_tags(histogram, total) + (statistics_tags(alpha, total) if mask == "alpha" else [])
     if mask == "internal":
         return _level_vrt(parts, grid, 0, bands, dtype, crs, folder / "mosaic.vrt", overview_paths, colours,
@@ -386,6 +388,16 @@ def _nodata_source(band_el, path, source_band, rows, cols, dtype):
     etree.SubElement(src, "UseMaskBand").text = "true"
 
 
+def _alpha_source(band_el, path, rows, cols, dtype):
+    """The mask (0/255) as an alpha band of ``dtype``: opaque is the type's maximum (65535 for 16 bits)."""
+    src = etree.SubElement(band_el, "ComplexSource")
+    etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
+    etree.SubElement(src, "SourceBand").text = MASK_MODES["alpha"]
+    etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    etree.SubElement(src, "DstRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    etree.SubElement(src, "ScaleRatio").text = str(np.iinfo(dtype).max // 255)
+
+
 #: How the COG marks the pixels no frame saw (``--mask``): the bands the marked VRT adds or changes.
 #: ``internal``: a per-dataset mask band (TIFF internal mask), the default; ``alpha``: one more band,
 #: colour interpretation alpha (PHOTOMETRIC=RGB or MINISBLACK, ExtraSamples = unassociated alpha);
@@ -399,15 +411,16 @@ def _marked_vrt(src, grid, k, bands, dtype, crs, path, mask, overviews=(), colou
     rows, cols = level_shape(grid, k)
     names = list(colours or [None] * bands) + (["Alpha"] if mask == "alpha" else [])
     for b, colour in enumerate(names):
-        el = etree.SubElement(root, "VRTRasterBand", dataType=_gdal_type(dtype if b < bands else "uint8"),
-                              band=str(b + 1))
+        el = etree.SubElement(root, "VRTRasterBand", dataType=_gdal_type(dtype), band=str(b + 1))
         if colour:
             etree.SubElement(el, "ColorInterp").text = colour
         if mask == "nodata":
             etree.SubElement(el, "NoDataValue").text = str(MASK_MODES["nodata"])
             _nodata_source(el, src, str(b + 1), rows, cols, dtype)
+        elif b < bands:
+            _source(el, src, str(b + 1), 0, rows, cols)
         else:
-            _source(el, src, str(b + 1) if b < bands else MASK_MODES["alpha"], 0, rows, cols)
+            _alpha_source(el, src, rows, cols, dtype)
         for ov in overviews:
             o = etree.SubElement(el, "Overview")
             etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())

@@ -136,6 +136,11 @@ def test_mask_modes_are_cogs_with_the_same_pixels_and_mask(mosaics):
         assert flags == {"internal": {"per_dataset"}, "alpha": {"per_dataset", "alpha"},
                          "nodata": {"nodata"}}[mode]
         assert 0.3 < (overview > 0).mean() < 0.97  # the overviews are masked too
+        if mode == "alpha":  # opaque is the data type's maximum, as TIFF readers expect
+            with rasterio.open(result.mosaic) as src:
+                alpha = src.read(src.count)
+            assert set(np.unique(alpha)) == {0, np.iinfo(alpha.dtype).max} and alpha.dtype == data.dtype
+            np.testing.assert_array_equal(alpha > 0, ref_mask)
         tags = tiff_tags(result.mosaic)
         assert tags[PHOTOMETRIC] == (2,)  # RGB
         assert tags[SAMPLES] == ((4,) if mode == "alpha" else (3,))

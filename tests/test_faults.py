@@ -95,12 +95,12 @@ def test_sigkill_while_compositing_then_resume(long_survey, tmp_path):
     out = tmp_path / "out" / "m.tif"
     kill_at(cog_args(s, out), "compositing: 2/")
     names = leftovers(out.parent)
-    assert "m.tif" not in names and "m.gpkg" not in names
+    assert not {"m.tif", "m.gpkg", "m.coverage.tif"} & set(names), names
     assert any(n.endswith(".done.json") for n in names), names  # finished parts kept for --resume
     child = run_lsgis(cog_args(s, out) + ["--resume", "--progress", "json"])
     assert child.returncode == 0, child.stderr
     assert "reused" in child.stderr
-    assert leftovers(out.parent) == ["m.gpkg", "m.tif"]
+    assert leftovers(out.parent) == ["m.coverage.tif", "m.gpkg", "m.tif"]
     assert same_raster(out, ref / "m.tif") and same_footprints(out.with_suffix(".gpkg"), ref / "m.gpkg")
 
 
@@ -110,12 +110,12 @@ def test_sigkill_while_writing_then_rerun(long_survey, tmp_path, stage):
     out = tmp_path / "out" / "m.tif"
     kill_at(cog_args(s, out), stage)
     names = leftovers(out.parent)
-    assert "m.tif" not in names and "m.gpkg" not in names
+    assert not {"m.tif", "m.gpkg", "m.coverage.tif"} & set(names), names
     if stage == "writing coverage":  # the COG is whole and the GeoPackage half written, both as temporaries
         assert sum(".lsgis-" in n and ".tmp." in n for n in names) >= 2, names
     child = run_lsgis(cog_args(s, out) + ["-q"])
     assert child.returncode == 0, child.stderr
-    assert leftovers(out.parent) == ["m.gpkg", "m.tif"]  # the next run removed them
+    assert leftovers(out.parent) == ["m.coverage.tif", "m.gpkg", "m.tif"]  # the next run removed them
     assert same_raster(out, ref / "m.tif") and same_footprints(out.with_suffix(".gpkg"), ref / "m.gpkg")
 
 
@@ -388,7 +388,8 @@ def test_two_concurrent_runs_into_different_outputs(long_survey, tmp_path):
                                  stderr=subprocess.PIPE, text=True) for o in outs]
     errors = [c.communicate()[1] for c in children]
     assert [c.returncode for c in children] == [0, 0], errors
-    assert leftovers(tmp_path / "out") == ["a.gpkg", "a.tif", "b.gpkg", "b.tif"]
+    assert leftovers(tmp_path / "out") == ["a.coverage.tif", "a.gpkg", "a.tif",
+                                           "b.coverage.tif", "b.gpkg", "b.tif"]
     for o in outs:
         assert same_raster(o, ref / "m.tif") and same_footprints(o.with_suffix(".gpkg"), ref / "m.gpkg")
 
