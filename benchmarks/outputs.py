@@ -32,13 +32,14 @@ CRS = "EPSG:32625"
 
 CHILD = r"""
 import json, resource, sys, time
+import lsgis
 from lsgis.mosaic import mosaic_from_files
 nav, cam, out, kwargs = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 t = time.perf_counter()
 mosaic_from_files(nav, out, sys.argv[5], camera_path=cam, workers=1, **kwargs)
 wall = time.perf_counter() - t
 r = resource.getrusage(resource.RUSAGE_SELF)
-print(json.dumps({"wall": wall, "cpu": r.ru_utime + r.ru_stime}))
+print(json.dumps({"wall": wall, "cpu": r.ru_utime + r.ru_stime, "code": lsgis.__file__}))
 """
 
 #: (name, code: "base" or "branch", keyword arguments of mosaic_from_files)
@@ -73,6 +74,7 @@ def main():
     parser.add_argument("--base", default="d2fb6ca", help="Commit whose code is the baseline.")
     a = parser.parse_args()
     import numpy as np
+    from rasterio import open as rasterio_open
     from rio_cogeo.cogeo import cog_validate
 
     started = time.time()
@@ -94,9 +96,12 @@ def main():
             for i, (name, code, kwargs) in enumerate(VARIANTS):
                 out = tmp / f"v{i}" / "m.tif"
                 res = subprocess.run([sys.executable, "-c", CHILD, str(nav), str(cam), str(out), json.dumps(kwargs),
-                                      CRS], check=True, capture_output=True, text=True,
+                                      CRS], check=True, capture_output=True, text=True, cwd=tmp,
+                                     # cwd: ``python -c`` puts the working folder first on sys.path
                                      env={**os.environ, "PYTHONPATH": str(trees[code])})
                 t = json.loads(res.stdout.strip().splitlines()[-1])
+                if not t["code"].startswith(str(trees[code])):
+                    raise SystemExit(f"{name}: ran {t['code']}, not the {code} code")
                 rows[name]["wall"].append(t["wall"])
                 rows[name]["cpu"].append(t["cpu"])
                 outputs[name] = out
@@ -126,6 +131,22 @@ def main():
                          f"{'yes' if valid else 'NO ' + '; '.join(errors + warnings)} | "
                          f"{'yes' if digest(out) == digest(base_out) else 'no'} | "
                          f"{'yes' if same_pixels else 'NO'}{' (zeros as 1)' if kwargs.get('mask') == 'nodata' else ''} |")
+        # The statistics' own cost, free of the machine's noise: the histograms of every 512-px tile of the
+        # mosaic (what PyramidWriter does per tile), timed in this process.
+        from lsgis.stats import statistics_tags, tile_histogram
+
+        with rasterio_open(base_out) as src:
+            tiles = [(src.read(window=w), src.read_masks(1, window=w) > 0) for _, w in src.block_windows(1)]
+        costs = []
+        for _ in range(a.repeats):
+            t = time.perf_counter()
+            histogram = sum(tile_histogram(d, v) for d, v in tiles)
+            statistics_tags(histogram, ref_mask.size)
+            costs.append(time.perf_counter() - t)
+        lines += ["", f"Histograms and statistics alone over the mosaic's {len(tiles)} tiles "
+                      f"({ref_mask.size / 1e6:.1f} Mpx, {ref_mask.mean():.0%} valid): median "
+                      f"{statistics.median(costs):.3f} s of {a.repeats} (all: "
+                      f"{', '.join(f'{c:.3f}' for c in costs)})."]
         lines += ["", "Walls of every run (s): " + "; ".join(
             f"{name}: {', '.join(f'{w:.2f}' for w in rows[name]['wall'])}" for name, _, _ in VARIANTS)]
     text = "\n".join(lines) + "\n"

@@ -260,12 +260,13 @@ def _vrt_root(grid, k, crs):
     return root
 
 
-def _source(band_el, path, source_band, row_off, rows, cols):
-    src = etree.SubElement(band_el, "SimpleSource")
+def _source(band_el, path, source_band, row_off, rows, cols, kind="SimpleSource"):
+    src = etree.SubElement(band_el, kind)
     etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
     etree.SubElement(src, "SourceBand").text = source_band
     etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
     etree.SubElement(src, "DstRect", xOff="0", yOff=str(row_off), xSize=str(cols), ySize=str(rows))
+    return src
 
 
 def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, folder, mask: str = "internal",
@@ -368,6 +369,13 @@ def _part_histogram(part) -> np.ndarray:
         return z["histogram"]
 
 
+def _overviews(band_el, overviews, source_band):
+    for ov in overviews:
+        o = etree.SubElement(band_el, "Overview")
+        etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())
+        etree.SubElement(o, "SourceBand").text = source_band
+
+
 def _metadata(band_el, tags):
     if tags:
         md = etree.SubElement(band_el, "Metadata")
@@ -377,11 +385,7 @@ def _metadata(band_el, tags):
 
 def _nodata_source(band_el, path, source_band, rows, cols, dtype):
     """A source writing only the valid pixels (the rest stay the band's nodata 0), zeros as 1."""
-    src = etree.SubElement(band_el, "ComplexSource")
-    etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
-    etree.SubElement(src, "SourceBand").text = source_band
-    etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
-    etree.SubElement(src, "DstRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    src = _source(band_el, path, source_band, 0, rows, cols, "ComplexSource")
     top = np.iinfo(dtype).max
     # Linear between the points: 0 -> 1, and every other value onto itself.
     etree.SubElement(src, "LUT").text = f"0:1,1:1,{top}:{top}"
@@ -390,11 +394,7 @@ def _nodata_source(band_el, path, source_band, rows, cols, dtype):
 
 def _alpha_source(band_el, path, rows, cols, dtype):
     """The mask (0/255) as an alpha band of ``dtype``: opaque is the type's maximum (65535 for 16 bits)."""
-    src = etree.SubElement(band_el, "ComplexSource")
-    etree.SubElement(src, "SourceFilename", relativeToVRT="0").text = str(Path(path).resolve())
-    etree.SubElement(src, "SourceBand").text = MASK_MODES["alpha"]
-    etree.SubElement(src, "SrcRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
-    etree.SubElement(src, "DstRect", xOff="0", yOff="0", xSize=str(cols), ySize=str(rows))
+    src = _source(band_el, path, MASK_MODES["alpha"], 0, rows, cols, "ComplexSource")
     etree.SubElement(src, "ScaleRatio").text = str(np.iinfo(dtype).max // 255)
 
 
@@ -421,10 +421,7 @@ def _marked_vrt(src, grid, k, bands, dtype, crs, path, mask, overviews=(), colou
             _source(el, src, str(b + 1), 0, rows, cols)
         else:
             _alpha_source(el, src, rows, cols, dtype)
-        for ov in overviews:
-            o = etree.SubElement(el, "Overview")
-            etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())
-            etree.SubElement(o, "SourceBand").text = str(b + 1)
+        _overviews(el, overviews, str(b + 1))
         if metadata is not None:
             _metadata(el, metadata[b])
     path.write_bytes(etree.tostring(root, pretty_print=True))
@@ -441,10 +438,7 @@ def _level_vrt(parts, grid, k, bands, dtype, crs, path, overviews=(), colours=No
         for p in parts:
             r0, h = p.level_rows(k)
             _source(el, p.level_path(k), source_band, r0, h, cols)
-        for ov in overviews:
-            o = etree.SubElement(el, "Overview")
-            etree.SubElement(o, "SourceFilename", relativeToVRT="0").text = str(Path(ov).resolve())
-            etree.SubElement(o, "SourceBand").text = source_band
+        _overviews(el, overviews, source_band)
         return el
 
     for b in range(bands):
