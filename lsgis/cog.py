@@ -32,6 +32,10 @@ COG_PROFILES = {
 
 #: Codecs that only take 8-bit data in GDAL's COG driver.
 BYTE_ONLY = {"JPEG", "WEBP"}
+#: Lossy codecs: the COG driver turns an alpha band into a mask with them, and their artefacts move
+#: a nodata edge (measured: 41.6% of pixels "valid" with JPEG against 37.1% seen), so the mosaic's
+#: ``--mask`` must stay ``internal`` with these.
+LOSSY = {"JPEG", "WEBP"}
 #: Codecs that only take colour: GDAL's WEBP encoder fails tile by tile on one
 #: band and still returns a (broken) file, so this is checked before copying.
 COLOUR_ONLY = {"WEBP"}

@@ -23,7 +23,7 @@ from rasterio.windows import Window
 
 from ._env import gdal_threads
 from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
-from .cog import cog_profile, write_cog
+from .cog import LOSSY, cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
 from .grid import MAX_GRID_PIXELS, MosaicGrid, plan_grid
@@ -591,6 +591,9 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     profile = cog_profile(compress)
     if mask not in MASK_MODES:
         raise OptionError(f"--mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
+    if mask != "internal" and compress.upper() in LOSSY:
+        raise OptionError(f"--mask {mask}: {compress.upper()} is lossy (an alpha band becomes a mask, nodata "
+                          "edges move); use --mask internal, or --compress DEFLATE, LZW or ZSTD")
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
     check_coverage_cell(survey, coverage_cell)

@@ -162,6 +162,16 @@ def test_an_unknown_mask_mode_fails_before_any_frame_is_read(survey, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("compress", ["JPEG", "webp"])
+@pytest.mark.parametrize("mask", ["alpha", "nodata"])
+def test_lossy_codecs_keep_the_internal_mask(survey, tmp_path, compress, mask):
+    # With JPEG the COG driver turns an alpha band into a mask, and lossy edges move a nodata boundary.
+    with pytest.raises(OptionError, match=f"--mask {mask}: {compress.upper()} is lossy"):
+        mosaic_from_files(survey["navigation"], tmp_path / "m.tif", CRS, camera_path=survey["camera"],
+                          mask=mask, compress=compress)
+    assert not list(tmp_path.iterdir())
+
+
 def test_statistics_tags_against_numpy():
     rng = np.random.default_rng(4)
     data = rng.integers(0, 65536, (2, 300, 200), dtype=np.uint16)
