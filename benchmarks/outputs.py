@@ -130,7 +130,8 @@ def main():
                          f"{coverage.stat().st_size / 1e3 if coverage.exists() else 0:.1f} | "
                          f"{'yes' if valid else 'NO ' + '; '.join(errors + warnings)} | "
                          f"{'yes' if digest(out) == digest(base_out) else 'no'} | "
-                         f"{'yes' if same_pixels else 'NO'}{' (zeros as 1)' if kwargs.get('mask') == 'nodata' else ''} |")
+                         f"{'yes' if same_pixels else 'NO'}"
+                         f"{' (zeros as 1)' if kwargs.get('mask') == 'nodata' else ''} |")
         # The statistics' own cost, free of the machine's noise: the histograms of every 512-px tile of the
         # mosaic (what PyramidWriter does per tile), timed in this process.
         from lsgis.stats import statistics_tags, tile_histogram

@@ -36,6 +36,23 @@ BYTE_ONLY = {"JPEG", "WEBP"}
 #: a nodata edge (measured: 41.6% of pixels "valid" with JPEG against 37.1% seen), so the mosaic's
 #: ``--mask`` must stay ``internal`` with these.
 LOSSY = {"JPEG", "WEBP"}
+#: How the COG marks the pixels no frame saw (``--mask``), as :func:`lsgis.pyramid.assemble_pyramid`
+#: builds it: ``internal`` a per-dataset mask band (TIFF internal mask), the default; ``alpha`` one
+#: more band, colour interpretation alpha (PHOTOMETRIC=RGB or MINISBLACK, ExtraSamples = unassociated
+#: alpha), opaque at the data type's maximum; ``nodata`` no mask but this nodata value, valid pixels
+#: equal to it written as 1.
+MASK_MODES = {"internal": None, "alpha": "mask,1", "nodata": 0}
+
+
+def check_mask(mask: str, compress: str) -> None:
+    """Raise :class:`OptionError` for a ``--mask`` lsgis does not offer, or one a lossy codec would spoil."""
+    if mask not in MASK_MODES:
+        raise OptionError(f"--mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
+    if mask != "internal" and compress.upper() in LOSSY:
+        raise OptionError(f"--mask {mask}: {compress.upper()} is lossy (an alpha band becomes a mask, nodata "
+                          "edges move); use --mask internal, or --compress DEFLATE, LZW or ZSTD")
+
+
 #: Codecs that only take colour: GDAL's WEBP encoder fails tile by tile on one
 #: band and still returns a (broken) file, so this is checked before copying.
 COLOUR_ONLY = {"WEBP"}

@@ -23,7 +23,7 @@ from rasterio.windows import Window
 
 from ._env import gdal_threads
 from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
-from .cog import LOSSY, cog_profile, write_cog
+from .cog import check_mask, cog_profile, write_cog
 from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
 from .grid import MAX_GRID_PIXELS, MosaicGrid, plan_grid
@@ -32,7 +32,7 @@ from .output import OutputSet, check_writable, refuse_inputs, write_error
 from .progress import Stages
 from .results import grid_dict, plain, skipped_dicts
 from . import engine
-from .pyramid import MASK_MODES, PyramidWriter, assemble_pyramid
+from .pyramid import PyramidWriter, assemble_pyramid
 from .seamlines import mosaic_seamlines
 from .survey import Survey
 from .warp import BandWarp, CoarseBands, FrameWarper
@@ -545,7 +545,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.seamlines`);
         False only to measure what it costs.
     mask : str
-        How the COG marks pixels no frame saw (:data:`lsgis.pyramid.MASK_MODES`):
+        How the COG marks pixels no frame saw (:data:`lsgis.cog.MASK_MODES`):
         ``"internal"`` (default) a TIFF internal mask, ``"alpha"`` an alpha
         band, ``"nodata"`` nodata 0 with valid zeros written as 1.
     statistics : bool
@@ -568,7 +568,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
     """
     from .gpkg import coverage_tif_path, write_coverage_tif, write_gpkg
-    from .stac import stac_path
+    from .stac import stac_path, write_survey_item
 
     mosaic_path = Path(mosaic_path)
     gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
@@ -589,11 +589,7 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise OptionError(f"--workers: 1 (one thread) or more (processes), got {workers!r}")
     profile = cog_profile(compress)
-    if mask not in MASK_MODES:
-        raise OptionError(f"--mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
-    if mask != "internal" and compress.upper() in LOSSY:
-        raise OptionError(f"--mask {mask}: {compress.upper()} is lossy (an alpha band becomes a mask, nodata "
-                          "edges move); use --mask internal, or --compress DEFLATE, LZW or ZSTD")
+    check_mask(mask, compress)
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
     check_coverage_cell(survey, coverage_cell)
@@ -678,19 +674,6 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
                         Path(frames_dir) if frames_dir else None, is_default,
                         coverage_path if coverage_tif else None, item_path if stac else None, mask)
-
-
-def write_survey_item(tmp_path, item_path, survey: Survey, crs, grid: MosaicGrid, mosaic_path, gpkg_path,
-                      coverage_path=None) -> None:
-    """The STAC Item of a mosaic's outputs (:mod:`lsgis.stac`), written to ``tmp_path``."""
-    from .gpkg import footprint_polygons
-    from .stac import stac_item, write_stac_item
-
-    assets = {"mosaic": (mosaic_path, "cog", ("data", "visual"), "Seafloor mosaic"),
-              "gpkg": (gpkg_path, "gpkg", ("metadata",), "Footprints, track, seamlines and coverage"),
-              "coverage": (coverage_path, "cog", ("metadata", "coverage"), "Frames seeing each cell")}
-    write_stac_item(tmp_path, stac_item(item_path, footprint_polygons(survey.footprints), crs, grid,
-                                        survey.nav.time, assets))
 
 
 def footprint_attributes(survey: Survey) -> dict:

@@ -22,6 +22,7 @@ from lxml import etree
 from rasterio.windows import Window
 
 from ._env import gdal_config
+from .cog import MASK_MODES
 from .grid import MosaicGrid
 from .stats import histogram_bins, statistics_tags, tile_histogram, zeros_to_one
 
@@ -281,7 +282,7 @@ def assemble_pyramid(parts: list, grid: MosaicGrid, bands: int, dtype, crs, fold
         Where the level VRTs, the small levels' GeoTIFFs and ``mosaic.vrt`` go.
     mask : str
         How the COG copied from the VRT marks unseen pixels, a key of
-        :data:`MASK_MODES`: ``"internal"`` (a mask band), ``"alpha"`` (an
+        :data:`lsgis.cog.MASK_MODES`: ``"internal"`` (a mask band), ``"alpha"`` (an
         alpha band) or ``"nodata"`` (0, valid zeros written as 1).
     statistics : bool
         Give the top VRT's bands GDAL's ``STATISTICS_*`` metadata over the
@@ -396,13 +397,6 @@ def _alpha_source(band_el, path, rows, cols, dtype):
     """The mask (0/255) as an alpha band of ``dtype``: opaque is the type's maximum (65535 for 16 bits)."""
     src = _source(band_el, path, MASK_MODES["alpha"], 0, rows, cols, "ComplexSource")
     etree.SubElement(src, "ScaleRatio").text = str(np.iinfo(dtype).max // 255)
-
-
-#: How the COG marks the pixels no frame saw (``--mask``): the bands the marked VRT adds or changes.
-#: ``internal``: a per-dataset mask band (TIFF internal mask), the default; ``alpha``: one more band,
-#: colour interpretation alpha (PHOTOMETRIC=RGB or MINISBLACK, ExtraSamples = unassociated alpha);
-#: ``nodata``: no mask, the nodata value 0 (valid zeros are written as 1).
-MASK_MODES = {"internal": None, "alpha": "mask,1", "nodata": 0}
 
 
 def _marked_vrt(src, grid, k, bands, dtype, crs, path, mask, overviews=(), colours=None, metadata=None) -> Path:

@@ -118,3 +118,18 @@ def stac_item(item_path, polygons, crs, grid, times, assets: dict, now=None) -> 
 def write_stac_item(path, item: dict) -> None:
     """Write ``item`` as JSON to ``path`` (callers pass a temporary name)."""
     Path(path).write_text(json.dumps(item, indent=2) + "\n")
+
+
+def write_survey_item(tmp_path, item_path, survey, crs, grid, mosaic_path, gpkg_path, coverage_path=None) -> None:
+    """The STAC Item of a mosaic's outputs, written to ``tmp_path`` (``lsgis cog --stac``).
+
+    ``survey`` (:class:`lsgis.survey.Survey`) gives the footprints and the
+    navigation's times; ``coverage_path`` None leaves that asset out.
+    """
+    from .gpkg import footprint_polygons
+
+    assets = {"mosaic": (mosaic_path, "cog", ("data", "visual"), "Seafloor mosaic"),
+              "gpkg": (gpkg_path, "gpkg", ("metadata",), "Footprints, track, seamlines and coverage"),
+              "coverage": (coverage_path, "cog", ("metadata", "coverage"), "Frames seeing each cell")}
+    write_stac_item(tmp_path, stac_item(item_path, footprint_polygons(survey.footprints), crs, grid,
+                                        survey.nav.time, assets))

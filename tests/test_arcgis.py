@@ -137,10 +137,13 @@ def test_mask_modes_are_cogs_with_the_same_pixels_and_mask(mosaics):
                          "nodata": {"nodata"}}[mode]
         assert 0.3 < (overview > 0).mean() < 0.97  # the overviews are masked too
         if mode == "alpha":  # opaque is the data type's maximum, as TIFF readers expect
-            with rasterio.open(result.mosaic) as src:
+            with rasterio.open(result.mosaic) as src, rasterio.open(mosaics["internal"].mosaic) as ref:
                 alpha = src.read(src.count)
+                half = (src.height // 2, src.width // 2)
+                alpha_overview, ref_overview = src.read(src.count, out_shape=half), ref.read_masks(1, out_shape=half)
             assert set(np.unique(alpha)) == {0, np.iinfo(alpha.dtype).max} and alpha.dtype == data.dtype
             np.testing.assert_array_equal(alpha > 0, ref_mask)
+            np.testing.assert_array_equal(alpha_overview > 0, ref_overview > 0)  # the alpha band's overviews
         tags = tiff_tags(result.mosaic)
         assert tags[PHOTOMETRIC] == (2,)  # RGB
         assert tags[SAMPLES] == ((4,) if mode == "alpha" else (3,))

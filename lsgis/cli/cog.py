@@ -27,7 +27,8 @@ from .options import (coverage_tif_option, json_option, progress_option, quiet_o
 @click.option("--compress", default="DEFLATE", show_default=True,
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
-@click.option("--mask", "mask", default="internal", show_default=True, type=click.Choice(["internal", "alpha", "nodata"]),
+@click.option("--mask", "mask", default="internal", show_default=True,
+              type=click.Choice(["internal", "alpha", "nodata"]),
               help="How the COG marks pixels no frame saw: internal = a TIFF internal mask; alpha = an alpha band; "
                    "nodata = nodata 0, valid zeros written as 1 (docs/arcgis.md says which to pick).")
 @coverage_tif_option
