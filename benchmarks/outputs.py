@@ -1,0 +1,159 @@
+"""What the GIS-ready outputs cost: statistics, coverage.tif and the --mask modes, against the base commit.
+
+One synthetic survey, mosaicked with ``--workers 1`` by a child process per
+run, variants interleaved within each repeat so machine load hits them
+alike. The baseline is the code of a given commit (``git archive`` into a
+temporary folder), run in the same session. Reported: median wall and CPU
+time of ``mosaic_from_files`` (composite, COG, GeoPackage, coverage.tif),
+the ratio to the baseline, the file sizes, GDAL's COG validation (rio-cogeo,
+strict) of each mosaic, and whether its bytes, or its pixels and mask,
+equal the baseline's.
+
+    .venv/bin/python benchmarks/outputs.py --frames 300 --repeats 3 --base d2fb6ca
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CRS = "EPSG:32625"
+
+CHILD = r"""
+import json, resource, sys, time
+import lsgis
+from lsgis.mosaic import mosaic_from_files
+nav, cam, out, kwargs = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
+t = time.perf_counter()
+mosaic_from_files(nav, out, sys.argv[5], camera_path=cam, workers=1, **kwargs)
+wall = time.perf_counter() - t
+r = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"wall": wall, "cpu": r.ru_utime + r.ru_stime, "code": lsgis.__file__}))
+"""
+
+#: (name, code: "base" or "branch", keyword arguments of mosaic_from_files)
+VARIANTS = [
+    ("base commit (no statistics, no coverage.tif)", "base", {}),
+    ("branch, statistics=False, coverage_tif=False", "branch", {"statistics": False, "coverage_tif": False}),
+    ("branch, statistics, coverage_tif=False", "branch", {"coverage_tif": False}),
+    ("branch default (statistics + coverage.tif)", "branch", {}),
+    ("branch, --mask alpha", "branch", {"mask": "alpha"}),
+    ("branch, --mask nodata", "branch", {"mask": "nodata"}),
+]
+
+
+def digest(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def pixels_and_mask(path):
+    import numpy as np
+    import rasterio
+
+    with rasterio.open(path) as src:
+        bands = [b for b in range(1, src.count + 1) if src.colorinterp[b - 1].name != "alpha"]
+        data, mask = src.read(bands), src.read_masks(1) > 0
+    return np.where(mask, data, 0), mask
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--base", default="d2fb6ca", help="Commit whose code is the baseline.")
+    a = parser.parse_args()
+    import numpy as np
+    from rasterio import open as rasterio_open
+    from rio_cogeo.cogeo import cog_validate
+
+    started = time.time()
+    with tempfile.TemporaryDirectory(prefix="lsgis-outputs-") as tmp:
+        tmp = Path(tmp)
+        base = tmp / "base"
+        base.mkdir()
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", a.base, "lsgis"], check=True,
+                                 capture_output=True).stdout
+        tarfile.open(fileobj=io.BytesIO(archive)).extractall(base)
+        trees = {"base": base, "branch": ROOT}
+        subprocess.run([sys.executable, "-m", "lsgis.cli.main", "synth", str(tmp / "survey"), "--frames",
+                        str(a.frames), "-q"], check=True, stdout=subprocess.DEVNULL,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+        nav, cam = tmp / "survey" / "navigation.txt", tmp / "survey" / "camera.json"
+        rows = {name: {"wall": [], "cpu": []} for name, _, _ in VARIANTS}
+        outputs = {}
+        for k in range(a.repeats):
+            for i, (name, code, kwargs) in enumerate(VARIANTS):
+                out = tmp / f"v{i}" / "m.tif"
+                res = subprocess.run([sys.executable, "-c", CHILD, str(nav), str(cam), str(out), json.dumps(kwargs),
+                                      CRS], check=True, capture_output=True, text=True, cwd=tmp,
+                                     # cwd: ``python -c`` puts the working folder first on sys.path
+                                     env={**os.environ, "PYTHONPATH": str(trees[code])})
+                t = json.loads(res.stdout.strip().splitlines()[-1])
+                if not t["code"].startswith(str(trees[code])):
+                    raise SystemExit(f"{name}: ran {t['code']}, not the {code} code")
+                rows[name]["wall"].append(t["wall"])
+                rows[name]["cpu"].append(t["cpu"])
+                outputs[name] = out
+        base_name = VARIANTS[0][0]
+        base_out = outputs[base_name]
+        base_wall = statistics.median(rows[base_name]["wall"])
+        ref_data, ref_mask = pixels_and_mask(base_out)
+        lines = [f"# lsgis outputs benchmark ({a.frames} frames)", "",
+                 f"Generated by `benchmarks/outputs.py --frames {a.frames} --repeats {a.repeats} --base {a.base}` "
+                 f"on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime(started))}; load average at start "
+                 f"{os.getloadavg()[0]:.2f}. `--workers 1`; median of {a.repeats}, variants interleaved.", "",
+                 "| variant | wall s | x base | CPU s | mosaic MB | coverage.tif KB | COG valid (strict) "
+                 "| same bytes as base | same pixels+mask as base |",
+                 "|---|---:|---:|---:|---:|---:|---|---|---|"]
+        for name, _, kwargs in VARIANTS:
+            out = outputs[name]
+            wall, cpu = statistics.median(rows[name]["wall"]), statistics.median(rows[name]["cpu"])
+            coverage = out.with_name("m.coverage.tif")
+            valid, errors, warnings = cog_validate(str(out), strict=True)
+            data, mask = pixels_and_mask(out)
+            expected = np.where(ref_mask & (ref_data == 0), 1, ref_data) if kwargs.get("mask") == "nodata" \
+                else ref_data
+            same_pixels = bool(np.array_equal(mask, ref_mask) and np.array_equal(data, expected))
+            lines.append(f"| {name} | {wall:.2f} | {wall / base_wall:.3f} | {cpu:.2f} | "
+                         f"{out.stat().st_size / 1e6:.2f} | "
+                         f"{coverage.stat().st_size / 1e3 if coverage.exists() else 0:.1f} | "
+                         f"{'yes' if valid else 'NO ' + '; '.join(errors + warnings)} | "
+                         f"{'yes' if digest(out) == digest(base_out) else 'no'} | "
+                         f"{'yes' if same_pixels else 'NO'}"
+                         f"{' (zeros as 1)' if kwargs.get('mask') == 'nodata' else ''} |")
+        # The statistics' own cost, free of the machine's noise: the histograms of every 512-px tile of the
+        # mosaic (what PyramidWriter does per tile), timed in this process.
+        from lsgis.stats import statistics_tags, tile_histogram
+
+        with rasterio_open(base_out) as src:
+            tiles = [(src.read(window=w), src.read_masks(1, window=w) > 0) for _, w in src.block_windows(1)]
+        costs = []
+        for _ in range(a.repeats):
+            t = time.perf_counter()
+            histogram = sum(tile_histogram(d, v) for d, v in tiles)
+            statistics_tags(histogram, ref_mask.size)
+            costs.append(time.perf_counter() - t)
+        lines += ["", f"Histograms and statistics alone over the mosaic's {len(tiles)} tiles "
+                      f"({ref_mask.size / 1e6:.1f} Mpx, {ref_mask.mean():.0%} valid): median "
+                      f"{statistics.median(costs):.3f} s of {a.repeats} (all: "
+                      f"{', '.join(f'{c:.3f}' for c in costs)})."]
+        lines += ["", "Walls of every run (s): " + "; ".join(
+            f"{name}: {', '.join(f'{w:.2f}' for w in rows[name]['wall'])}" for name, _, _ in VARIANTS)]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    (ROOT / "benchmarks" / "results-outputs-latest.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
