@@ -33,8 +33,9 @@ class TileAccumulator:
         full = shape if bands == 1 else shape + (bands,)
         self.dtype = np.dtype(dtype)
         soft = taus is not None
-        if soft:  # arrays that never leave the tile (result() returns new ones): reused, thread by thread
-            self.data = scratch("data", full, np.float32, 0.0)
+        self.full = full
+        if soft:  # result() writes the pixels itself; best never leaves the tile: reused, thread by thread
+            self.data = None
             self.best = scratch("best", shape, np.float32, np.inf)
         else:
             self.data = np.zeros(full, dtype=np.float32 if mean else dtype)
@@ -72,8 +73,11 @@ class TileAccumulator:
             # Each pixel: its nadir frame's high band plus the soft sum, I - up(L_0) + up(S), summed as
             # I + up(S - L_0) on the nadir frame's part of the tile: one upsampling per frame, not two,
             # and pixels no frame sees are never written (the soft bands reach a little beyond the frames).
-            out, q = self.data, coarser.factor
-            for (r, c, rows, cols), data, frame in self.highs:
+            # In the frames' dtype at once: OpenCV's add rounds and saturates as the float sum's conversion
+            # would (unseen pixels stay 0).
+            out, q = np.zeros(self.full, self.dtype), coarser.factor
+            depth = cv2.CV_8U if self.dtype == np.uint8 else cv2.CV_16U
+            for (r, c, rows, cols), data, won in self.highs:
                 # the coarse pixels the upsampling reads (the window itself on the full grid)
                 if q == 1:
                     (r0, r1), (c0, c1) = (r, r + rows), (c, c + cols)
@@ -81,14 +85,10 @@ class TileAccumulator:
                     (r0, r1), (c0, c1) = cover(r, rows, q), cover(c, cols, q)
                 soft = acc[r0 - coarser.row0:r1 - coarser.row0, c0 - coarser.col0:c1 - coarser.col0]
                 rest = upsample(soft - data.low(0, q, r0, c0, r1 - r0, c1 - c0), r0, c0, q, r, c, rows, cols)
-                value = cv2.add(data.image(r, c, rows, cols), rest, dtype=cv2.CV_32F)
-                won = self.label[r - self.row0:r - self.row0 + rows, c - self.col0:c - self.col0 + cols] == frame
+                value = cv2.add(data.image(r, c, rows, cols), rest, dtype=depth)
                 sub = out[r - self.row0:r - self.row0 + rows, c - self.col0:c - self.col0 + cols]
                 np.copyto(sub, value, where=_expand(won, value))
-            if self.dtype == np.uint8:  # OpenCV's saturating, rounding conversion: 4x numpy's
-                return cv2.convertScaleAbs(np.maximum(out, 0, out=out))
-            top = float(np.iinfo(self.dtype).max)
-            return np.clip(np.rint(out), 0, top).astype(self.dtype)
+            return out
         if self.count is None:
             return self.data
         count = np.maximum(self.count, 1).astype(np.float32)
@@ -422,12 +422,14 @@ def blend_multiband(tile, data, score, window, frame):
         if sub is not None:
             boxes[k] = (box, sub, lv.row0 + box[0].start + sub[0].start, lv.col0 + box[1].start + sub[1].start,
                         sub[0].stop - sub[0].start, sub[1].stop - sub[1].start)
-    win = None
+    win = won = None
     if score is not None:
-        win = _box(tile.label[window] == frame)
-    if win is not None:
-        win = (tile.row0 + window[0].start + win[0].start, tile.col0 + window[1].start + win[1].start,
-               win[0].stop - win[0].start, win[1].stop - win[1].start)
+        mine = tile.label[window] == frame
+        box = _box(mine)
+        if box is not None:
+            won = mine[box]  # where this frame is the nadir one, on its bounding box
+            win = (tile.row0 + window[0].start + box[0].start, tile.col0 + window[1].start + box[1].start,
+                   box[0].stop - box[0].start, box[1].stop - box[1].start)
     if data.coarse is None or any(lv.factor == 1 for lv in levels):  # else the warps are all made already
         for k, got in enumerate(boxes):
             if got is not None:
@@ -449,7 +451,7 @@ def blend_multiband(tile, data, score, window, frame):
         lv.den[box][sub] += weight
         lv.num[box][sub] += band * (weight[:, :, None] if band.ndim == 3 else weight)  # band may be a cached warp
     if win is not None:  # the high band, where this frame is the nadir one: added once the soft sum is known
-        tile.highs.append((win, data, frame))
+        tile.highs.append((win, data, won))
 
 
 blend_multiband.rank = rank_nadir

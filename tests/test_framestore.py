@@ -80,7 +80,7 @@ def test_the_compositor_reads_the_planning_pass_frames_and_the_mosaic_is_the_sam
         assert np.array_equal(a.read(), b.read()) and np.array_equal(a.read_masks(1), b.read_masks(1))
     # the store's folder is gone, and nothing else was left beside the outputs
     assert not made[0].folder.exists()
-    assert sorted(p.name for p in (tmp_path / "on").iterdir()) == ["m.gpkg", "m.tif"]
+    assert sorted(p.name for p in (tmp_path / "on").iterdir()) == ["m.coverage.tif", "m.gpkg", "m.tif"]
 
 
 def test_no_store_for_raw_pixels_and_none_left_after_a_failure(realistic, tmp_path, monkeypatch):
