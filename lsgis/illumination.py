@@ -95,6 +95,8 @@ class Illumination:
                 # rounding and saturating into the frame's dtype (4x the float pipeline below).
                 scale, offset = maps
                 depth = cv2.CV_8U if dtype == np.uint8 else cv2.CV_16U
+                if offset is None:  # no veil: one pass
+                    return cv2.multiply(image, scale, dtype=depth)
                 return cv2.subtract(cv2.multiply(image, scale, dtype=cv2.CV_32F), offset, dtype=depth)
         top = float(np.iinfo(dtype).max)
         f = image.astype(np.float32)
@@ -179,7 +181,8 @@ class LampModel:
 
     def affine(self, position: int, shape):
         """``(scale, offset)``, float32 arrays shaped like the frame, with :meth:`correct` equal to
-        ``frame * scale - offset``; None where it is not that (no gains; luma-guided chroma).
+        ``frame * scale - offset`` (``offset`` None: no veil); None where it is not that (no gains;
+        luma-guided chroma).
 
         Both are formed on the surfaces' coarse grid and resized once each, so
         they are the surfaces' ratios interpolated, where :meth:`correct`
@@ -195,14 +198,14 @@ class LampModel:
             g, flat = g.mean(), flat.mean(axis=2)  # a grey frame of a colour model: as correct() does
         scale = 1.0 / (g * flat)
         offset = None
-        if self.veils is not None:
+        if self.veils is not None and np.any(self.veils):  # fit_lamp keeps no veil where none helped
             veil = self._small(position, self.veils)
             offset = (veil if len(shape) == 3 else veil.mean(axis=2)) / flat
         size = (shape[1], shape[0])
         scale = cv2.resize(scale, size, interpolation=cv2.INTER_LINEAR)
-        offset = np.zeros_like(scale) if offset is None else cv2.resize(offset, size, interpolation=cv2.INTER_LINEAR)
+        offset = None if offset is None else cv2.resize(offset, size, interpolation=cv2.INTER_LINEAR)
         if len(shape) == 3 and scale.ndim == 2:  # one band: cv2.resize drops the axis
-            scale, offset = scale[:, :, None], offset[:, :, None]
+            scale, offset = scale[:, :, None], None if offset is None else offset[:, :, None]
         return scale, offset
 
     def _small(self, position, coefs):
