@@ -1,4 +1,4 @@
-"""The bad-input corpus (issue 7): every command, every input kind, one table.
+"""The bad-input corpus: every command, every input kind, one table.
 
 Each row of :data:`CASES` damages a private copy of a tiny survey (or builds a
 bad file) and returns the command line to run; the test then checks the
