@@ -192,6 +192,8 @@ class LampModel:
         colour = len(shape) == 3 and shape[2] == 3
         if self.gains is None or (self.chroma > 0 and colour):
             return None
+        if len(shape) == 3 and shape[2] != self.coefs.shape[-1]:
+            return None  # a frame of other bands than the survey's (the compositor rejects it, named)
         g = np.asarray(self.gains[position], dtype=np.float32)
         flat = np.maximum(self._small(position, self.coefs), np.float32(self.floor))
         if len(shape) == 2:
