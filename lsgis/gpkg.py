@@ -168,7 +168,7 @@ def epoch_to_datetime(seconds) -> np.ndarray:
     seconds = np.asarray(seconds, dtype=float)
     ms = np.rint(np.where(np.isfinite(seconds), seconds, 0.0) * 1e3).astype(np.int64)
     out = ms.astype("datetime64[ms]")
-    out[~np.isfinite(seconds)] = np.datetime64("NaT")
+    out[~np.isfinite(seconds)] = np.datetime64("NaT", "ms")  # a unit: numpy 2.5 deprecates the generic one
     return out
 
 
