@@ -54,7 +54,8 @@ in_release() {
     cd / && umount -l /.old-root && rmdir /.old-root
     exec env -i "${@:3}"' _ "$1" "$ROOT" \
     HOME=/root LANG=C.UTF-8 PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin \
-    PIP_CERT=/etc/ssl/certs/ca-certificates.crt SSL_CERT_FILE=/etc/ssl/certs/ca-certificates.crt \
+    PIP_CERT=/etc/ssl/host-ca-certificates.crt SSL_CERT_FILE=/etc/ssl/host-ca-certificates.crt \
+    REQUESTS_CA_BUNDLE=/etc/ssl/host-ca-certificates.crt NODE_EXTRA_CA_CERTS=/etc/ssl/host-ca-certificates.crt \
     ${TESTS+"TESTS=$TESTS"} ${QGIS_TESTS+"QGIS_TESTS=$QGIS_TESTS"} \
     ${http_proxy+"http_proxy=$http_proxy"} ${https_proxy+"https_proxy=$https_proxy"} \
     ${no_proxy+"no_proxy=$no_proxy"} /bin/bash -c "$2"
@@ -81,8 +82,11 @@ for rel in "${releases[@]}"; do
   fi
   mkdir -p "$dir/src" "$dir/proc" "$dir/sys" "$dir/dev"
   cp /etc/resolv.conf "$dir/etc/resolv.conf"
-  # The host's trust (a network behind a TLS-inspecting proxy has its CA here), so pip works inside.
-  cp /etc/ssl/certs/ca-certificates.crt "$dir/etc/ssl/certs/ca-certificates.crt" 2>/dev/null || true
+  # The host's trust (a network behind a TLS-inspecting proxy has its CA here), so pip and npm work
+  # inside. A file of its own: installing ca-certificates in the chroot rewrites the system bundle
+  # from Debian's list alone.
+  mkdir -p "$dir/etc/ssl"
+  cp /etc/ssl/certs/ca-certificates.crt "$dir/etc/ssl/host-ca-certificates.crt"
   command=$(make_command "$rel")
   echo "== $rel (chroot .cache/debian-$rel): $command"
   # make and the tools the project's own make files need; the rest (python3-venv, QGIS, Chromium,

@@ -125,8 +125,10 @@ def test_run_and_load_results_adds_styled_layers(plugin, survey, tmp_path):
 def test_footprints_writes_no_mosaic(mode, survey, tmp_path):
     result = processing.run("lsgis:footprints", {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]),
                                                  "CRS": "EPSG:32625", "OUTPUT_GPKG": str(tmp_path / "fp.gpkg")})
-    # lsgis writes the GeoPackage alone; QGIS 3.40's GDAL may add its statistics (fp.gpkg.aux.xml).
-    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".aux.xml")) == ["fp.gpkg"]
+    # The GeoPackage and its coverage as a COG beside it (for ArcGIS), no mosaic; QGIS 3.40's GDAL may
+    # add its statistics (fp.gpkg.aux.xml).
+    names = sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".aux.xml"))
+    assert names == ["fp.coverage.tif", "fp.gpkg"]
     layer = QgsVectorLayer(result["FOOTPRINTS"], "fp", "ogr")
     assert layer.isValid() and layer.featureCount() == 30
     assert QgsRasterLayer(result["COVERAGE"], "c", "gdal").isValid()
