@@ -39,9 +39,10 @@ demo: $(STAMP)
 
 # Every suite: the library and CLI here (the web viewer in headless Chromium: mk/web.mk), then the
 # QGIS plugin in a real QGIS (mk/qgis.mk). TESTS narrows the library suite (pytest arguments, e.g.
-# TESTS="-x tests/test_geometry.py"), QGIS_TESTS the plugin's (default tests/qgis).
+# TESTS="-x tests/test_geometry.py"), QGIS_TESTS the plugin's (default tests/qgis). Debian's QGIS
+# first: its python3-gdal brings GDAL's validate_gpkg.py, which a library test runs on the GeoPackage.
 TESTS ?=
-test: $(STAMP) web-deps
+test: qgis-system $(STAMP) web-deps
 	LSGIS_WEB_NODE_MODULES=$(abspath $(WEB_CACHE)) $(PY) -m pytest -q --ignore=tests/qgis $(TESTS)
 	$(MAKE) test-qgis
 
