@@ -1,4 +1,5 @@
-"""Process state lsgis sets, in one place: GDAL's cache and threads, OpenCV's log, BLAS's threads.
+"""Process state lsgis sets, in one place: GDAL's cache and threads, OpenCV's log and threads, BLAS's
+threads.
 
 Nothing here acts on import. Each setting is made for the duration of a call
 (a context manager) and undone after it, so a program that imports lsgis
@@ -120,6 +121,41 @@ def opencv_quiet():
 #: OpenCV's ``LOG_LEVEL_SILENT``.
 OPENCV_SILENT = 0
 
+#: OpenCV's threads while lsgis runs its own. OpenCV splits each call (a warp, a resize) over a
+#: pool of its own, whose threads spin (``sched_yield``) waiting for work: from lsgis's threads,
+#: which already keep every core busy, that is work for nothing. Measured at 600 frames on 2 cores
+#: (docs/imagery.md, "Cost"): 5-7 % less CPU for a mosaic, nadir or multiband, at 3,000 frames.
+OPENCV_THREADS = 1
+
+_threads_lock = threading.Lock()
+_threads_users = 0
+_threads_saved = None
+
+
+@contextmanager
+def opencv_threads(threads: int | None = None):
+    """OpenCV on ``threads`` threads (default :data:`OPENCV_THREADS`) while the block runs.
+
+    ``cv2.setNumThreads`` is process-wide and lsgis's blocks may run on
+    several threads at once: the first thread in saves OpenCV's count, the
+    last one out restores it.
+    """
+    global _threads_users, _threads_saved
+    import cv2
+
+    with _threads_lock:
+        if _threads_users == 0:
+            _threads_saved = cv2.getNumThreads()
+            cv2.setNumThreads(int(OPENCV_THREADS if threads is None else threads))
+        _threads_users += 1
+    try:
+        yield
+    finally:
+        with _threads_lock:
+            _threads_users -= 1
+            if _threads_users == 0:
+                cv2.setNumThreads(_threads_saved)
+
 
 def _opencv_log_functions():
     """OpenCV's (get, set) log level: ``cv2.getLogLevel`` up to 4.11, ``cv2.utils.logging`` after."""
@@ -162,3 +198,10 @@ def limit_blas_threads(threads: int | None = None) -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=int(BLAS_THREADS if threads is None else threads), user_api="blas")
+
+
+def limit_opencv_threads(threads: int | None = None) -> None:
+    """:func:`opencv_threads` for the rest of the process's life: for processes lsgis owns (its workers)."""
+    import cv2
+
+    cv2.setNumThreads(int(OPENCV_THREADS if threads is None else threads))

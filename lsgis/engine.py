@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._env import limit_blas_threads
+from ._env import limit_blas_threads, limit_opencv_threads
 from .errors import BadFrameWarning, ImageError, OptionError
 from .grid import MosaicGrid
 from .pyramid import PyramidWriter, reduce_for_pyramid
@@ -190,8 +190,9 @@ _JOB = None
 def _init_worker(job):
     global _JOB
     _JOB = job
-    # The worker's whole life is lsgis's own parallel work (lsgis._env.blas_threads).
+    # The worker's whole life is lsgis's own parallel work (lsgis._env.blas_threads, opencv_threads).
     limit_blas_threads()
+    limit_opencv_threads()
     # A worker must not outlive its parent: a killed run (SIGKILL) would
     # otherwise leave workers writing into the folder a --resume reads.
     if sys.platform.startswith("linux"):

@@ -22,7 +22,7 @@ import rasterio.errors
 import shapely
 from rasterio.windows import Window
 
-from ._env import blas_threads, gdal_threads
+from ._env import blas_threads, gdal_threads, opencv_threads
 from .framestore import FrameStore
 from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
 from .cog import check_mask, cog_profile, write_cog
@@ -499,7 +499,8 @@ DEFAULT_BLEND = "multiband"
 DEFAULT_CORRECTION = "lamp"
 
 
-@blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS)
+@blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS, OPENCV_THREADS)
+@opencv_threads()
 def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend=DEFAULT_BLEND,
                  compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,

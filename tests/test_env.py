@@ -127,3 +127,39 @@ def test_the_mosaic_fits_its_lamp_model_with_one_blas_thread(small_survey, tmp_p
     d = small_survey["dir"]
     mosaic_from_files(d / "navigation.txt", tmp_path / "m.tif", "EPSG:32625", camera_path=d / "camera.json")
     assert seen == [[1]] and _blas_threads() == before
+
+
+def test_opencv_threads_limited_inside_nested_and_restored_after():
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        with _env.opencv_threads():
+            with _env.opencv_threads():
+                assert cv2.getNumThreads() == _env.OPENCV_THREADS == 1
+            assert cv2.getNumThreads() == 1  # the outer block still runs
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_the_mosaic_warps_with_one_opencv_thread(small_survey, tmp_path, monkeypatch):
+    """lsgis's threads keep the cores busy; OpenCV's pool under each call only spun."""
+    import cv2
+
+    import lsgis.warp as warp
+    from lsgis.mosaic import mosaic_from_files
+
+    seen = set()
+    real = warp.FrameWarper.warp_score
+    monkeypatch.setattr(warp.FrameWarper, "warp_score",
+                        lambda self, *a, **k: seen.add(cv2.getNumThreads()) or real(self, *a, **k))
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        d = small_survey["dir"]
+        mosaic_from_files(d / "navigation.txt", tmp_path / "m.tif", "EPSG:32625", camera_path=d / "camera.json")
+        assert seen == {1} and cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
