@@ -623,8 +623,14 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     alts = heights[np.unique(frame)]
     which, nbins = _altitude_bins(alts, max_bins, per_bin)
     centres = np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
-    phi = _poly_terms(np.asarray(u, np.float64)[keep] / W * 2 - 1, np.asarray(v, np.float64)[keep] / H * 2 - 1)
-    basis = _SurfaceBasis(_bin_weights(heights, centres)[frame], phi)
+    # float32, made a chunk at a time: 8 terms per sample are the fit's largest array (704 MB in
+    # float64 on 11 million samples, 20,823 frames); products with them are made in float64.
+    us, vs = np.asarray(u, np.float64)[keep] / W * 2 - 1, np.asarray(v, np.float64)[keep] / H * 2 - 1
+    phi = np.empty((len(us), 8), np.float32)
+    for s in range(0, len(us), BASIS_CHUNK):
+        phi[s:s + BASIS_CHUNK] = _poly_terms(us[s:s + BASIS_CHUNK], vs[s:s + BASIS_CHUNK])
+    del us, vs
+    basis = _SurfaceBasis(_bin_weights(heights, centres), frame, phi)
     gw = 24  # the surfaces on a grid over the frame, for the gauges
     gh = max(2, gw * H // W)
     on_grid = _poly_terms(*np.meshgrid((np.arange(gw) + 0.5) / gw * 2 - 1, (np.arange(gh) + 0.5) / gh * 2 - 1))
@@ -654,26 +660,39 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
 class _SurfaceBasis:
     """The surfaces' design matrix (samples, bins x 8), never built whole.
 
-    Row ``s`` is ``kron(bin weights of s, poly terms of s)``: two bins' terms
-    at most are non-zero. Dense it would be 32 float64 per sample (410 MB on
-    1.6 million samples, 3,000 LUSTRE frames); kept as its two factors,
-    ``basis @ coef`` costs one (samples, bins) product, and ``basis[rows]`` is
-    dense only for the few tens of thousands of rows the surfaces are fitted on.
+    Row ``s`` is ``kron(bin weights of s's frame, poly terms of s)``: two bins'
+    terms at most are non-zero. Dense it would be 32 float64 per sample (410 MB
+    on 1.6 million samples, 3,000 LUSTRE frames); kept as its factors (the bin
+    weights per frame, not per sample), ``basis @ coef`` costs one (samples,
+    bins) product, made :data:`BASIS_CHUNK` samples at a time in float64 (the
+    terms are kept in float32) so that its temporaries stay small (11 million
+    samples at 20,823 frames), and
+    ``basis[rows]`` is dense only for the few tens of thousands of rows the
+    surfaces are fitted on.
     """
 
-    def __init__(self, weights, terms):
-        self.weights, self.terms = weights, terms
+    def __init__(self, frame_weights, frame, terms):
+        self.frame_weights, self.frame, self.terms = frame_weights, frame, terms
 
     def __len__(self):
-        return len(self.weights)
+        return len(self.frame)
 
     def __getitem__(self, rows):
-        w, t = self.weights[rows], self.terms[rows]
+        w, t = self.frame_weights[self.frame[rows]], self.terms[rows].astype(np.float64)
         return (w[:, :, None] * t[:, None, :]).reshape(len(w), -1)
 
     def __matmul__(self, coef):
-        coef = np.asarray(coef, np.float64).reshape(self.weights.shape[1], -1)
-        return np.einsum("sb,sb->s", self.weights, self.terms @ coef.T)
+        coef = np.asarray(coef, np.float64).reshape(self.frame_weights.shape[1], -1)
+        out = np.empty(len(self.frame))
+        for s in range(0, len(out), BASIS_CHUNK):
+            rows = slice(s, s + BASIS_CHUNK)
+            terms = self.terms[rows].astype(np.float64)
+            out[rows] = np.einsum("sb,sb->s", self.frame_weights[self.frame[rows]], terms @ coef.T)
+        return out
+
+
+#: Samples :class:`_SurfaceBasis` multiplies at a time.
+BASIS_CHUNK = 1 << 20
 
 
 class _LampFit:
@@ -686,10 +705,15 @@ class _LampFit:
         self.has = self.counts > 0
         self.subset = np.unique(np.linspace(0, len(frame) - 1, min(len(frame), SURFACE_SAMPLES)).astype(np.int64))
 
-    def _albedo(self, o, e, F, V, w):
+    def _albedo(self, o, e, F, V, w=None):
+        """Each cell's albedo given gains ``e``, surfaces ``F``, ``V`` and sample weights ``w`` (None: all 1,
+        without an array of ones: over all samples, each temporary is 88 MB per 11 million)."""
         g = e[self.frame] * F
-        num = np.bincount(self.cell, w * g * (o - e[self.frame] * V), self.m)
-        return num / np.maximum(np.bincount(self.cell, w * g * g, self.m), 1e-12)
+        r = o if V is None else o - e[self.frame] * V  # V None: no veil
+        if w is not None:
+            wg = w * g
+            return np.bincount(self.cell, wg * r, self.m) / np.maximum(np.bincount(self.cell, wg * g, self.m), 1e-12)
+        return np.bincount(self.cell, g * r, self.m) / np.maximum(np.bincount(self.cell, g * g, self.m), 1e-12)
 
     def solve(self, o, veil, iterations, inner, shape=True):
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``.
@@ -753,15 +777,17 @@ class _LampFit:
         elsewhere: the gains from these samples, and a scale so that corrected frames keep the raw
         frames' mean brightness."""
         frame, n = self.frame, self.n
-        F, V = self.basis @ a, self.basis @ vc
-        w = np.ones(len(o))
+        # No veil (the fit keeps none where none helped): no array of zeros over every sample.
+        F, V = self.basis @ a, (self.basis @ vc if np.any(vc) else None)
         e = np.where(self.has & (e > 0), e, np.median(e[e > 0]) if (e > 0).any() else 1.0)
         for _ in range(int(sweeps)):
-            albedo = self._albedo(o, e, F, V, w)
-            model = F * albedo[self.cell] + V
+            albedo = self._albedo(o, e, F, V)
+            model = F * albedo[self.cell]
+            if V is not None:
+                model += V
             den = np.bincount(frame, model * model, n)
             e = np.where(den > 0, np.bincount(frame, o * model, n) / np.where(den > 0, den, 1.0), 1.0)
-        albedo = self._albedo(o, e, F, V, w)
+        albedo = self._albedo(o, e, F, V)
         k = float(o.mean()) / max(float(albedo[self.cell].mean()), 1e-9)
         return a.reshape(self.bins, 8), vc.reshape(self.bins, 8) * k, e / k
 
@@ -791,8 +817,22 @@ def _surface_coefficients(small):
 
 
 def _poly_terms(u, v):
-    r2 = u * u + v * v
-    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v, r2 * r2, r2 * r2 * r2], axis=-1)
+    """The surfaces' 8 terms at ``(u, v)`` (each in [-1, 1]), on a new last axis.
+
+    Written term by term into the result: a stack of 8 temporaries was the
+    lamp planning's peak memory (1.4 GB on 11 million samples, 20,823 frames).
+    """
+    u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    out = np.empty(u.shape + (8,))
+    out[..., 0] = 1.0
+    out[..., 1], out[..., 2] = u, v
+    np.multiply(u, u, out=out[..., 3])
+    np.multiply(u, v, out=out[..., 4])
+    np.multiply(v, v, out=out[..., 5])
+    r2 = out[..., 3] + out[..., 5]
+    np.multiply(r2, r2, out=out[..., 6])
+    np.multiply(out[..., 6], r2, out=out[..., 7])
+    return out
 
 
 def _smooth_surface(small, width, height):
@@ -1083,6 +1123,7 @@ def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, p
     point, frame, value, u, v = overlap_samples(survey, points_across=points_across, workers=workers,
                                                 skip_bad_frames=skip_bad_frames, progress=stage(0.9, 0.1),
                                                 per_channel=True, positions=True, frames=frames)
+    del frames  # the reduced frames are the samples now
     value = value.reshape(len(value), -1)
     chroma = 0.0
     if value.shape[1] == 3 and len(frame) and jpeg_chroma_subsampled(survey.nav.paths[int(frame[0])]):
