@@ -1,7 +1,6 @@
 """The GeoPackage's seamlines, checked against the synthetic truth (poses cast by lsgis.synth, SciPy rotations)."""
 
 import json
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -215,9 +214,9 @@ def test_an_area_lists_the_frames_it_was_taken_from(reference):
     assert 1 <= len(taken) < len(find_frames(gpkg, area))
 
 
-@pytest.mark.skipif(not VALIDATE_GPKG.exists() or not shutil.which("python3"),
-                    reason="GDAL's validate_gpkg.py (Debian python3-gdal) is not installed")
 def test_geopackage_validates(reference):
+    if not VALIDATE_GPKG.exists():  # make test installs it (Debian's QGIS brings python3-gdal)
+        pytest.fail(f"GDAL's {VALIDATE_GPKG} is not installed: apt-get install python3-gdal", pytrace=False)
     res = subprocess.run(["/usr/bin/python3", str(VALIDATE_GPKG), str(reference.with_suffix(".gpkg"))],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr

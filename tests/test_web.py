@@ -218,6 +218,14 @@ def test_cli_serve_answers_ranges_until_interrupted(survey_site):
 
 # --- the page in a browser ----------------------------------------------------------------------
 
+def _require_browser():
+    """Fail, naming what to install, when the browser test cannot run (make test installs it all):
+    a skipped viewer test would read as a passing one."""
+    missing = _browser_missing()
+    if missing:
+        pytest.fail(missing, pytrace=False)
+
+
 def _browser_missing():
     if not Path(CHROMIUM).exists():
         return "Chromium not installed (make test installs it: apt-get install chromium, as root on Debian)"
@@ -257,9 +265,7 @@ def _correlation(a, b):
 @pytest.mark.slow
 def test_viewer_in_chromium(survey_site, tmp_path):
     """The page shows the COG, transparent where no frame saw, reads < 1% of it, and lists the frames at a click."""
-    missing = _browser_missing()
-    if missing:
-        pytest.skip(missing)
+    _require_browser()
     nav = survey_site["survey"]["pose"]
     # Between two frames of a line (1 m past frame k's nadir toward k+1), and a frame's own nadir.
     clicks = [[float(nav["x"][2]), float(nav["y"][2] + 1.0)], [float(nav["x"][12]), float(nav["y"][12])]]
@@ -316,9 +322,7 @@ def test_viewer_screenshot(survey_site, tmp_path):
     With LSGIS_SCREENSHOT_DIR set it becomes that folder's web-viewer.png (make web-screenshot:
     docs/img/web-viewer.png).
     """
-    missing = _browser_missing()
-    if missing:
-        pytest.skip(missing)
+    _require_browser()
     nav = survey_site["survey"]["pose"]
     shot = tmp_path / "web-viewer.png"
     click = [float(nav["x"][10]), float(nav["y"][10] + 1.2)]

@@ -28,11 +28,13 @@ try {
   page.on('console', (m) => { if (m.type() === 'error') out.errors.push(m.text()); });
   await page.goto(job.url, {waitUntil: 'load'});
   await page.waitForFunction(() => window.lsgis !== undefined, null, {timeout: 30000});
-  // The first view: wait until the map has drawn every tile it asked for and the vectors are in.
-  // A render is asked for each time: the first one may have completed before this listens.
+  // The first view: wait until the COG's header is read (its source 'ready': before that the layer
+  // draws nothing and a render still completes), the map has drawn every tile it asked for, and the
+  // vectors are in. A render is asked for each time: the first may have completed before this listens.
   await page.evaluate(() => new Promise((resolve, reject) => {
     const {map, layers} = window.lsgis;
-    const ready = () => layers.footprints.getSource().getState() === 'ready' &&
+    const ready = () => layers.mosaic.getSource().getState() === 'ready' &&
+      layers.footprints.getSource().getState() === 'ready' &&
       layers.footprints.getSource().getFeatures().length > 0;
     const check = () => { if (ready()) resolve(); else { map.once('rendercomplete', check); map.render(); } };
     setTimeout(() => reject(new Error('the first view did not complete in 90 s')), 90000);
