@@ -48,9 +48,36 @@ def gdal_threads(workers=None) -> int:
     return max(1, int(workers))
 
 
-_cache_lock = threading.Lock()
-_cache_users = 0
-_cache_saved = None
+class _Shared:
+    """A process-wide setting that lsgis's blocks hold, on any number of threads at once.
+
+    The first block in saves the caller's value, each block sets its own, the
+    last one out restores the caller's (a per-block restore would let one
+    thread undo another's setting while that one still runs).
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._users = 0
+        self._saved = None
+
+    @contextmanager
+    def held(self, get, set_, value):
+        with self._lock:
+            if self._users == 0:
+                self._saved = get()
+            self._users += 1
+            set_(value)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._users -= 1
+                if self._users == 0:
+                    set_(self._saved)
+
+
+_CACHE = _Shared()
 
 
 @contextmanager
@@ -66,7 +93,6 @@ def gdal_config(cache_bytes: int | None = None, threads=None, **options):
     caller's cache, the last one out restores it (rasterio's own restore
     happens per ``Env`` and would let one thread undo another's).
     """
-    global _cache_users, _cache_saved
     import rasterio
     from rasterio.env import set_gdal_config
 
@@ -74,24 +100,12 @@ def gdal_config(cache_bytes: int | None = None, threads=None, **options):
     config = dict(options)
     if threads is not None:
         config["GDAL_NUM_THREADS"] = str(int(threads))
-    with _cache_lock:
-        if _cache_users == 0:
-            _cache_saved = effective_cache_bytes()
-        _cache_users += 1
-        set_gdal_config("GDAL_CACHEMAX", cache)
-    try:
+    with _CACHE.held(effective_cache_bytes, lambda v: set_gdal_config("GDAL_CACHEMAX", v), cache):
         with rasterio.Env(**config):
             yield
-    finally:
-        with _cache_lock:
-            _cache_users -= 1
-            if _cache_users == 0:
-                set_gdal_config("GDAL_CACHEMAX", _cache_saved)
 
 
-_opencv_lock = threading.Lock()
-_opencv_users = 0
-_opencv_saved = None
+_OPENCV_LOG = _Shared()
 
 
 @contextmanager
@@ -102,20 +116,8 @@ def opencv_quiet():
     threads at once: the first thread in saves the level, the last one out
     restores it.
     """
-    global _opencv_users, _opencv_saved
-    get, set_ = _opencv_log_functions()
-    with _opencv_lock:
-        if _opencv_users == 0:
-            _opencv_saved = get()
-            set_(OPENCV_SILENT)
-        _opencv_users += 1
-    try:
+    with _OPENCV_LOG.held(*_opencv_log_functions(), OPENCV_SILENT):
         yield
-    finally:
-        with _opencv_lock:
-            _opencv_users -= 1
-            if _opencv_users == 0:
-                set_(_opencv_saved)
 
 
 #: OpenCV's ``LOG_LEVEL_SILENT``.
@@ -123,38 +125,24 @@ OPENCV_SILENT = 0
 
 #: OpenCV's threads while lsgis runs its own. OpenCV splits each call (a warp, a resize) over a
 #: pool of its own, whose threads spin (``sched_yield``) waiting for work: from lsgis's threads,
-#: which already keep every core busy, that is work for nothing. Measured at 600 frames on 2 cores
-#: (docs/imagery.md, "Cost"): 5-7 % less CPU for a mosaic, nadir or multiband, at 3,000 frames.
+#: which already keep every core busy, that is work for nothing. On 2 cores, 3,000 frames
+#: (docs/imagery.md, "Cost"): 5-7 % less CPU for a mosaic, nadir or multiband.
 OPENCV_THREADS = 1
 
-_threads_lock = threading.Lock()
-_threads_users = 0
-_threads_saved = None
+_OPENCV_THREADS = _Shared()
 
 
 @contextmanager
 def opencv_threads(threads: int | None = None):
     """OpenCV on ``threads`` threads (default :data:`OPENCV_THREADS`) while the block runs.
 
-    ``cv2.setNumThreads`` is process-wide and lsgis's blocks may run on
-    several threads at once: the first thread in saves OpenCV's count, the
-    last one out restores it.
+    ``cv2.setNumThreads`` is process-wide: held as a :class:`_Shared` setting.
     """
-    global _threads_users, _threads_saved
     import cv2
 
-    with _threads_lock:
-        if _threads_users == 0:
-            _threads_saved = cv2.getNumThreads()
-            cv2.setNumThreads(int(OPENCV_THREADS if threads is None else threads))
-        _threads_users += 1
-    try:
+    with _OPENCV_THREADS.held(cv2.getNumThreads, cv2.setNumThreads,
+                              int(OPENCV_THREADS if threads is None else threads)):
         yield
-    finally:
-        with _threads_lock:
-            _threads_users -= 1
-            if _threads_users == 0:
-                cv2.setNumThreads(_threads_saved)
 
 
 def _opencv_log_functions():

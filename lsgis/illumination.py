@@ -666,9 +666,8 @@ class _SurfaceBasis:
     weights per frame, not per sample), ``basis @ coef`` costs one (samples,
     bins) product, made :data:`BASIS_CHUNK` samples at a time in float64 (the
     terms are kept in float32) so that its temporaries stay small (11 million
-    samples at 20,823 frames), and
-    ``basis[rows]`` is dense only for the few tens of thousands of rows the
-    surfaces are fitted on.
+    samples at 20,823 frames), and ``basis[rows]`` is dense only for the few
+    tens of thousands of rows the surfaces are fitted on.
     """
 
     def __init__(self, frame_weights, frame, terms):
@@ -710,10 +709,8 @@ class _LampFit:
         without an array of ones: over all samples, each temporary is 88 MB per 11 million)."""
         g = e[self.frame] * F
         r = o if V is None else o - e[self.frame] * V  # V None: no veil
-        if w is not None:
-            wg = w * g
-            return np.bincount(self.cell, wg * r, self.m) / np.maximum(np.bincount(self.cell, wg * g, self.m), 1e-12)
-        return np.bincount(self.cell, g * r, self.m) / np.maximum(np.bincount(self.cell, g * g, self.m), 1e-12)
+        wg = g if w is None else w * g
+        return np.bincount(self.cell, wg * r, self.m) / np.maximum(np.bincount(self.cell, wg * g, self.m), 1e-12)
 
     def solve(self, o, veil, iterations, inner, shape=True):
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,), residual RMS) for channel values ``o``.
