@@ -292,6 +292,41 @@ def _positions(n, sample):
     return np.unique(np.rint(np.linspace(0, n - 1, min(int(sample), n))).astype(int))
 
 
+def _area_edges(n: int, m: int):
+    """Where ``m`` equal cells over ``n`` pixels begin and end: the pixel index and fraction of each edge."""
+    e = np.arange(m + 1) * (n / m)
+    i = np.minimum(np.floor(e).astype(np.int64), n - 1)
+    return i, (e - i)
+
+
+def area_average(image: np.ndarray, size) -> np.ndarray:
+    """``image`` reduced to ``size`` = (width, height) by area averaging, float32 (rows, cols[, bands]).
+
+    What ``cv2.resize(image.astype(np.float32), size, interpolation=cv2.INTER_AREA)``
+    gives, four times faster on a frame reduced to a few dozen pixels
+    across (OpenCV's area resampling by a non-integer factor visits every
+    source pixel once per output pixel it touches: 1.4 ms a 576 x 384 frame
+    here): the integral image, read at each cell's fractional edges
+    (the integral of pixels constant over their squares is linear between
+    pixel corners), so every cell is the exact mean of what it covers.
+    Enlarging falls back to OpenCV (bilinear).
+    """
+    w, h = int(size[0]), int(size[1])
+    rows, cols = image.shape[:2]
+    if w > cols or h > rows or w < 1 or h < 1:
+        return cv2.resize(image.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    # integer sums are exact and twice as fast, while they cannot overflow
+    exact = image.dtype == np.uint8 and rows * cols < (1 << 31) // 255
+    S = cv2.integral(image, sdepth=cv2.CV_32S if exact else cv2.CV_64F)
+    S = S.reshape(S.shape[0], S.shape[1], -1)
+    ix, fx = _area_edges(cols, w)
+    iy, fy = _area_edges(rows, h)
+    Sx = np.take(S, ix, axis=1) * (1 - fx)[None, :, None] + np.take(S, ix + 1, axis=1) * fx[None, :, None]
+    Sxy = Sx[iy] * (1 - fy)[:, None, None] + Sx[iy + 1] * fy[:, None, None]
+    out = (np.diff(np.diff(Sxy, axis=0), axis=1) * (w * h / (rows * cols))).astype(np.float32)
+    return out[:, :, 0] if image.ndim == 2 else out
+
+
 def _read(survey, i, skip):
     nav = survey.nav
     try:
@@ -328,7 +363,7 @@ class ReducedFrames:
                 return None, None
             if self.store is not None:
                 self.store.put(i, image)
-            small = cv2.resize(image.astype(np.float32), self.size, interpolation=cv2.INTER_AREA)
+            small = area_average(image, self.size)
             return (small if small.ndim == 3 else small[:, :, None]), image.dtype
 
         kinds = _Kinds(self.survey, self.skip)
@@ -378,7 +413,7 @@ def estimate_vignetting(survey, sample: int = 200, size: int = 64, workers=None,
         image = _read(survey, int(i), skip_bad_frames)
         if image is None:
             return None
-        small = cv2.resize(image.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+        small = area_average(image, (sw, sh))
         # Each frame relative to its own mean: frames of a brighter patch or
         # with a stronger strobe then vote for the shape of the fall-off only.
         mean = small.reshape(-1, small.shape[2]).mean(0) if small.ndim == 3 else small.mean()
@@ -459,7 +494,7 @@ def estimate_lamp(survey, sample: int = 240, size: int = 64, max_bins: int = 4, 
         image = _read(survey, int(i), skip_bad_frames)
         if image is None:
             return None
-        small = cv2.resize(image.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+        small = area_average(image, (sw, sh))
         return (small if small.ndim == 3 else small[:, :, None]), image.dtype
 
     small, alts, kinds = [], [], _Kinds(survey, skip_bad_frames)
@@ -541,6 +576,10 @@ VEIL_PRIOR = 1e-3
 #: by this fraction (:func:`fit_lamp`): they also fit noise and texture that a few frames'
 #: overlaps do not average out.
 VEIL_GAIN = 0.02
+#: Per-frame gains are kept only when they lower the overlaps' mean squared residual by more
+#: than this many times what fitting noise alone would (a share of 1 / samples per gain):
+#: otherwise the survey keeps one gain (:meth:`_LampFit.finish`).
+GAIN_EVIDENCE = 4.0
 
 #: Samples the surfaces' coefficients are fitted to, at most (evenly through the survey).
 SURFACE_SAMPLES = 40000
@@ -610,16 +649,28 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
     n, bands = len(heights), value.shape[1]
     W, H = size
     frame = np.asarray(frame, np.int64)
+    # One sort of the samples by map cell serves the cells' indices and the overlapping pairs.
+    point = np.asarray(point)
+    order = np.argsort(point, kind="stable")
+    sorted_point = point[order]
+    first = np.r_[True, sorted_point[1:] != sorted_point[:-1]] if len(point) else np.zeros(0, bool)
+    cell = np.empty(len(point), np.int64)
+    cell[order] = np.cumsum(first) - 1
+    del first
+    seen = np.bincount(cell)
     # Cells seen by one frame only say nothing about the light: their albedo absorbs them.
-    _, cell, seen = np.unique(point, return_inverse=True, return_counts=True)
     keep = seen[cell] >= 2
     if not keep.any():  # no overlap: nothing tells light from texture, so nothing is corrected
         flat = np.zeros((1, 8, bands))
         flat[0, 0] = 1.0
         return LampModel(np.array([float(np.median(heights))]), flat, heights.copy(), (W, H), floor=floor,
                          veils=np.zeros_like(flat), gains=np.ones((n, bands)), chroma=chroma)
+    by_cell = keep[order]
+    order = (np.cumsum(keep) - 1)[order[by_cell]]  # the kept samples by cell, as positions among them
+    overlaps = _Overlaps(order, sorted_point[by_cell], frame[keep], n)
+    del order, sorted_point, by_cell
     frame, value = frame[keep], value[keep]
-    cell = np.unique(cell[keep], return_inverse=True)[1].ravel()
+    cell = (np.cumsum(seen >= 2) - 1)[cell[keep]]  # kept cells renumbered, in the same order
     alts = heights[np.unique(frame)]
     which, nbins = _altitude_bins(alts, max_bins, per_bin)
     centres = np.unique([float(np.median(alts[which == b])) for b in range(nbins) if (which == b).any()])
@@ -653,8 +704,32 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
             trial = fit.solve(o, with_veil, iterations, inner)
             if best is None or trial[3] <= (1 - VEIL_GAIN) * best[3]:
                 best = trial
-        coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], *best[:3], sweeps=inner)
+        a, vc, e = best[:3]
+        start = e if fit is full else _start_gains(overlaps, value[:, c], full.basis @ a,
+                                                    full.basis @ vc if np.any(vc) else 0.0, e, fit.counts)
+        coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], a, vc, start, sweeps=inner)
     return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
+
+
+#: A frame's gain from the light's subset of cells is a start for the gains on every sample
+#: (:func:`_start_gains`) when that many of its samples are in the subset.
+START_SAMPLES = 30
+
+
+def _start_gains(overlaps, o, F, V, e, counts) -> np.ndarray:
+    """Where :meth:`_LampFit.finish` starts each frame's gain: the subset fit's ``e`` for frames with
+    :data:`START_SAMPLES` samples in it (``counts``), else the gains of the overlapping pairs'
+    brightness ratios (:meth:`_Overlaps.gains`) once the veil ``V`` and flat field ``F`` are taken
+    out, at the subset's scale. The sweeps move a gain only slowly along a line of frames: a
+    group of three frames that the subset missed started at 1 against their neighbours' 130
+    and came out white (3,000 evenly lit frames along lines that no other line overlaps)."""
+    good = counts >= START_SAMPLES
+    if good.all():
+        return e
+    typical = float(np.exp(np.mean(np.log(np.maximum(e[good if good.any() else counts > 0], 1e-12)))))
+    pairs = overlaps.gains((o - typical * V) / np.maximum(F, LAMP_FLOOR), min_points=1)
+    scale = float(np.median(e[good] / pairs[good])) if good.sum() >= 3 else typical / float(np.median(pairs))
+    return np.where(good, e, scale * pairs)
 
 
 class _SurfaceBasis:
@@ -743,14 +818,13 @@ class _LampFit:
                 w = np.minimum(1.0, k / np.maximum(r, 1e-12))
             # The surfaces' few dozen coefficients from an even subset of the samples (the
             # albedos and gains above use them all): the cost stays flat with the survey's size.
-            sw = np.sqrt(w[sub]) * e[frame[sub]]
-            X = basis[sub] * (albedo[self.cell[sub]] * sw)[:, None]
-            if veil:
-                X = np.hstack([X, basis[sub] * sw[:, None]])
-            if not shape and not veil:
-                continue
-            sol = _solve_normal(X, o[sub] * np.sqrt(w[sub]))
-            a = sol[:nb * 8] if shape else a
+            if shape or veil:  # else only the gains are fitted, but their scale is fixed all the same
+                sw = np.sqrt(w[sub]) * e[frame[sub]]
+                X = basis[sub] * (albedo[self.cell[sub]] * sw)[:, None]
+                if veil:
+                    X = np.hstack([X, basis[sub] * sw[:, None]])
+                sol = _solve_normal(X, o[sub] * np.sqrt(w[sub]))
+                a = sol[:nb * 8] if shape else a
             if veil:
                 vc = sol[nb * 8:]
                 Fg, Vg = self.on_grid @ a.reshape(nb, 8).T, self.on_grid @ vc.reshape(nb, 8).T
@@ -769,10 +843,21 @@ class _LampFit:
         rms = math.sqrt(float(np.mean((o - e[frame] * (F * albedo[self.cell] + V)) ** 2)))
         return a, vc, e, rms
 
+    def _residual(self, o, e, F, V, albedo) -> float:
+        """Mean squared residual of the samples ``o`` under gains ``e``, surfaces ``F``, ``V`` and ``albedo``."""
+        model = F * albedo[self.cell]
+        if V is not None:
+            model += V
+        model *= e[self.frame]
+        model -= o
+        return float(np.dot(model, model)) / max(len(o), 1)
+
     def finish(self, o, a, vc, e, sweeps):
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,)) of surfaces ``a``, ``vc`` fitted
-        elsewhere: the gains from these samples, and a scale so that corrected frames keep the raw
-        frames' mean brightness."""
+        elsewhere: the gains from these samples, started from ``e``, and a scale so that corrected
+        frames keep the raw frames' mean brightness. ``e`` must start near the answer
+        (:func:`_start_gains`): the sweeps move a gain only slowly along a line of frames.
+        """
         frame, n = self.frame, self.n
         # No veil (the fit keeps none where none helped): no array of zeros over every sample.
         F, V = self.basis @ a, (self.basis @ vc if np.any(vc) else None)
@@ -785,6 +870,15 @@ class _LampFit:
             den = np.bincount(frame, model * model, n)
             e = np.where(den > 0, np.bincount(frame, o * model, n) / np.where(den > 0, den, 1.0), 1.0)
         albedo = self._albedo(o, e, F, V)
+        if self.has.any():
+            # One gain per frame only where it explains the overlaps better than one for the survey
+            # by more than fitting noise would: on evenly lit frames they fit sampling noise, which
+            # adds up along a line that no other line overlaps (5 % drift over 463 frames).
+            one = np.full(n, float(np.exp(np.mean(np.log(np.maximum(e[self.has], 1e-12))))))
+            albedo_one = self._albedo(o, one, F, V)
+            var, var_one = self._residual(o, e, F, V, albedo), self._residual(o, one, F, V, albedo_one)
+            if var_one - var <= GAIN_EVIDENCE * int(self.has.sum()) / len(o) * var:
+                e, albedo = one, albedo_one
         k = float(o.mean()) / max(float(albedo[self.cell].mean()), 1e-9)
         return a.reshape(self.bins, 8), vc.reshape(self.bins, 8) * k, e / k
 
@@ -939,7 +1033,7 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
                 image = correct(image, i)
             f = undistort(image).astype(np.float32)
             f = f if per_channel else _luminance(f)
-            small = cv2.resize(f, size, interpolation=cv2.INTER_AREA)
+            small = area_average(f, size)
         c0 = int(math.floor((fp[i, :, 0].min() - x0) / cell))
         c1 = int(math.ceil((fp[i, :, 0].max() - x0) / cell))
         r0 = int(math.floor((y0 - fp[i, :, 1].max()) / cell))
@@ -1002,42 +1096,71 @@ def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prio
     >>> np.round(estimate_gains(p, f, v, 2), 4).tolist()
     [0.7071, 1.4142]
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.linalg import lsqr
-
+    point, frame = np.asarray(point), np.asarray(frame)
     order = np.lexsort((frame, point))
-    p, f, v = point[order], frame[order], value[order].astype(np.float64)
-    # Pairs of samples of the same cell: shift the sorted arrays against themselves.
-    starts = np.r_[0, np.flatnonzero(p[1:] != p[:-1]) + 1]
-    longest = int(np.diff(np.r_[starts, len(p)]).max()) if len(p) else 0
-    fa, fb, va, vb = [], [], [], []
-    for d in range(1, longest):
-        same = (p[:-d] == p[d:]) & (f[:-d] != f[d:])
-        fa.append(f[:-d][same]), fb.append(f[d:][same]), va.append(v[:-d][same]), vb.append(v[d:][same])
-    if not fa or not sum(len(a) for a in fa):
-        return np.ones(n_frames)
-    fa, fb, va, vb = (np.concatenate(a) for a in (fa, fb, va, vb))
-    key = fa.astype(np.int64) * n_frames + fb
-    keys, inverse = np.unique(key, return_inverse=True)
-    count = np.bincount(inverse)
-    sum_a = np.bincount(inverse, weights=va)
-    sum_b = np.bincount(inverse, weights=vb)
-    ok = (count >= min_points) & (sum_a > 0) & (sum_b > 0)
-    keys, count, sum_a, sum_b = keys[ok], count[ok], sum_a[ok], sum_b[ok]
-    if not len(keys):
-        return np.ones(n_frames)
-    ia, ib = keys // n_frames, keys % n_frames
-    w = np.sqrt(count)
-    rhs = w * np.log(sum_a / sum_b)
-    m = len(keys)
-    rows = np.r_[np.arange(m), np.arange(m), np.full(n_frames, m), m + 1 + np.arange(n_frames)]
-    cols = np.r_[ia, ib, np.arange(n_frames), np.arange(n_frames)]
-    ridge = 1e-3 * float(w.mean())
-    data = np.r_[w, -w, np.full(n_frames, prior * math.sqrt(count.sum()) / n_frames), np.full(n_frames, ridge)]
-    A = coo_matrix((data, (rows, cols)), shape=(m + 1 + n_frames, n_frames)).tocsr()
-    b = np.r_[rhs, 0.0, np.zeros(n_frames)]
-    log_g = lsqr(A, b, atol=1e-12, btol=1e-12, iter_lim=20 * n_frames + 1000)[0]
-    return np.exp(log_g)
+    return _Overlaps(order, point[order], frame, n_frames).gains(value, min_points, prior)
+
+
+class _Overlaps:
+    """The pairs of samples that two frames took of one map cell, for :meth:`gains`.
+
+    ``order`` sorts the samples by cell, ``sorted_point`` is ``point[order]``.
+    """
+
+    def __init__(self, order, sorted_point, frame, n_frames: int):
+        p, f = sorted_point, np.asarray(frame)[order].astype(np.int32)
+        self.n = int(n_frames)
+        lengths = np.diff(np.r_[np.flatnonzero(np.r_[True, p[1:] != p[:-1]]), len(p)]) if len(p) else np.zeros(0)
+        ia, ib = [], []
+        for d in range(1, int(lengths.max()) if len(lengths) else 0):
+            same = np.flatnonzero((p[:-d] == p[d:]) & (f[:-d] != f[d:]))
+            ia.append(order[same]), ib.append(order[same + d])
+        # int32: 16 bytes a pair (a few million pairs on 20,823 frames, kept through the lamp fit)
+        ia = np.concatenate(ia).astype(np.int32) if ia else np.zeros(0, np.int32)
+        ib = np.concatenate(ib).astype(np.int32) if ib else np.zeros(0, np.int32)
+        fa, fb = (np.asarray(frame)[i].astype(np.int32) for i in (ia, ib))
+        swap = fa > fb  # each pair of frames once, the lower position first
+        self.ia, self.ib = np.where(swap, ib, ia), np.where(swap, ia, ib)
+        self.fa, self.fb = np.minimum(fa, fb), np.maximum(fa, fb)
+
+    def _sum(self, weights):
+        """Per pair of frames (CSR order of (fa, fb)): the sums of ``weights`` over their shared cells."""
+        from scipy.sparse import csr_matrix
+
+        m = csr_matrix((weights, (self.fa, self.fb)), shape=(self.n, self.n))
+        m.sum_duplicates()
+        return m
+
+    def gains(self, value, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
+        """:func:`estimate_gains` of the samples' ``value``: the least-squares log-gains, solved directly."""
+        from scipy.sparse import coo_matrix, identity
+        from scipy.sparse.linalg import factorized
+
+        n = self.n
+        if not len(self.ia):
+            return np.ones(n)
+        value = np.asarray(value, np.float64)
+        count = self._sum(np.ones(len(self.ia)))
+        sum_a, sum_b = self._sum(value[self.ia]).data, self._sum(value[self.ib]).data
+        rows = np.repeat(np.arange(n), np.diff(count.indptr))
+        ia, ib, count = rows, count.indices, count.data
+        ok = (count >= min_points) & (sum_a > 0) & (sum_b > 0)
+        ia, ib, count, sum_a, sum_b = ia[ok], ib[ok], count[ok], sum_a[ok], sum_b[ok]
+        if not len(ia):
+            return np.ones(n)
+        # The normal equations of: sqrt(count) (x_a - x_b) = sqrt(count) log(sum_a / sum_b) per pair,
+        # ridge x_i = 0 per frame, and c mean(x) = 0: a weighted graph Laplacian plus ridge^2 I, and
+        # c^2 / n^2 times a matrix of ones, which Sherman-Morrison takes without making it dense.
+        rhs_pair = count * np.log(sum_a / sum_b)
+        ridge = 1e-3 * float(np.sqrt(count).mean())
+        c2 = (prior * math.sqrt(count.sum()) / n) ** 2
+        L = coo_matrix((np.r_[count, count, -count, -count], (np.r_[ia, ib, ia, ib], np.r_[ia, ib, ib, ia])),
+                       shape=(n, n)).tocsc() + ridge ** 2 * identity(n, format="csc")
+        rhs = np.bincount(ia, rhs_pair, n) - np.bincount(ib, rhs_pair, n)
+        solve = factorized(L)
+        y, z = solve(rhs), solve(np.ones(n))
+        log_g = y - z * (c2 * y.sum() / (1.0 + c2 * z.sum()))
+        return np.exp(log_g)
 
 
 def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignetting: bool = False,

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import lsgis.mosaic as mosaic
-from lsgis.illumination import Illumination, estimate_gains, plan_illumination
+from lsgis.illumination import Illumination, area_average, estimate_gains, plan_illumination
 from lsgis.images import read_frame
 from lsgis.mosaic import Compositor, survey_grid
 from lsgis.navigation import read_navigation
@@ -112,6 +112,26 @@ def test_clahe_matches_opencv_and_keeps_dtype():
     # Colour: one luminance equalisation, so the band ratios (hue) stay.
     bright = out[..., 0] > 40
     assert np.allclose(out[..., 1][bright] / out[..., 0][bright], 0.5, atol=0.05)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+@pytest.mark.parametrize("bands", [1, 3])
+def test_area_average_is_the_mean_of_what_each_cell_covers(dtype, bands):
+    """Against block means of the image enlarged until every cell edge falls on a pixel edge
+    (7 columns into 3 cells, 5 rows into 2), and against OpenCV's area resampling."""
+    rng = np.random.default_rng(3)
+    shape = (5, 7) if bands == 1 else (5, 7, 3)
+    top = 255 if dtype == np.uint8 else 65535
+    image = (rng.random(shape) * top).astype(dtype)
+    fine = np.repeat(np.repeat(image.astype(np.float64), 2, axis=0), 3, axis=1)  # 10 x 21
+    want = fine.reshape(2, 5, 3, 7, *shape[2:]).mean(axis=(1, 3))
+    got = area_average(image, (3, 2))
+    assert got.dtype == np.float32 and got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    frame = (rng.random((384, 576) + shape[2:]) * top).astype(dtype)
+    np.testing.assert_allclose(area_average(frame, (28, 19)),
+                               cv2.resize(frame.astype(np.float32), (28, 19), interpolation=cv2.INTER_AREA),
+                               rtol=1e-5)
 
 
 def test_inactive_illumination_is_identity():
@@ -259,6 +279,45 @@ def test_fit_lamp_recovers_the_synthetic_flat_field_and_veil(lamp_lit):
     assert np.all(spread < 0.10), spread
     assert np.all((ratio > 1.8) & (ratio < 2.6)), ratio
     assert np.all(measured[False][1] < 1.7), measured[False]
+
+
+def chain_samples(gains, noise, seed=0):
+    """Overlap samples of frames along one line that no other line overlaps (LUSTRE'96's layout):
+    frame ``i`` sees map cells ``3 i ... 3 i + 9`` of 10 rows, evenly lit, at exposure ``gains[i]``,
+    with multiplicative noise ``noise`` (what sampling a textured frame adds)."""
+    rng = np.random.default_rng(seed)
+    n = len(gains)
+    albedo = rng.uniform(50, 200, (10, 3 * n + 10))
+    point, frame, value, u, v = [], [], [], [], []
+    for i, g in enumerate(gains):
+        rows, cols = np.meshgrid(np.arange(10), np.arange(3 * i, 3 * i + 10), indexing="ij")
+        point.append((rows * albedo.shape[1] + cols).ravel())
+        frame.append(np.full(rows.size, i))
+        value.append(g * albedo[rows, cols].ravel() * (1 + noise * rng.standard_normal(rows.size)))
+        u.append(((cols - 3 * i).ravel() + 0.5) * 19.2), v.append((rows.ravel() + 0.5) * 12.8)
+    return [np.concatenate(a) for a in (point, frame, value, u, v)]
+
+
+@pytest.mark.parametrize("varying", [True, False])
+def test_fit_lamp_gains_hold_along_a_line_the_light_subset_misses(monkeypatch, varying):
+    """The light is fitted on a subset of the map cells (here 12 of 910): most frames have none of
+    them, and their gains must still come from their overlaps. Known exposure (a slow swing of
+    +-30 %) is recovered up to the survey's scale; evenly lit frames keep one gain (their per-frame
+    gains would fit the noise, which adds up along the line)."""
+    import lsgis.illumination as illumination
+
+    monkeypatch.setattr(illumination, "FIT_CELLS", 12)
+    n = 90
+    truth = 1 + 0.3 * np.sin(np.arange(n) / 6.0) if varying else np.ones(n)
+    point, frame, value, u, v = chain_samples(truth, noise=0.01 if varying else 0.02)
+    lamp = illumination.fit_lamp(point, frame, value, u, v, np.full(n, 8.0), (192, 128))
+    ratio = lamp.gains[:, 0] / truth
+    if varying:
+        # The pairs' noise adds up along the line: 1 % a sample over 70 shared cells, ~0.2 % a pair,
+        # ~2 % over 90 frames. Measured: 2.4 % end to end (before this test: ratios 0.22 to 48.7).
+        assert ratio.max() / ratio.min() < 1.05, ratio
+    else:
+        assert np.ptp(lamp.gains) == 0.0, lamp.gains[:, 0]
 
 
 def test_luma_guided_chroma_restores_a_dim_channels_detail(tmp_path):
