@@ -311,7 +311,7 @@ def lustre_cost(frames: int, repeats: int = 3, store_row: bool = True):
     survey, _, _ = bench.ensure_survey("lustre", bench.LUSTRE, frames, truth=False)
     settings = (("old default: --blend nadir --no-correction", "old", bench.NADIR_RAW), ("new default", "new", []),
                 (NO_STORE, "nostore", None))[:3 if store_row else 2]
-    out = {name: {"walls": [], "rss": [], "cpu": []} for name, _, _ in settings}
+    out = {name: {"walls": [], "rss": [], "cpu": [], "stats": []} for name, _, _ in settings}
     commands = []
     load = [os.getloadavg()[0]]
     for r in range(repeats):
@@ -332,10 +332,21 @@ def lustre_cost(frames: int, repeats: int = 3, store_row: bool = True):
             out[name]["cpu"].append(m.cpu)
             if r == 0:
                 commands.append((name, bench.fmt_cmd(cmd)))
+            out[name]["stats"].append(mosaic_statistics(out_dir / "mosaic.tif"))
             log(f"  {m.wall:.1f} s, peak RSS {bench.mib(m.rss_bytes)} MiB")
             shutil.rmtree(out_dir)
     load.append(os.getloadavg()[0])
     return out, commands, load
+
+
+def mosaic_statistics(path) -> tuple:
+    """(mean, standard deviation) of a mosaic's valid pixels, band 1, from the statistics lsgis writes into it:
+    a cost run whose mosaic departs from the nadir run's (frames corrected white or black) shows."""
+    import rasterio
+
+    with rasterio.open(path) as ds:
+        tags = ds.tags(1)
+    return float(tags["STATISTICS_MEAN"]), float(tags["STATISTICS_STDDEV"])
 
 
 #: The third setting of :func:`lustre_cost`: the new default with every frame decoded twice.
@@ -356,12 +367,14 @@ def cost_table(frames: int, cost: dict, load) -> list:
              f"the same run, the settings interleaved, {runs} runs each; load average (1 min) "
              f"{load[0]:.1f} before, {load[1]:.1f} after. CPU is user + system seconds of the whole process "
              f"(less sensitive than the wall time to what else the machine runs):", "",
-             "| run | median wall s | runs s | x old (wall) | median CPU s | x old (CPU) | peak RSS MiB |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "| run | median wall s | runs s | x old (wall) | median CPU s | x old (CPU) | peak RSS MiB "
+             "| mosaic mean, sd (DN) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, c in cost.items():
         walls = ", ".join(f"{w:.1f}" for w in c["walls"])
+        stats = "; ".join(sorted({f"{m:.1f}, {sd:.1f}" for m, sd in c.get("stats", [])})) or "-"
         lines.append(f"| {name} | {med[name]:.1f} | {walls} | {med[name] / med[old_name]:.2f} | {cpu[name]:.1f} | "
-                     f"{cpu[name] / cpu[old_name]:.2f} | {max(c['rss']) / 2**20:,.0f} |")
+                     f"{cpu[name] / cpu[old_name]:.2f} | {max(c['rss']) / 2**20:,.0f} | {stats} |")
     return lines
 
 

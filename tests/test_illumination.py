@@ -362,12 +362,21 @@ def test_lamp_correction_in_opencv_matches_the_float_formula(lamp_lit):
     assert lamp.affine(0, (H, W, 3)) is not None and np.abs(lamp.veils).max() > 0
     unveiled = dataclasses.replace(lamp, veils=np.zeros_like(lamp.veils))  # a fit that kept no veil: one pass
     assert unveiled.affine(0, (H, W, 3))[1] is None
+    # a fit that kept neither the flat field's shape nor a veil: one factor per band, a lookup table
+    coefs = lamp.coefs.copy()
+    coefs[:, 1:, :] = 0.0
+    uniform = dataclasses.replace(unveiled, coefs=coefs)
+    assert lamp.uniform_scale(0, (H, W, 3)) is None and uniform.uniform_scale(0, (H, W, 3)).shape == (3,)
+    identity = dataclasses.replace(uniform, coefs=np.ones_like(coefs) * (np.arange(8) == 0)[None, :, None],
+                                   gains=np.ones_like(lamp.gains))
+    frame0 = read_frame(survey.nav.paths[0])
+    assert Illumination(lamp=identity).apply(frame0, 0) is frame0  # nothing to correct: not even a copy
     worst, differ = 0, []
     for k in (0, 9, 30, 59):
         rgb = read_frame(survey.nav.paths[k])
         for image, model in itertools.product(
                 (rgb, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), np.clip(rgb.astype(int) * 3, 0, 255).astype(np.uint8)),
-                (lamp, unveiled)):
+                (lamp, unveiled, uniform)):
             want = np.clip(np.rint(model.correct(image.astype(np.float32), k)), 0, 255)
             got = Illumination(lamp=model).apply(image, k)
             assert got.dtype == np.uint8 and got.shape == image.shape
