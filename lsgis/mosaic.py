@@ -26,7 +26,7 @@ from ._env import blas_threads, gdal_threads, opencv_threads
 from .framestore import FrameStore
 from .blend import BLEND_METHODS, EXTEND, MARGIN, PAD, TileAccumulator, blend_mean
 from .cog import check_mask, cog_profile, write_cog
-from .errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
+from .errors import BadFrameWarning, ImageError, LsgisError, OptionError, OutputError
 from .geometry import ground_sampling_distance
 from .grid import MAX_GRID_PIXELS, MosaicGrid, plan_grid
 from .images import frame_bands, read_frame
@@ -149,34 +149,6 @@ def check_coverage_cell(survey: Survey, coverage_cell) -> float:
         raise OptionError(f"--coverage-cell: {coverage_cell:g} m gives a {width} x {height} cell coverage "
                           f"raster (at most {MAX_COVERAGE_WIDTH} cells wide){farthest_frame(survey)}")
     return float(coverage_cell)
-
-
-def check_camera_heights(survey: Survey, skip_bad_frames: bool = False) -> Survey:
-    """Frames whose camera centre is not above the seafloor: errors, or dropped and listed.
-
-    The camera is at the navigation's altitude minus the lever arm's downward
-    part; a lever arm pointing further down than the altitude (a sign error
-    in ``down``) puts it under the seafloor, where the footprint is meaningless.
-
-    Raises
-    ------
-    FrameError
-    """
-    below = np.flatnonzero(~(survey.centres[:, 2] > 0))
-    if not len(below):
-        return survey
-    nav = survey.nav
-    errors = [FrameError(nav.source, f"frame {nav.images[i]}: the camera is {-survey.centres[i, 2]:.3g} m under the "
-                         f"seafloor (altitude {nav.altitude[i]:g} m, less the lever arm's "
-                         f"{nav.altitude[i] - survey.centres[i, 2]:.3g} m down): is the lever arm's 'down' "
-                         "the right sign?", line=int(nav.lines[i]), field="altitude") for i in below]
-    if not skip_bad_frames:
-        raise errors[0]
-    for err in errors:
-        warnings.warn(str(err), BadFrameWarning, stacklevel=2)
-    if len(below) == len(survey):
-        raise FrameError(nav.source, "no usable frames left after skipping bad frames")
-    return survey.drop(below, [str(e) for e in errors])
 
 
 def tile_frames(survey: Survey, grid: MosaicGrid):
@@ -741,7 +713,7 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
     nav = read_navigation(navigation, degrees=degrees)
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
-    return crs, check_camera_heights(survey, skip_bad_frames)
+    return crs, survey
 
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,

@@ -460,7 +460,6 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         A sigma <= 0, an unknown detector.
     """
     from .geometry import frame_footprints, frame_homography
-    from .mosaic import check_camera_heights
     from .registration import RegistrationOptions, register_pairs
 
     for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
@@ -472,7 +471,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     if max_rounds < 1:
         raise OptionError(f"--rounds: must be at least 1, got {max_rounds}")
     stages = Stages(progress, {"registering": 8, "aligning": 2})
-    survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma, fallback=fallback, ecc=ecc).check()
     priors = Priors.from_navigation(survey.nav, nav_sigma=nav_sigma,
                                     heading_sigma=None if heading_sigma is None else math.radians(heading_sigma),

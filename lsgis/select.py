@@ -157,14 +157,13 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     SelectResult
         The output, the whole (checked) survey and the kept positions into it.
     """
-    from .mosaic import check_camera_heights
     from .navigation import write_navigation
     from .survey import prepare_survey, read_survey_inputs
 
     _check_fraction(max_overlap)
     output = Path(output)
     _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
-    survey = check_camera_heights(prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames), skip_bad_frames)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
     return SelectResult(output, survey, kept, float(max_overlap))

@@ -592,6 +592,9 @@ CASES = [
 
     # --- heading
     Case("heading/output-is-a-frame", lambda w: w.heading(output=w.image(2)), ("overwrite the frame",)),
+    Case("heading/camera-under-the-seafloor",
+         lambda w: w.heading(camera=camera(w, lever_arm_m=[0, 0, 1.0]), nav=w.set_nav(4, 3, "0.5")),
+         (N, "line 6", "field 'altitude'", "under the seafloor")),
     Case("heading/nav-infinite", lambda w: w.heading(nav=w.set_nav(2, 4, "inf")), (N, "line 4", "field 'heading'")),
     Case("heading/camera-negative-fy", lambda w: w.heading(camera=camera(w, fy=-3)), ("cam.json", "fy")),
     Case("heading/window-one", lambda w: w.heading("--window", "1"), ("window",)),
