@@ -31,6 +31,9 @@ import traceback
 from pathlib import Path
 from typing import Callable, NamedTuple
 
+#: The exit code of an lsgis internal error (a bug), as docs/json.md gives it.
+EXIT_INTERNAL = 70
+
 #: Values of the "Run lsgis" setting.
 MODES = ("auto", "library", "executable")
 
@@ -381,7 +384,7 @@ class Backend:
         if proc.returncode != 0:
             error = found.get("error") if isinstance(found, dict) else None
             if isinstance(error, dict) and error.get("message"):
-                internal = error.get("exit_code") == 2
+                internal = error.get("exit_code") == EXIT_INTERNAL
                 raise LsgisRunError(("internal error: " if internal else "") + str(error["message"]))
             if proc.returncode == 2 and any("No such option: --json" in line for line in errors):
                 raise LsgisRunError(f"the lsgis executable {exe} is older than this plugin (it has no --json): "

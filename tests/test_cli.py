@@ -356,3 +356,40 @@ def test_json_errors_are_one_object_naming_file_line_field(small_survey, tmp_pat
 @pytest.mark.parametrize("command", sorted(cli.commands))
 def test_every_command_has_json(command):
     assert "--json" in CliRunner().invoke(cli, [command, "--help"]).output
+
+
+@pytest.mark.parametrize("as_json", [False, True])
+def test_internal_error_exits_70_in_one_line_with_the_traceback_on_request(small_survey, tmp_path, monkeypatch,
+                                                                           as_json):
+    """A bug (an exception that is no LsgisError) is exit 70, apart from click's usage errors (2): one
+    line naming it; the traceback only with LSGIS_DEBUG=1; with --json the error object says 70."""
+    import lsgis.mosaic
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(lsgis.mosaic, "mosaic_from_files", broken)
+    extra = ("--json",) if as_json else ()
+    result = run_cog(small_survey, tmp_path / "out", *extra)
+    assert result.exit_code == 70, result.output
+    assert "lsgis: internal error: RuntimeError: a bug" in result.output and "Traceback" not in result.output
+    if as_json:
+        error = json.loads(result.stdout.strip().splitlines()[-1])["error"]
+        assert error["exit_code"] == 70 and error["type"] == "RuntimeError", error
+    monkeypatch.setenv("LSGIS_DEBUG", "1")
+    debug = run_cog(small_survey, tmp_path / "out2", *extra)
+    assert debug.exit_code == 70 and "Traceback" in debug.output, debug.output
+    usage = CliRunner().invoke(cli, ["cog", "--no-such-option"])
+    assert usage.exit_code == 2, usage.output
+
+
+def test_show_versions_names_every_library_and_its_native_one():
+    import rasterio
+
+    result = CliRunner().invoke(cli, ["--show-versions"])
+    assert result.exit_code == 0, result.output
+    got = dict(line.split(": ", 1) for line in result.output.strip().splitlines())
+    for name in ("lsgis", "numpy", "rasterio", "rasterio GDAL", "pyogrio", "pyogrio GDAL", "shapely",
+                 "shapely GEOS", "pyproj", "pyproj PROJ", "opencv"):
+        assert got.get(name), (name, result.output)
+    assert got["rasterio GDAL"] == rasterio.__gdal_version__

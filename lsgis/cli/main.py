@@ -17,8 +17,21 @@ from .optimize import optimize
 from .web import web
 
 
+def _show_versions(ctx, _param, value):
+    if not value or ctx.resilient_parsing:
+        return
+    from ..versions import show_versions
+
+    for name, v in show_versions().items():
+        click.echo(f"{name}: {v}")
+    ctx.exit()
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="lsgis")
+@click.option("--show-versions", is_flag=True, is_eager=True, expose_value=False, callback=_show_versions,
+              help="Print the versions of lsgis and of the libraries it runs on (GDAL twice: rasterio's and "
+                   "pyogrio's), then exit.")
 def cli():
     """lsgis: seafloor imaging surveys to GIS products (COG mosaics, GeoPackages)."""
 

@@ -20,6 +20,9 @@ from ..errors import BadFrameWarning, LsgisError
 _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EMFILE,
                        errno.ENFILE, errno.ENAMETOOLONG}
 
+#: Exit code of an internal error (a bug): sysexits.h's EX_SOFTWARE, apart from click's usage errors (2).
+EXIT_INTERNAL = 70
+
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 progress_option = click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
                                default="bar", show_default=True,
@@ -84,8 +87,10 @@ def run(task, quiet=False, progress_mode="bar", as_json=False):
     """Run ``task(progress)``: report errors on one line, list skipped frames, set the exit code.
 
     Exit codes: 0 done, 1 bad input or a failed step (one-line message; also
-    a full disk or a forbidden write the library did not name), 2 an internal
-    error (a bug: the traceback only with ``LSGIS_DEBUG=1``), 130 interrupted.
+    a full disk or a forbidden write the library did not name), 2 a usage
+    error (click's: an unknown option, a missing argument), :data:`EXIT_INTERNAL`
+    an internal error (a bug: the traceback only with ``LSGIS_DEBUG=1``), 130
+    interrupted.
     With ``as_json`` the failure is also printed on stdout as one JSON object,
     ``{"error": ...}`` (:func:`error_dict`).
     """
@@ -111,7 +116,7 @@ def run(task, quiet=False, progress_mode="bar", as_json=False):
                 _fail("error", one_line(where + str(exc.strerror)), 1, as_json, exc)
             if os.environ.get("LSGIS_DEBUG"):
                 traceback.print_exc()
-            _fail("internal error", f"{type(exc).__name__}: {one_line(exc)}", 2, as_json, exc,
+            _fail("internal error", f"{type(exc).__name__}: {one_line(exc)}", EXIT_INTERNAL, as_json, exc,
                   " (set LSGIS_DEBUG=1 for the traceback)")
     display.close()
     _emit_warnings(caught)
