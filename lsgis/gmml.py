@@ -34,6 +34,7 @@ import shapely
 from lxml import etree
 
 from .camera import Camera
+from .crs import resolve_crs
 from .errors import InputError, LsgisWarning, OptionError
 from .geometry import apply_homography, frame_footprints, frame_homography, image_corners
 from .grid import MosaicGrid
@@ -408,8 +409,6 @@ def read_gmml(path) -> GmmlDocument:
         When some homographies differ from their poses by more than
         :data:`HOMOGRAPHY_RTOL`: those nodes are placed by their homography.
     """
-    from .crs import resolve_crs
-
     path = Path(path)
     root = parse_gmml(path).getroot()
     init = root.find("INIT")
@@ -542,7 +541,7 @@ def survey_from_gmml(path, skip_bad_frames=False):
     return doc.crs, survey, doc
 
 
-def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, max_overlap=None,
+def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, max_overlap=None, crs=None,
                      **kwargs):
     """:func:`lsgis.mosaic.build_mosaic` from a GMML file (``lsgis cog --gmml``).
 
@@ -554,6 +553,9 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
     skip_bad_frames : bool
     max_overlap : float, optional
         Keep only the frames :func:`lsgis.select.select_frames` keeps (``--max-overlap``).
+    crs : optional
+        The CRS the caller expects (anything :func:`lsgis.crs.resolve_crs` reads): the GMML
+        file's own is used, and a different one is an :class:`~lsgis.errors.OptionError`.
     **kwargs
         Passed to :func:`~lsgis.mosaic.build_mosaic` (``gpkg_path``, ``blend``,
         ``compress``, ``progress``, ...).
@@ -573,7 +575,11 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
     from .select import subset_survey
 
     check_writable(mosaic_path, inputs=[gmml_path])
+    expected = None if crs is None else resolve_crs(crs)
     crs, survey, doc = survey_from_gmml(gmml_path, skip_bad_frames)
+    if expected is not None and expected != crs:
+        raise OptionError(f"--crs: {expected.to_string()} is not the CRS of {gmml_path} ({crs.to_string()}); "
+                          "the GMML file's own is used: leave it out or give that one")
     own = pixel_size is None
     pixel_size = doc.pixel_size if own else pixel_size
     # INIT describes the whole survey: a subset or a different pixel size has another grid.

@@ -215,6 +215,12 @@ def test_gmml_round_trip_through_cog(small_survey, tmp_path):
         assert np.array_equal(x.read(), y.read()) and x.transform == y.transform
     res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--gmml", str(gmml), "-o", str(b), "-q"])
     assert res.exit_code == 1 and "not both" in res.output
+    # a --crs that says what the GMML says is redundant, not wrong; another one is refused, named
+    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32625", "-o", str(b), "-q"])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32626", "-o", str(b), "-q"])
+    assert res.exit_code == 1 and "EPSG:32626 is not the CRS of" in res.output and "EPSG:32625" in res.output, \
+        res.output
 
 
 # -- --json on every command (docs/json.md): one object on stdout, checked against numbers read here ---------------
@@ -393,3 +399,25 @@ def test_show_versions_names_every_library_and_its_native_one():
                  "shapely GEOS", "pyproj", "pyproj PROJ", "opencv"):
         assert got.get(name), (name, result.output)
     assert got["rasterio GDAL"] == rasterio.__gdal_version__
+
+
+def test_every_option_has_help_and_every_command_examples():
+    """``--help`` explains every option and shows each command run (an ``Examples:`` paragraph, kept as
+    written), and every example names only options its command has."""
+    import click
+    import shlex
+
+    for name, command in cli.commands.items():
+        options = {opt for p in command.params if isinstance(p, click.Option) for opt in p.opts + p.secondary_opts}
+        for p in command.params:
+            if isinstance(p, click.Option):
+                assert p.help, (name, p.opts)
+        text = CliRunner().invoke(cli, [name, "--help"]).output
+        assert "Examples:" in text, name
+        examples = text.split("Examples:", 1)[1].split("Options:", 1)[0].strip().splitlines()
+        assert examples, name
+        for line in examples:
+            words = shlex.split(line)
+            assert words[:2] == ["lsgis", name], line
+            flags = [w for w in words if w.startswith("-") and not w.lstrip("-").replace(".", "").isdigit()]
+            assert set(flags) <= options, (line, set(flags) - options)

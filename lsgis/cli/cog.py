@@ -25,7 +25,8 @@ from .options import (coverage_tif_option, json_option, progress_option, quiet_o
                    "coarser bands blended over wider seams (no visible seams); nadir = each pixel from the "
                    "nearest-nadir frame alone (the earlier default); mean = average of all.")
 @click.option("--compress", default="DEFLATE", show_default=True,
-              type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False))
+              type=click.Choice(["DEFLATE", "LZW", "ZSTD", "JPEG", "WEBP", "NONE"], case_sensitive=False),
+              help="The mosaic COG's compression: DEFLATE and LZW every GIS reads; JPEG and WEBP are lossy.")
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
 @click.option("--mask", "mask", default="internal", show_default=True,
               type=click.Choice(["internal", "alpha", "nodata"]),
@@ -55,7 +56,14 @@ from .options import (coverage_tif_option, json_option, progress_option, quiet_o
 def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
         max_overlap, output, gpkg, blend, compress, coverage_cell, mask, no_coverage_tif, stac, frames_dir, workers,
         scheduler, no_correction, clahe, normalise_gain, vignetting, resume, as_json, quiet, progress_mode):
-    """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE."""
+    """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE.
+
+    \b
+    Examples:
+      lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 -o mosaic.tif
+      lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --max-overlap 0.05 --pixel-size 0.015 -o mosaic.tif
+      lsgis cog --gmml survey.gmml --blend nadir --no-correction -o mosaic.tif --json
+    """
     from ..errors import OptionError
     from ..gmml import mosaic_from_gmml
     from ..mosaic import mosaic_from_files
@@ -71,12 +79,12 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
             raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
                               "give NAVIGATION or --gmml FILE")
         if gmml_path is not None:
-            extra = [n for n, v in (("--camera", camera_path), ("--fov", fov), ("--crs", crs), ("--degrees", degrees),
+            extra = [n for n, v in (("--camera", camera_path), ("--fov", fov), ("--degrees", degrees),
                                     ("--resolution-at-1m", resolution_at_1m)) if v]
             if extra:
-                raise OptionError("--gmml: the GMML file holds the camera, the CRS and radians; "
+                raise OptionError("--gmml: the GMML file holds the camera and radians; "
                                   f"drop {', '.join(extra)}")
-            return mosaic_from_gmml(gmml_path, output, **common)
+            return mosaic_from_gmml(gmml_path, output, crs=crs, **common)
         return mosaic_from_files(navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
                                  resolution_at_1m=resolution_at_1m, degrees=degrees, **common)
 

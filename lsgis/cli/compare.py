@@ -22,7 +22,8 @@ from .options import json_option, progress_option, quiet_option, report, run
 @click.option("--clean", "clean_px", default=1, show_default=True, type=int,
               help="Radius (px) of the opening that drops isolated changed pixels; 0 keeps all.")
 @click.option("--compress", default="DEFLATE", show_default=True,
-              type=click.Choice(["DEFLATE", "LZW", "ZSTD", "NONE"], case_sensitive=False))
+              type=click.Choice(["DEFLATE", "LZW", "ZSTD", "NONE"], case_sensitive=False),
+              help="Compression of the difference COG.")
 @json_option
 @quiet_option
 @progress_option
@@ -30,6 +31,11 @@ def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress
     """Compare mosaic B (later survey) with mosaic A (reference) of the same area.
 
     The shift reported is where a feature sits in B minus where it sits in A, metres (x east, y north).
+
+    \b
+    Examples:
+      lsgis compare before.tif after.tif -o diff.tif
+      lsgis compare before.tif after.tif -o diff.tif --changes changes.gpkg --json
     """
     import math
     import warnings

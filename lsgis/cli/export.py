@@ -21,7 +21,13 @@ from .options import json_option, progress_option, quiet_option, report, run
 @quiet_option
 @progress_option
 def export(mosaic, bbox, polygon, window, output, quality, as_json, quiet, progress_mode):
-    """Write an area of MOSAIC (a mosaic COG) with its georeferencing, for other GIS software."""
+    """Write an area of MOSAIC (a mosaic COG) with its georeferencing, for other GIS software.
+
+    \b
+    Examples:
+      lsgis export mosaic.tif --bbox 564300 4127080 564320 4127100 -o area.png
+      lsgis export mosaic.tif --bbox 564300 4127080 564320 4127100 -o area.tif --json
+    """
     from ..export import export_area
 
     result = run(lambda progress: export_area(mosaic, output, bbox=bbox or None, polygon=polygon,

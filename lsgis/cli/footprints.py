@@ -18,7 +18,13 @@ from .options import coverage_tif_option, json_option, progress_option, quiet_op
 @progress_option
 def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output,
                coverage_cell, no_coverage_tif, as_json, quiet, progress_mode):
-    """Write the footprints, track and coverage of NAVIGATION to a GeoPackage."""
+    """Write the footprints, track and coverage of NAVIGATION to a GeoPackage.
+
+    \b
+    Examples:
+      lsgis footprints NAV.txt --camera CAMERA.json --crs EPSG:32625 -o survey.gpkg
+      lsgis footprints NAV.txt --fov 45 31 --crs EPSG:32625 --coverage-cell 0.5 -o survey.gpkg
+    """
     from ..mosaic import footprints_from_files
 
     result = run(lambda progress: footprints_from_files(

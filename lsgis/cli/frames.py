@@ -17,7 +17,8 @@ from .options import progress_option, quiet_option, report, run
               help="Frames whose footprint meets these polygons (any vector file; reprojected if needed).")
 @click.option("--index", "indices", type=int, multiple=True,
               help="These frames (navigation row, 0-based), by number; repeatable.")
-@click.option("--layer", default="footprints", show_default=True)
+@click.option("--layer", default="footprints", show_default=True,
+              help="The GeoPackage layer of frame footprints to query.")
 @click.option("--images-dir", type=click.Path(file_okay=False),
               help="Folder the image paths are relative to [default: the navigation's, else the GeoPackage's].")
 @click.option("--limit", type=int, help="At most this many frames.")
@@ -41,6 +42,11 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
     With a mosaic's GeoPackage (it has the seamlines layer), "<- mosaic" marks
     the frame the mosaic took the point from (for an area: every frame it took
     pixels from); --json gives it as "taken_from" (null without seamlines).
+
+    \b
+    Examples:
+      lsgis frames mosaic.gpkg --point 564310.2 4127093.5
+      lsgis frames mosaic.gpkg --bbox 564300 4127080 564320 4127100 --limit 20 --json
     """
     from ..errors import OptionError
     from ..query import query_frames

@@ -20,6 +20,10 @@ def gmml(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_
     """Write the GMML file of NAVIGATION: grid, camera, and per frame its pose, homography and overlaps.
 
     `lsgis cog --gmml FILE` builds the same mosaic from it (see docs/gmml.md).
+
+    \b
+    Examples:
+      lsgis gmml NAV.txt --camera CAMERA.json --crs EPSG:32625 -o survey.gmml
     """
     from ..gmml import gmml_from_files
 

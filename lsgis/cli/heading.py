@@ -21,7 +21,8 @@ LIST_LIMIT = 20
               help="A set starts every STEP frames (the window: disjoint sets, as the seed).")
 @click.option("--fit", type=click.Choice(["track", "seed"]), default="track", show_default=True,
               help="track: least squares over the set; seed: its first three frames.")
-@click.option("--detector", type=click.Choice(["sift", "orb", "akaze"]), default="sift", show_default=True)
+@click.option("--detector", type=click.Choice(["sift", "orb", "akaze"]), default="sift", show_default=True,
+              help="Features for registering consecutive frames.")
 @click.option("--max-gap", default=5, show_default=True, type=int,
               help="Interpolate frames without a registration across at most this many frames.")
 @click.option("--keep-unrecovered", is_flag=True,
@@ -38,6 +39,11 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
     Sets of WINDOW consecutive frames are chained from their homographies and rotated onto the
     navigation track; a frame's heading is its set's rotation plus its own chained rotation.
     Positions, altitude, pitch and roll are used as recorded; the heading column is ignored.
+
+    \b
+    Examples:
+      lsgis heading NAV.txt --camera CAMERA.json -o NAV_HEADING.txt
+      lsgis heading NAV.txt --camera CAMERA.json --window 25 --workers 2 -o NAV_HEADING.txt
     """
     from ..heading import HeadingOptions, heading_from_files
     from ..registration import RegistrationOptions

@@ -30,7 +30,13 @@ from .options import json_option, progress_option, quiet_option, report, run
 @progress_option
 def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_gap, degrees, column_specs,
             skip_bad_frames, output, as_json, quiet, progress_mode):
-    """Give every image in --images the pose of NAVCSV at its time, written in the seed's Table A1 layout."""
+    """Give every image in --images the pose of NAVCSV at its time, written in the seed's Table A1 layout.
+
+    \b
+    Examples:
+      lsgis navjoin NAV.csv --images images/ --crs auto -o NAV.txt
+      lsgis navjoin NAV.csv --images images/ --crs EPSG:32625 --max-gap 2 -o NAV.txt
+    """
     import re
     from pathlib import Path
 

@@ -51,6 +51,11 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
+
+    \b
+    Examples:
+      lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --fixes FIXES.txt -o NAV_OPT.txt
+      lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --report report.txt -o NAV_OPT.txt --json
     """
     from ..errors import OptionError
     from ..optimize import optimize_from_files

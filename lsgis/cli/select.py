@@ -22,6 +22,10 @@ def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_ba
     """Write the rows of NAVIGATION kept by the seed's overlap rule, in navigation order.
 
     Frame i is kept when area(footprint i ∩ kept earlier footprints) / area(footprint i) <= F.
+
+    \b
+    Examples:
+      lsgis select NAV.txt --camera CAMERA.json --max-overlap 0.05 -o NAV_SUBSET.txt
     """
     from ..select import select_from_files
 

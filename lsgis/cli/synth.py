@@ -89,6 +89,11 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
     Realistic frames (lamps, water, camera effects, seabed, relief): see
     docs/synth.md. A realistic survey writes albedo.tif (and dem.tif with
     relief) instead of truth.tif.
+
+    \b
+    Examples:
+      lsgis synth OUT_DIR --frames 200 --attitude-deg 3 --lever-arm 0.17 -0.06 0.25
+      lsgis synth OUT_DIR --realistic
     """
     from ..synth import SynthOptions, make_survey, realistic_options
 

@@ -32,6 +32,11 @@ def web(mosaic, gpkg, output, images, no_thumbnails, title, hide_footprints, ser
     Copy the folder to any static web server or object store (docs/web.md): the page reads only
     the tiles of the COG it shows, by HTTP range requests. A click lists the frames that see the
     place, nearest nadir first, with their thumbnails.
+
+    \b
+    Examples:
+      lsgis web mosaic.tif mosaic.gpkg -o site/
+      lsgis web mosaic.tif mosaic.gpkg -o site/ --title "Lucky Strike 1996" --serve
     """
     from ..errors import OptionError
     from ..web import serve as make_server
