@@ -34,6 +34,7 @@ from rasterio.warp import reproject, transform_bounds
 from rasterio.windows import Window, from_bounds
 
 from .errors import InputError, OptionError
+from .grid import window_transform
 from .results import plain
 
 #: Side of the full-resolution blocks the shift is refined on, pixels.
@@ -128,7 +129,7 @@ def resample_onto(src, dst_transform, shape, dst_crs, shift=(0.0, 0.0)):
     out_shape = (max(1, int(round(win.height / factor))), max(1, int(round(win.width / factor))))
     data, mask = _luminance(src, win, out_shape if factor > 1.5 else None)
     data[~mask] = np.nan
-    src_transform = src.window_transform(win) @ Affine.scale(win.width / data.shape[1], win.height / data.shape[0])
+    src_transform = window_transform(src.transform, win.col_off, win.row_off) @ Affine.scale(win.width / data.shape[1], win.height / data.shape[0])
     reproject(data, out, src_transform=src_transform, src_crs=src.crs, dst_transform=shifted, dst_crs=dst_crs,
               src_nodata=np.nan, dst_nodata=np.nan, resampling=Resampling.bilinear)
     return out
@@ -231,7 +232,7 @@ def estimate_shift(a, b, block: int | None = None, max_blocks: int = 49, iterati
     for k in pick:
         win = candidates[k]
         data, _ = _luminance(a, win)
-        blocks.append((win, data.astype(np.float64), a.window_transform(win)))
+        blocks.append((win, data.astype(np.float64), window_transform(a.transform, win.col_off, win.row_off)))
 
     def residuals(shift, use_phase):
         out = []
@@ -348,7 +349,7 @@ def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 
                     for r in range(0, a.height, STRIP):
                         win = Window(0, r, a.width, min(STRIP, a.height - r))
                         da, ma = _luminance(a, win)
-                        db = resample_onto(b, a.window_transform(win), da.shape, a.crs, shift)
+                        db = resample_onto(b, window_transform(a.transform, win.col_off, win.row_off), da.shape, a.crs, shift)
                         valid = ma & np.isfinite(db)
                         if valid.any():
                             # The outermost valid pixel mixes b's data with its empty border.

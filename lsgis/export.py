@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import rasterio
 import rasterio.errors
-from affine import Affine
 from rasterio._err import CPLE_BaseError
 from rasterio.enums import ColorInterp
 from rasterio.windows import Window
 
 from .errors import InputError, LsgisError, OptionError, OutputError
+from .grid import window_transform
 from .output import OutputSet, check_writable, write_error
 from .results import plain
 
@@ -180,11 +180,6 @@ def _check_window(window, width, height) -> tuple:
     return (col, row, w, h)
 
 
-def _window_transform(T, col, row):
-    # Written out: rasterio.windows.transform multiplies Affines with the operator affine deprecates.
-    return Affine(T.a, 0.0, T.c + col * T.a, 0.0, T.e, T.f + row * T.e)
-
-
 def _esri_wkt(crs) -> str:
     import pyproj
 
@@ -292,7 +287,7 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
                                   f"({JPEG_MAX_SIDE}); export to .tif")
         if fmt["driver"] == "PNG" and dtype not in ("uint8", "uint16"):
             raise OptionError(f"-o {output_path.name}: PNG takes 8- or 16-bit data, the mosaic is {dtype}")
-        transform = _window_transform(T, col, row)
+        transform = window_transform(T, col, row)
 
         alpha = fmt["driver"] == "PNG"
         profile = {"driver": fmt["driver"], "width": w, "height": h, "count": len(bands) + (1 if alpha else 0),
@@ -325,7 +320,7 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
                         mask = src.dataset_mask(window=read_win) > 0
                         if shape is not None:
                             mask &= geometry_mask([shape], out_shape=(n, w), invert=True,
-                                                  transform=_window_transform(T, col, row + r))
+                                                  transform=window_transform(T, col, row + r))
                         data[:, ~mask] = 0
                         valid_total += int(mask.sum())
                         out_win = Window(0, r, w, n)

@@ -97,3 +97,12 @@ def plan_grid(bounds, pixel_size: float, tile_size: int = 512) -> MosaicGrid:
         raise OptionError(f"--pixel-size: {s:g} m gives a {width} x {height} pixel mosaic; "
                           "is the pixel size in metres?")
     return MosaicGrid(x0, y0, s, width, height, tile_size)
+
+
+def window_transform(transform: Affine, col_off, row_off) -> Affine:
+    """The transform of a window whose first pixel is ``(col_off, row_off)`` of a raster with ``transform``.
+
+    rasterio's ``window_transform`` gives the same, through the ``*`` product of
+    two Affines that affine deprecates (a warning per call).
+    """
+    return transform @ Affine.translation(col_off, row_off)

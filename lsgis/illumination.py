@@ -756,7 +756,8 @@ def _start_gains(overlaps, o, F, V, e, counts) -> np.ndarray:
     good = counts >= START_SAMPLES
     if good.all():
         return e
-    typical = float(np.exp(np.mean(np.log(np.maximum(e[good if good.any() else counts > 0], 1e-12)))))
+    fitted = e[good if good.any() else counts > 0]
+    typical = float(np.exp(np.mean(np.log(np.maximum(fitted, 1e-12))))) if len(fitted) else 1.0
     pairs = overlaps.gains((o - typical * V) / np.maximum(F, LAMP_FLOOR), min_points=1)
     scale = float(np.median(e[good] / pairs[good])) if good.sum() >= 3 else typical / float(np.median(pairs))
     return np.where(good, e, scale * pairs)

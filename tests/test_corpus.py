@@ -568,7 +568,7 @@ CASES = [
     Case("optimize/nav-not-a-number", lambda w: w.optimize(nav=w.set_nav(3, 2, "4127l00")),
          (N, "line 5", "field 'y'")),
     Case("optimize/camera-missing-fx", lambda w: w.optimize(camera=camera(w, fx=None)), ("cam.json", "fx")),
-    Case("optimize/crs-missing", lambda w: w.optimize(crs=None), ("--crs is required",)),
+    Case("optimize/crs-missing", lambda w: w.optimize(crs=None), ("--crs: missing", "EPSG:32625")),
     Case("optimize/crs-geographic", lambda w: w.optimize(crs="EPSG:4326"), ("--crs", "projected")),
     Case("optimize/nav-sigma-zero", lambda w: w.optimize("--nav-sigma", "0"), ("--nav-sigma", "positive")),
     Case("optimize/rounds-zero", lambda w: w.optimize("--rounds", "0"), ("--rounds",)),

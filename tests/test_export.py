@@ -198,3 +198,28 @@ def test_cli_errors_one_line(mosaic, tmp_path, args, name, words):
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("lsgis: error: ") and words in lines[0], lines
     assert not out_dir.exists() or files_in(out_dir) == []
+
+
+def test_window_transform_is_rasterios_without_its_deprecated_product():
+    """lsgis.grid.window_transform against numbers by hand (a window 10 columns right, 4 rows down of a
+    0.5 m north-up raster, and of a rotated one), and against rasterio's own."""
+    import warnings
+
+    import rasterio.windows
+    from affine import Affine
+
+    from lsgis.grid import window_transform
+
+    north_up = Affine(0.5, 0.0, 100.0, 0.0, -0.5, 200.0)
+    assert window_transform(north_up, 10, 4) == Affine(0.5, 0.0, 105.0, 0.0, -0.5, 198.0)
+    rotated = Affine(1.7, -1.0, 50.0, 1.0, 1.7, 60.0)
+    got = window_transform(rotated, 3, 7)
+    assert (got.c, got.f) == (50.0 + 1.7 * 3 - 1.0 * 7, 60.0 + 1.0 * 3 + 1.7 * 7)
+    assert got[:6][0:2] == rotated[:6][0:2] and got.d == rotated.d and got.e == rotated.e
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = rasterio.windows.transform(rasterio.windows.Window(3, 7, 5, 5), rotated)
+    assert got.almost_equals(want)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        window_transform(rotated, 3, 7)  # no warning of its own

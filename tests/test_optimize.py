@@ -261,7 +261,7 @@ def test_bad_sigma_and_missing_crs(small, tmp_path):
     out = tmp_path / "out"
     base = ["optimize", str(small["navigation"]), "--camera", str(small["camera"]), "-o", str(out / "o.txt"),
             "-q"]
-    assert_clean_failure(CliRunner().invoke(cli, base), out, "--crs is required")
+    assert_clean_failure(CliRunner().invoke(cli, base), out, "--crs: missing")
     assert_clean_failure(CliRunner().invoke(cli, base + ["--crs", "EPSG:32625", "--nav-sigma", "0"]), out,
                          "--nav-sigma")
     assert_clean_failure(CliRunner().invoke(cli, base + ["--crs", "EPSG:32625", "--slope-sigma", "-1"]), out,
