@@ -199,15 +199,24 @@ class LampModel:
             return None
         if len(shape) == 3 and shape[2] != self.coefs.shape[-1]:
             return None
-        if np.any(self.coefs[:, 1:, :]) or (self.veils is not None and np.any(self.veils)):
+        factors = self._uniform_factors
+        if factors is None:
             return None
-        g = np.asarray(self.gains[position], dtype=np.float32)
-        # the constant term of each bin's surface, interpolated at the frame's altitude (_poly_terms' first is 1)
-        flat = np.maximum(self.coefficients(float(self.frame_altitudes[position]))[0].astype(np.float32),
-                          np.float32(self.floor))
-        if len(shape) == 2:
-            g, flat = g.mean(), flat.mean()  # a grey frame of a colour model: as correct() does
-        return np.atleast_1d(np.float32(1.0) / (g * flat)).astype(np.float32)
+        return factors[1][position:position + 1] if len(shape) == 2 else factors[0][position]
+
+    @functools.cached_property
+    def _uniform_factors(self):
+        """:meth:`uniform_scale` of every frame at once, ``(per band (frames, bands), grey (frames,))``, or
+        None: made once per model (per frame it was 1.5 % of a LUSTRE-scale mosaic's compositing)."""
+        if self.gains is None or np.any(self.coefs[:, 1:, :]) or (self.veils is not None and np.any(self.veils)):
+            return None
+        # the constant term of each bin's surface (_poly_terms' first is 1), interpolated at each altitude
+        w = _bin_weights(np.asarray(self.frame_altitudes, np.float64), self.altitudes)
+        flat = np.maximum((w @ self.coefs[:, 0, :]).astype(np.float32), np.float32(self.floor))
+        g = np.asarray(self.gains, dtype=np.float32)
+        # a grey frame of a colour model: the bands' mean gain and flat field, as correct() does
+        return (np.float32(1.0) / (g * flat)).astype(np.float32), \
+            (np.float32(1.0) / (g.mean(axis=1) * flat.mean(axis=1))).astype(np.float32)
 
     def affine(self, position: int, shape):
         """``(scale, offset)``, float32 arrays shaped like the frame, with :meth:`correct` equal to
