@@ -53,7 +53,7 @@ SMALL = dict(frames=400, size=(576, 384), fov=(45.0, 31.0), altitude=9.0, attitu
 LUSTRE = dict(frames=20823, size=(576, 384), fov=(45.0, 31.0), altitude=10.0, attitude_deg=2.0, crab_deg=5.0,
               spacing=3.0, line_spacing=26.5, frames_per_line=463, seed=0)
 LUSTRE_FULL = 20823
-#: The issue's targets for the full LUSTRE'96 survey on 2 cores.
+#: The targets for the full LUSTRE'96 survey on 2 cores.
 TARGET_WALL_S = 150.0
 TARGET_RSS_BYTES = 2e9
 
@@ -669,7 +669,7 @@ def section_scale(sizes=(5000, 10000, LUSTRE_FULL), dask_frames=5000) -> tuple[s
         pids = list(client.run(os.getpid).values())
         dask_wall, dask_peak = cog(nav, f"{dask_frames} frames, dask LocalCluster", "--scheduler",
                                    cluster.scheduler_address, extra_pids=pids)
-    lines = ["### Section 3: the engine at scale (issue 4)", "",
+    lines = ["### Section 3: the engine at scale", "",
              "Peak RSS here is the sum over the lsgis process and its worker processes (and, for dask, "
              "the cluster's workers), sampled from /proc at 5 Hz.", "",
              "| run | wall s | peak RSS MiB | ms per frame |", "|---|---:|---:|---:|"]
@@ -683,7 +683,7 @@ def section_scale(sizes=(5000, 10000, LUSTRE_FULL), dask_frames=5000) -> tuple[s
 
 
 
-# ---------------------------------------------------------------- section 4: global alignment (issue 5)
+# ---------------------------------------------------------------- section 4: global alignment
 
 #: LUSTRE'96's alignment problem (seed 3.2.3): ~20,000 frames, ~28,000 pairs, 8 points a pair.
 #: 40 lines of 500 frames, 3 m apart along a line and 6 m between lines (footprints ~8.2 x 5.5 m
@@ -814,7 +814,7 @@ def section_align(frames: int, baseline_frames=ALIGN_BASELINE_FRAMES) -> tuple[s
         return f"{v:.3f} m ({v / px:.1f} px)" if v >= 0.1 else f"{v * 1000:.1f} mm ({v / px:.2f} px)"
 
     ok = "yes" if r["solve_s"] <= TARGET_ALIGN_S else "NO"
-    lines = [f"### Section 4: global alignment (issue 5), {frames:,} frames", "",
+    lines = [f"### Section 4: global alignment, {frames:,} frames", "",
              f"{r['frames']:,} frames ({r['parameters']:,} parameters), {r['pairs']:,} pairs, {r['points']:,} "
              f"correspondences ({2 * r['points']:,} residuals), {r['n_outliers']} pairs with random "
              f"correspondences; nadir pixel {px * 1000:.1f} mm.", "",
@@ -914,7 +914,7 @@ OPTIMIZE = dict(frames=1000, size=(576, 384), fov=(45.0, 31.0), altitude=10.0, a
                 spacing=3.0, line_spacing=6.0, frames_per_line=None, seed=0,
                 extra={"pattern": "grid", "nav_drift": 2.0, "heading_noise_deg": 4.0, "fix_every": 25,
                        "fix_sigma": 0.1})
-#: The issue's targets.
+#: The targets.
 TARGET_MISALIGNMENT_PX = 2.0
 TARGET_HEADING_DEG = 2.0
 
