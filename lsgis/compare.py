@@ -129,7 +129,8 @@ def resample_onto(src, dst_transform, shape, dst_crs, shift=(0.0, 0.0)):
     out_shape = (max(1, int(round(win.height / factor))), max(1, int(round(win.width / factor))))
     data, mask = _luminance(src, win, out_shape if factor > 1.5 else None)
     data[~mask] = np.nan
-    src_transform = window_transform(src.transform, win.col_off, win.row_off) @ Affine.scale(win.width / data.shape[1], win.height / data.shape[0])
+    src_transform = (window_transform(src.transform, win.col_off, win.row_off)
+                     @ Affine.scale(win.width / data.shape[1], win.height / data.shape[0]))
     reproject(data, out, src_transform=src_transform, src_crs=src.crs, dst_transform=shifted, dst_crs=dst_crs,
               src_nodata=np.nan, dst_nodata=np.nan, resampling=Resampling.bilinear)
     return out
@@ -349,7 +350,8 @@ def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 
                     for r in range(0, a.height, STRIP):
                         win = Window(0, r, a.width, min(STRIP, a.height - r))
                         da, ma = _luminance(a, win)
-                        db = resample_onto(b, window_transform(a.transform, win.col_off, win.row_off), da.shape, a.crs, shift)
+                        db = resample_onto(b, window_transform(a.transform, win.col_off, win.row_off), da.shape,
+                                           a.crs, shift)
                         valid = ma & np.isfinite(db)
                         if valid.any():
                             # The outermost valid pixel mixes b's data with its empty border.

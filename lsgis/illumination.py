@@ -190,16 +190,20 @@ class LampModel:
             f = luma_guided_chroma(f, self.chroma)
         return f / self.flat(position, f.shape)
 
+    def _affine_applies(self, shape) -> bool:
+        """Whether :meth:`correct` is ``frame * scale - offset`` for frames of this shape: it is not without
+        gains, with luma-guided chroma on colour, or on a frame of other bands than the model's (the
+        compositor rejects that one, named)."""
+        colour = len(shape) == 3 and shape[2] == 3
+        if self.gains is None or (self.chroma > 0 and colour):
+            return False
+        return not (len(shape) == 3 and shape[2] != self.coefs.shape[-1])
+
     def uniform_scale(self, position: int, shape):
         """The factor per band (float32) that :meth:`correct` multiplies a frame by when the flat field
         has no shape and there is no veil (evenly lit surveys); None otherwise, or where
         :meth:`affine` is None."""
-        colour = len(shape) == 3 and shape[2] == 3
-        if self.gains is None or (self.chroma > 0 and colour):
-            return None
-        if len(shape) == 3 and shape[2] != self.coefs.shape[-1]:
-            return None
-        factors = self._uniform_factors
+        factors = self._uniform_factors if self._affine_applies(shape) else None
         if factors is None:
             return None
         return factors[1][position:position + 1] if len(shape) == 2 else factors[0][position]
@@ -228,11 +232,8 @@ class LampModel:
         interpolates the surfaces and divides (the same to well under 0.1 DN:
         the surfaces are 8-term polynomials over the frame).
         """
-        colour = len(shape) == 3 and shape[2] == 3
-        if self.gains is None or (self.chroma > 0 and colour):
+        if not self._affine_applies(shape):
             return None
-        if len(shape) == 3 and shape[2] != self.coefs.shape[-1]:
-            return None  # a frame of other bands than the survey's (the compositor rejects it, named)
         g = np.asarray(self.gains[position], dtype=np.float32)
         flat = np.maximum(self._small(position, self.coefs), np.float32(self.floor))
         if len(shape) == 2:
@@ -744,9 +745,11 @@ def fit_lamp(point, frame, value, u, v, heights, size, max_bins: int = 4, per_bi
             if best is None or trial[3] <= (1 - VEIL_GAIN) * best[3]:
                 best = trial
         a, vc, e = best[:3]
-        start = e if fit is full else _start_gains(overlaps, value[:, c], full.basis @ a,
-                                                    full.basis @ vc if np.any(vc) else 0.0, e, fit.counts)
-        coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], a, vc, start, sweeps=inner)
+        # The surfaces on every sample, once: both the gains' start and their refit use them.
+        # No veil (the fit keeps none where none helped): no array of zeros over every sample.
+        F, V = full.basis @ a, (full.basis @ vc if np.any(vc) else None)
+        start = e if fit is full else _start_gains(overlaps, value[:, c], F, V, e, fit.counts)
+        coefs[:, :, c], veils[:, :, c], gains[:, c] = full.finish(value[:, c], a, vc, F, V, start, sweeps=inner)
     return LampModel(centres, coefs, heights.copy(), (W, H), floor=floor, veils=veils, gains=gains, chroma=chroma)
 
 
@@ -758,7 +761,7 @@ START_SAMPLES = 30
 def _start_gains(overlaps, o, F, V, e, counts) -> np.ndarray:
     """Where :meth:`_LampFit.finish` starts each frame's gain: the subset fit's ``e`` for frames with
     :data:`START_SAMPLES` samples in it (``counts``), else the gains of the overlapping pairs'
-    brightness ratios (:meth:`_Overlaps.gains`) once the veil ``V`` and flat field ``F`` are taken
+    brightness ratios (:meth:`_Overlaps.gains`) once the veil ``V`` (None: none) and flat field ``F`` are taken
     out, at the subset's scale. The sweeps move a gain only slowly along a line of frames: a
     group of three frames that the subset missed started at 1 against their neighbours' 130
     and came out white (3,000 evenly lit frames along lines that no other line overlaps)."""
@@ -767,7 +770,7 @@ def _start_gains(overlaps, o, F, V, e, counts) -> np.ndarray:
         return e
     fitted = e[good if good.any() else counts > 0]
     typical = float(np.exp(np.mean(np.log(np.maximum(fitted, 1e-12))))) if len(fitted) else 1.0
-    pairs = overlaps.gains((o - typical * V) / np.maximum(F, LAMP_FLOOR), min_points=1)
+    pairs = overlaps.gains((o if V is None else o - typical * V) / np.maximum(F, LAMP_FLOOR), min_points=1)
     scale = float(np.median(e[good] / pairs[good])) if good.sum() >= 3 else typical / float(np.median(pairs))
     return np.where(good, e, scale * pairs)
 
@@ -880,7 +883,7 @@ class _LampFit:
         F, V = basis @ a, basis @ vc
         albedo = self._albedo(o, e, F, V, w)
         # Unweighted, so that fits with and without a veil are compared on the same samples.
-        rms = math.sqrt(float(np.mean((o - e[frame] * (F * albedo[self.cell] + V)) ** 2)))
+        rms = math.sqrt(self._residual(o, e, F, V, albedo))
         return a, vc, e, rms
 
     def _residual(self, o, e, F, V, albedo) -> float:
@@ -892,15 +895,14 @@ class _LampFit:
         model -= o
         return float(np.dot(model, model)) / max(len(o), 1)
 
-    def finish(self, o, a, vc, e, sweeps):
+    def finish(self, o, a, vc, F, V, e, sweeps):
         """(flat coefs (bins, 8), veil coefs (bins, 8), gains (frames,)) of surfaces ``a``, ``vc`` fitted
-        elsewhere: the gains from these samples, started from ``e``, and a scale so that corrected
-        frames keep the raw frames' mean brightness. ``e`` must start near the answer
-        (:func:`_start_gains`): the sweeps move a gain only slowly along a line of frames.
+        elsewhere (``F``, ``V``: them on these samples, ``V`` None without a veil): the gains from
+        these samples, started from ``e``, and a scale so that corrected frames keep the raw
+        frames' mean brightness. ``e`` must start near the answer (:func:`_start_gains`): the
+        sweeps move a gain only slowly along a line of frames.
         """
         frame, n = self.frame, self.n
-        # No veil (the fit keeps none where none helped): no array of zeros over every sample.
-        F, V = self.basis @ a, (self.basis @ vc if np.any(vc) else None)
         e = np.where(self.has & (e > 0), e, np.median(e[e > 0]) if (e > 0).any() else 1.0)
         for _ in range(int(sweeps)):
             albedo = self._albedo(o, e, F, V)
@@ -1165,7 +1167,7 @@ class _Overlaps:
 
     def _sum(self, weights):
         """Per pair of frames (CSR order of (fa, fb)): the sums of ``weights`` over their shared cells."""
-        from scipy.sparse import csr_matrix
+        from scipy.sparse import csr_matrix  # as in gains(): only when wanted
 
         m = csr_matrix((weights, (self.fa, self.fb)), shape=(self.n, self.n))
         m.sum_duplicates()
@@ -1173,6 +1175,7 @@ class _Overlaps:
 
     def gains(self, value, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
         """:func:`estimate_gains` of the samples' ``value``: the least-squares log-gains, solved directly."""
+        # scipy.sparse.linalg: imported only when wanted (0.3-0.9 s, measured), as the rest of lsgis does not use it
         from scipy.sparse import coo_matrix, identity
         from scipy.sparse.linalg import factorized
 

@@ -140,13 +140,13 @@ def prepare_survey(nav: Navigation, camera: Camera, skip_bad_frames: bool = Fals
     """
     horizon = horizon_frames(camera, nav.heading, nav.pitch, nav.roll)
     heights = camera_centres(camera, nav.x, nav.y, nav.altitude, nav.heading, nav.pitch, nav.roll)[2]
+    below = ~(np.asarray(heights) > 0)  # NaN too
     errors = [(i, FrameError(nav.source, f"frame {nav.images[i]}: the camera is {-heights[i]:.3g} m under the "
                              f"seafloor (altitude {nav.altitude[i]:g} m, less the lever arm's "
                              f"{nav.altitude[i] - heights[i]:.3g} m down): is the lever arm's 'down' the right sign?",
                              line=int(nav.lines[i]), field="altitude"))
-              for i in np.flatnonzero(~(np.asarray(heights) > 0))]
-    below = {i for i, _ in errors}
-    for i in np.flatnonzero(horizon & ~np.isin(np.arange(len(nav)), list(below))):
+              for i in np.flatnonzero(below)]
+    for i in np.flatnonzero(horizon & ~below):
         down = ray_down_components(camera, nav.heading[i], nav.pitch[i], nav.roll[i], image_corners(camera))
         angle = np.degrees(np.arccos(np.clip(down.min(), -1, 1)))
         column = "pitch" if abs(nav.pitch[i]) >= abs(nav.roll[i]) else "roll"
@@ -154,7 +154,7 @@ def prepare_survey(nav: Navigation, camera: Camera, skip_bad_frames: bool = Fals
                                        f"{angle:.1f} deg from the vertical, limit {MAX_RAY_ANGLE_DEG:g})",
                                        line=int(nav.lines[i]), field=column)))
     for i, p in enumerate(nav.paths):
-        if not horizon[i] and i not in below and not p.is_file():
+        if not horizon[i] and not below[i] and not p.is_file():
             errors.append((i, ImageError(nav.source, f"image {p}: not found", line=int(nav.lines[i]),
                                          field="image")))
     errors.sort(key=lambda e: e[0])
