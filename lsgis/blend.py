@@ -267,11 +267,12 @@ class BandSplit:
 
     # Measured on a 60-frame lamp-lit survey of 384 x 256 frames (seam excess against the true albedo):
     # (3, 12) px with seams of (24, 160) px: 0.52 DN; a sharper high band (1 px) whose next band is
-    # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size,
-    # which composites 600 LUSTRE-layout frames in 36 s against 48 s (the nadir rule: 20 s).
-    # Blending the soft bands on grids (2, 4, 4) instead of the full one: 0.40 DN on the 120-frame
-    # realistic survey (0.48 at full resolution), with most of the blend's cost gone (docs/imagery.md).
-    def __init__(self, sigmas=(1.0, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(2, 4, 4)):
+    # blended over 8 px, then (48, 240): 0.44 DN with that band at full size, 0.46 DN at half size.
+    # Soft bands blended on coarse grids instead of the full one, on the 120-frame realistic surveys
+    # (flat / 0.3 m / 1 m relief, lamp-corrected): grids (2, 4, 4) 0.33 / 0.38 / 0.42 DN; all on the
+    # 4 x 4 grid 0.38 / 0.43 / 0.45 with L0 = G(1 px), 0.34 / 0.40 / 0.46 with G(1.5 px) (G(2 px):
+    # 0.34 / 0.42 / 0.48), for a quarter less compositing (docs/imagery.md, "Cost").
+    def __init__(self, sigmas=(1.5, 3.0, 12.0), widths=(8.0, 48.0, 240.0), factors=(2, 2, 4), grids=(4, 4, 4)):
         self.sigmas, self.widths, self.factors = tuple(sigmas), tuple(widths), tuple(int(f) for f in factors)
         self.grids = tuple(int(g) for g in grids)
         if len(self.grids) != len(self.sigmas) or self.grids[0] < 1 or any(

@@ -377,53 +377,6 @@ def _read(survey, i, skip):
         return None  # the compositor lists it as a bad frame when it meets it
 
 
-class ReducedFrames:
-    """Every frame of a survey decoded once and kept only reduced, for the lamp correction's samples.
-
-    :func:`overlap_samples` (and so :func:`fit_lamp`) wants each frame at a
-    few dozen pixels across: reducing as each frame is decoded, and
-    undistorting the reduced frame, is most of what planning saves.
-    :meth:`get` returns a frame at ``size``: float32 (rows, cols, bands), the
-    sensor's pixels area-averaged (nothing corrected or undistorted), or None
-    for a frame that could not be read with ``skip_bad_frames``.
-    """
-
-    def __init__(self, survey, size, workers=None, skip_bad_frames=False, store=None):
-        self.survey, self.size, self.workers, self.skip = survey, (int(size[0]), int(size[1])), workers, skip_bad_frames
-        self.store = store  # a lsgis.framestore.FrameStore: each decoded frame kept for the compositor
-        self.frames = {}
-
-    def decode(self, progress=None) -> "ReducedFrames":
-        """Decode every frame of the survey, once."""
-        order = range(len(self.survey))
-
-        def load(i):
-            image = _read(self.survey, i, self.skip)
-            if image is None:
-                return None, None
-            if self.store is not None:
-                self.store.put(i, image)
-            small = area_average(image, self.size)
-            return (small if small.ndim == 3 else small[:, :, None]), image.dtype
-
-        kinds = _Kinds(self.survey, self.skip)
-        with concurrent.futures.ThreadPoolExecutor(self.workers or os.cpu_count() or 1) as pool:
-            for n, (small, dtype) in enumerate(pool.map(load, order), start=1):
-                i = n - 1
-                # A frame of other bands or dtype fails here, named, before any estimate sees it
-                # (with skip_bad_frames it is left out; the compositor lists it).
-                if small is not None and not kinds.fits(i, small.shape[2], dtype):
-                    small = None
-                self.frames[i] = small
-                if progress is not None and (n % 20 == 0 or n == len(order)):
-                    progress(n / len(order), f"reading frames: {n}/{len(order)}")
-        return self
-
-    def get(self, i):
-        """Frame ``i`` at :attr:`size`, or None (unreadable, skipped)."""
-        return self.frames[int(i)]
-
-
 def _lamp_size(camera, size):
     """(width, height) the lamp estimate reduces frames to: ``size`` pixels across."""
     W, H = camera.size
@@ -1015,9 +968,96 @@ def _scaled_camera(camera, width, height):
                                cx=camera.cx * sx, cy=camera.cy * sy)
 
 
+class _GainGrid:
+    """The coarse map grid of :func:`overlap_samples` and one frame's samples on it.
+
+    The grid's cell is the median footprint's size over ``points_across``; a
+    frame is reduced (area average) to about one pixel per cell before it is
+    sampled, so that small misregistrations between frames average out.
+    """
+
+    #: The frame's outer share not sampled: interpolation and the lens edge.
+    MARGIN = 0.02
+
+    def __init__(self, survey, points_across: int = 24, per_channel: bool = False, positions: bool = False,
+                 reduced: bool = False):
+        from .warp import FrameWarper
+
+        cam = self.camera = survey.camera
+        self.survey, self.per_channel, self.positions = survey, per_channel, positions
+        fp = survey.footprints
+        self.cell = _gain_cell(survey, points_across)[0]
+        self.x0, self.y0 = fp[..., 0].min(), fp[..., 1].max()
+        self.ncols = int(math.ceil((fp[..., 0].max() - self.x0) / self.cell)) + 1
+        self.size = gain_frame_size(survey, points_across)
+        # A reduced frame is undistorted at its reduced size (a sample is an area average over a cell either way).
+        self._undistort = FrameWarper(_scaled_camera(cam, *self.size) if reduced else cam, None).undistort
+        # Where a sample was taken in the frame as decoded: the full-size undistortion maps.
+        self._distorted = FrameWarper(cam, None)._maps if positions else None
+
+    def reduce(self, image: np.ndarray, correct=None, i=None) -> np.ndarray:
+        """A full-size decoded frame, corrected, undistorted and reduced to :attr:`size` (float32)."""
+        if correct is not None:
+            image = correct(image, i)
+        f = self._undistort(image).astype(np.float32)
+        return area_average(f if self.per_channel else _luminance(f), self.size)
+
+    def undistort_reduced(self, small: np.ndarray, correct=None, i=None) -> np.ndarray:
+        """A frame reduced as decoded (:func:`area_average` of the raw frame), corrected and undistorted."""
+        if correct is not None:
+            small = correct(small, i)
+        small = self._undistort(small)
+        return small if self.per_channel else _luminance(small)
+
+    def sample(self, i: int, small: np.ndarray) -> tuple:
+        """Frame ``i``'s samples from ``small`` (undistorted, at :attr:`size`): ``(point, frame, value[, u, v])``."""
+        W, H = self.camera.size
+        fp, cell, margin = self.survey.footprints, self.cell, self.MARGIN
+        c0 = int(math.floor((fp[i, :, 0].min() - self.x0) / cell))
+        c1 = int(math.ceil((fp[i, :, 0].max() - self.x0) / cell))
+        r0 = int(math.floor((self.y0 - fp[i, :, 1].max()) / cell))
+        r1 = int(math.ceil((self.y0 - fp[i, :, 1].min()) / cell))
+        cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
+        X = self.x0 + (cc.ravel() + 0.5) * cell
+        Y = self.y0 - (rr.ravel() + 0.5) * cell
+        uvw = self.survey.H[i] @ np.vstack([X, Y, np.ones_like(X)])
+        u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
+        inside = (u >= margin * W) & (u < (1 - margin) * W) & (v >= margin * H) & (v < (1 - margin) * H)
+        sx, sy = small.shape[1] / W, small.shape[0] / H
+        mx = (u[inside] * sx - 0.5).astype(np.float32).reshape(1, -1)
+        my = (v[inside] * sy - 0.5).astype(np.float32).reshape(1, -1)
+        vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        vals = vals.reshape(-1, small.shape[2]) if self.per_channel and small.ndim == 3 else vals.ravel()
+        pid = rr.ravel()[inside].astype(np.int64) * self.ncols + cc.ravel()[inside]
+        out = pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
+        if not self.positions:
+            return out
+        pu, pv = u[inside].astype(np.float32), v[inside].astype(np.float32)
+        if self._distorted is not None:  # the undistortion maps say where each ideal pixel came from
+            pu, pv = (cv2.remap(m, (pu - 0.5).reshape(1, -1), (pv - 0.5).reshape(1, -1), cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE).ravel() + 0.5 for m in self._distorted)
+        return out + (pu, pv)
+
+
+def _gather(survey, results, per_channel, skip_bad_frames, progress, verb: str):
+    """Concatenated samples of the frames, from ``results``: per frame in order, ``(samples, dtype)``
+    (``dtype`` None: not checked), or None for a frame that could not be read and is skipped."""
+    out, n = [], len(survey)
+    kinds = _Kinds(survey, skip_bad_frames)
+    for done, r in enumerate(results, start=1):
+        if r is not None:
+            samples, dtype = r
+            if not per_channel or kinds.fits(done - 1, samples[2].shape[1] if samples[2].ndim == 2 else 1, dtype):
+                out.append(samples)
+        if progress is not None and (done % 20 == 0 or done == n):
+            progress(done / n, f"{verb} {done}/{n} frames")
+    if not out:
+        raise ImageError(survey.nav.source, "gain normalisation: no frame could be read")
+    return tuple(np.concatenate(a) for a in zip(*out))
+
+
 def overlap_samples(survey, correct=None, points_across: int = 24, workers=None, skip_bad_frames=False,
-                    progress=None, per_channel: bool = False, positions: bool = False,
-                    frames: ReducedFrames | None = None):
+                    progress=None, per_channel: bool = False, positions: bool = False):
     """Each frame's brightness on a coarse map grid (for :func:`estimate_gains`).
 
     The grid's cell is the median footprint's size over ``points_across``; a
@@ -1028,10 +1068,6 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
     ----------
     correct : callable, optional
         ``correct(image, position) -> image`` applied first (e.g. flat field, CLAHE).
-    frames : ReducedFrames, optional
-        Every frame already reduced to :func:`gain_frame_size`: ``correct``
-        then gets the reduced float32 frame (a smooth correction commutes with
-        the area average), which is undistorted at that size.
 
     Returns
     -------
@@ -1043,76 +1079,42 @@ def overlap_samples(survey, correct=None, points_across: int = 24, workers=None,
         decoded (before undistortion) each sample was taken, pixels (0 to
         width and height, pixel centres at half-integers)
     """
-    from .warp import FrameWarper
-
-    cam = survey.camera
-    W, H = cam.size
-    fp = survey.footprints
-    cell, k = _gain_cell(survey, points_across)
-    x0, y0 = fp[..., 0].min(), fp[..., 1].max()
-    ncols = int(math.ceil((fp[..., 0].max() - x0) / cell)) + 1
-    size = gain_frame_size(survey, points_across)
-    undistort = FrameWarper(cam if frames is None else _scaled_camera(cam, *size), None).undistort
-    # Where a sample was taken in the frame as decoded: the full-size undistortion maps.
-    distorted = FrameWarper(cam, None)._maps if positions else None
-    margin = 0.02  # the frame's outer 2%: interpolation and the lens edge
+    grid = _GainGrid(survey, points_across, per_channel, positions)
 
     def one(i):
-        if frames is not None:
-            small = frames.get(i)
-            if small is None:
-                return None
-            small = small[:, :, 0] if small.shape[2] == 1 else small
-            if correct is not None:
-                small = correct(small, i)
-            small = undistort(small)
-            small = small if per_channel else _luminance(small)
-        else:
-            image = _read(survey, i, skip_bad_frames)
-            if image is None:
-                return None
-            if correct is not None:
-                image = correct(image, i)
-            f = undistort(image).astype(np.float32)
-            f = f if per_channel else _luminance(f)
-            small = area_average(f, size)
-        c0 = int(math.floor((fp[i, :, 0].min() - x0) / cell))
-        c1 = int(math.ceil((fp[i, :, 0].max() - x0) / cell))
-        r0 = int(math.floor((y0 - fp[i, :, 1].max()) / cell))
-        r1 = int(math.ceil((y0 - fp[i, :, 1].min()) / cell))
-        cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
-        X = x0 + (cc.ravel() + 0.5) * cell
-        Y = y0 - (rr.ravel() + 0.5) * cell
-        uvw = survey.H[i] @ np.vstack([X, Y, np.ones_like(X)])
-        u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
-        inside = (u >= margin * W) & (u < (1 - margin) * W) & (v >= margin * H) & (v < (1 - margin) * H)
-        sx, sy = small.shape[1] / W, small.shape[0] / H
-        mx = (u[inside] * sx - 0.5).astype(np.float32).reshape(1, -1)
-        my = (v[inside] * sy - 0.5).astype(np.float32).reshape(1, -1)
-        vals = cv2.remap(small, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        vals = vals.reshape(-1, small.shape[2]) if per_channel and small.ndim == 3 else vals.ravel()
-        pid = rr.ravel()[inside].astype(np.int64) * ncols + cc.ravel()[inside]
-        out = pid, np.full(len(pid), i, np.int32), vals.astype(np.float32)
-        if not positions:
-            return out
-        pu, pv = u[inside].astype(np.float32), v[inside].astype(np.float32)
-        if distorted is not None:  # the undistortion maps say where each ideal pixel came from
-            pu, pv = (cv2.remap(m, (pu - 0.5).reshape(1, -1), (pv - 0.5).reshape(1, -1), cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE).ravel() + 0.5 for m in distorted)
-        return out + (pu, pv)
+        image = _read(survey, i, skip_bad_frames)
+        return None if image is None else (grid.sample(i, grid.reduce(image, correct, i)), None)
 
-    out = []
-    n = len(survey)
-    kinds = _Kinds(survey, skip_bad_frames)
     with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
-        for done, r in enumerate(pool.map(one, range(n)), start=1):
-            if r is not None and (not per_channel or kinds.fits(done - 1, r[2].shape[1] if r[2].ndim == 2 else 1)):
-                out.append(r)
-            if progress is not None and (done % 20 == 0 or done == n):
-                progress(done / n, f"gains: sampled {done}/{n} frames")
-    if not out:
-        raise ImageError(survey.nav.source, "gain normalisation: no frame could be read")
-    return tuple(np.concatenate(a) for a in zip(*out))
+        return _gather(survey, pool.map(one, range(len(survey))), per_channel, skip_bad_frames, progress,
+                       "gains: sampled")
+
+
+def raw_samples(survey, points_across: int = 24, workers=None, skip_bad_frames=False, progress=None, store=None):
+    """:func:`overlap_samples` of the raw frames (``per_channel``, ``positions``), each frame decoded once.
+
+    Each frame is reduced (:func:`area_average`) as it is decoded, the reduced
+    frame undistorted, and sampled in the same task, so the sampling's Python
+    work runs while other frames decode. ``store``, a
+    :class:`lsgis.framestore.FrameStore`, keeps each decoded frame for the compositor.
+    """
+    grid = _GainGrid(survey, points_across, per_channel=True, positions=True, reduced=True)
+
+    def one(i):
+        image = _read(survey, i, skip_bad_frames)
+        if image is None:
+            return None
+        if store is not None:
+            store.put(i, image)
+        small = area_average(image, grid.size)
+        small = small if small.ndim == 3 else small[:, :, None]
+        # A frame of other bands or dtype fails when gathered, named, before any estimate sees it
+        # (with skip_bad_frames it is left out; the compositor lists it).
+        return grid.sample(i, grid.undistort_reduced(small[:, :, 0] if small.shape[2] == 1 else small)), image.dtype
+
+    with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
+        return _gather(survey, pool.map(one, range(len(survey))), True, skip_bad_frames, progress,
+                       "reading frames:")
 
 
 def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
@@ -1276,17 +1278,7 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
 
 def _plan_lamp(survey, illum, sample, points_across, workers, skip_bad_frames, progress, store=None):
     """The lamp correction: flat field, veil and gains from one pass of coarse samples of the raw frames."""
-    def stage(offset, weight):
-        return None if progress is None else (lambda f, msg: progress(offset + weight * f, msg))
-
-    # Each frame decoded once and reduced at once, then undistorted at its reduced size
-    # (a sample is an area average over a grid cell either way).
-    frames = ReducedFrames(survey, gain_frame_size(survey, points_across), workers,
-                           skip_bad_frames, store).decode(progress=stage(0.0, 0.9))
-    point, frame, value, u, v = overlap_samples(survey, points_across=points_across, workers=workers,
-                                                skip_bad_frames=skip_bad_frames, progress=stage(0.9, 0.1),
-                                                per_channel=True, positions=True, frames=frames)
-    del frames  # the reduced frames are the samples now
+    point, frame, value, u, v = raw_samples(survey, points_across, workers, skip_bad_frames, progress, store)
     value = value.reshape(len(value), -1)
     chroma = 0.0
     if value.shape[1] == 3 and len(frame) and jpeg_chroma_subsampled(survey.nav.paths[int(frame[0])]):
