@@ -145,7 +145,7 @@ def test_one_frame_alone_is_reproduced_exactly(flat):
 
 
 def test_coarse_band_grids_give_the_full_resolution_bands_pixels(flat, monkeypatch):
-    """Bands blended on 1/2 and 1/4 grids and summed back up are the bands blended at full resolution,
+    """Bands blended on coarse grids (the default split's) and summed back up are the bands blended at full resolution,
     but for the interpolation of smooth bands (and a few pixels beyond frame edges)."""
     survey = flat["survey"]
     grid = survey_grid(survey)
