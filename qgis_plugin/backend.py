@@ -669,7 +669,7 @@ def _optimize_args(p):
     args += ["--no-motion"] if p["motion_sigma"] is None else ["--motion-sigma", _number(p["motion_sigma"])]
     args += _flags(p, ("--fixes", "fixes"), ("--fiducials", "fiducials"), ("--report", "report"))
     if p["workers"]:
-        args += ["--workers", str(int(p["workers"]))]
+        args += ["--threads", str(int(p["workers"]))]
     return args + (["--force"] if p["force"] else [])
 
 
@@ -693,7 +693,7 @@ def _heading_args(p):
     args = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p["crs"], p["degrees"], p["skip_bad_frames"]),
             "-o", str(p["output"]), "--step", str(int(p["step"])), "--fit", p["fit"], "--detector", p["detector"],
             "--max-gap", str(int(p["max_gap"]))]
-    for flag, key in (("--window", "window"), ("--workers", "workers")):
+    for flag, key in (("--window", "window"), ("--threads", "workers")):
         if p[key]:
             args += [flag, str(int(p[key]))]
     return args + (["--keep-unrecovered"] if p["keep_unrecovered"] else [])

@@ -213,3 +213,22 @@ def test_featureless_frames_at_the_start_and_in_a_turn_are_carried_along_the_tra
     monkeypatch.setattr("lsgis.heading.carry_along_track", lambda heading, *a: np.zeros(len(heading), bool))
     with pytest.raises(FrameError, match="frame_00000"):
         recover_heading(garble(nav), cam, window=10, options=FAST, consecutive=result.registration)
+
+
+def test_threads_and_the_deprecated_workers_give_the_same_headings(tmp_path):
+    """``--threads`` sets the registration threads; ``--workers`` (processes in ``lsgis cog``) still works
+    here for one release, with a warning on stderr."""
+    s = make_survey(tmp_path / "s", SynthOptions(frames=16, **CAMERA, crab_deg=6.0, spacing=1.0, line_spacing=1.6,
+                                                 frames_per_line=8, nav_drift=0.1, truth=False))
+    base = ["heading", str(s["navigation"]), "--camera", str(s["camera"]), "-q"]
+    new = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "a.txt"), "--threads", "2"])
+    old = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "b.txt"), "--workers", "2"])
+    assert new.exit_code == 0 and old.exit_code == 0, (new.output, old.output)
+    assert "deprecated" not in new.stderr
+    assert "--workers is deprecated for this command, use --threads" in old.stderr
+    assert (tmp_path / "a.txt").read_text() == (tmp_path / "b.txt").read_text()
+    bad = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "c.txt"), "--threads", "0"])
+    assert bad.exit_code == 2 and "--threads" in bad.output and not (tmp_path / "c.txt").exists()
+    for command in ("heading", "optimize"):
+        shown = CliRunner().invoke(cli, [command, "--help"]).output
+        assert "--threads" in shown and "--workers" not in shown

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run, survey_options
+from .options import (chosen_threads, json_option, progress_option, quiet_option, report, run, survey_options,
+                      threads_option)
 
 #: Frames listed by name in the summary, at most.
 LIST_LIMIT = 20
@@ -28,12 +29,12 @@ LIST_LIMIT = 20
 @click.option("--keep-unrecovered", is_flag=True,
               help="Frames that cannot be recovered or interpolated keep their recorded heading (listed) "
                    "instead of failing.")
-@click.option("--workers", default=1, show_default=True, type=int, help="Registration threads.")
+@threads_option("1")
 @json_option
 @quiet_option
 @progress_option
 def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, window, step,
-            fit, detector, max_gap, keep_unrecovered, workers, as_json, quiet, progress_mode):
+            fit, detector, max_gap, keep_unrecovered, threads, deprecated_workers, as_json, quiet, progress_mode):
     """Write NAVIGATION with each frame's heading rebuilt from consecutive-frame registrations.
 
     Sets of WINDOW consecutive frames are chained from their homographies and rotated onto the
@@ -43,17 +44,18 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
     \b
     Examples:
       lsgis heading NAV.txt --camera CAMERA.json -o NAV_HEADING.txt
-      lsgis heading NAV.txt --camera CAMERA.json --window 25 --workers 2 -o NAV_HEADING.txt
+      lsgis heading NAV.txt --camera CAMERA.json --window 25 --threads 2 -o NAV_HEADING.txt
     """
     from ..heading import HeadingOptions, heading_from_files
     from ..registration import RegistrationOptions
 
+    threads = chosen_threads(threads, deprecated_workers, 1)
     options = HeadingOptions(step=step, fit=fit, max_gap=max_gap, keep_unrecovered=keep_unrecovered,
                              registration=RegistrationOptions(detector=detector))
     result = run(lambda progress: heading_from_files(
         navigation, output, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
         degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs, window=window, options=options,
-        workers=workers, progress=progress), quiet, progress_mode, as_json)
+        workers=threads, progress=progress), quiet, progress_mode, as_json)
     report(result, as_json, _human)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import progress_option, quiet_option, report, run, survey_options
+from .options import chosen_threads, progress_option, quiet_option, report, run, survey_options, threads_option
 
 
 @click.command(short_help="Globally aligned navigation from frame registration (seed section 3.2).")
@@ -38,7 +38,7 @@ from .options import progress_option, quiet_option, report, run, survey_options
 @click.option("--no-ecc", is_flag=True, help="Do not align featureless pairs by intensity (ECC).")
 @click.option("--rounds", default=4, show_default=True, type=int,
               help="At most this many rounds of overlap prediction, registration and solving.")
-@click.option("--workers", type=int, help="Registration threads [all cores].")
+@threads_option("all cores")
 @click.option("--force", is_flag=True, help="Write the result even if it fits worse than the navigation.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object (the summary's numbers, warnings and lines, the outputs) instead of text.")
@@ -47,7 +47,7 @@ from .options import progress_option, quiet_option, report, run, survey_options
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
              altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector,
-             no_fallback, no_ecc, rounds, workers, force, as_json, quiet, progress_mode):
+             no_fallback, no_ecc, rounds, threads, deprecated_workers, force, as_json, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
@@ -59,6 +59,8 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
     """
     from ..optimize import optimize_from_files
 
+    threads = chosen_threads(threads, deprecated_workers)
+
     def task(progress):  # a missing --crs is the library's error (lsgis.crs.resolve_crs), as for every command
         return optimize_from_files(
             navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
@@ -68,7 +70,7 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             altitude_sigma=altitude_sigma, motion_sigma=None if no_motion else motion_sigma,
             motion_heading_sigma=motion_heading_sigma, slope_sigma=None if flat_seafloor else slope_sigma,
             detector=detector, fallback=not no_fallback, ecc=not no_ecc,
-            max_rounds=rounds, workers=workers, force=force, progress=progress)
+            max_rounds=rounds, workers=threads, force=force, progress=progress)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

@@ -83,6 +83,30 @@ class ProgressDisplay:
             self.bar = None
 
 
+def threads_option(default: str):
+    """``--threads N``: threads of a command that runs in one process (``optimize``, ``heading``).
+
+    ``--workers`` meant these threads here and processes in ``lsgis cog``; it
+    is still accepted here for one release, hidden, with a warning
+    (:func:`chosen_threads`).
+    """
+    def decorate(f):
+        f = click.option("--workers", "deprecated_workers", type=click.IntRange(min=1), hidden=True,
+                         help="Deprecated here: --threads (--workers counts processes in lsgis cog).")(f)
+        return click.option("--threads", type=click.IntRange(min=1), help=f"Registration threads [{default}].")(f)
+    return decorate
+
+
+def chosen_threads(threads, deprecated_workers, default=None):
+    """The value of :func:`threads_option`'s options; a ``--workers`` given warns on stderr."""
+    if deprecated_workers is not None:
+        click.echo("lsgis: warning: --workers is deprecated for this command, use --threads "
+                   "(in lsgis cog, --workers counts processes)", err=True)
+        if threads is None:
+            threads = deprecated_workers
+    return default if threads is None else threads
+
+
 def run(task, quiet=False, progress_mode="bar", as_json=False):
     """Run ``task(progress)``: report errors on one line, list skipped frames, set the exit code.
 
