@@ -974,6 +974,8 @@ class _GainGrid:
     The grid's cell is the median footprint's size over ``points_across``; a
     frame is reduced (area average) to about one pixel per cell before it is
     sampled, so that small misregistrations between frames average out.
+    With ``reduced``, :attr:`undistort` takes frames already reduced to
+    :attr:`size` (undistorted at that size), else full-size ones (:meth:`reduce`).
     """
 
     #: The frame's outer share not sampled: interpolation and the lens edge.
@@ -991,7 +993,7 @@ class _GainGrid:
         self.ncols = int(math.ceil((fp[..., 0].max() - self.x0) / self.cell)) + 1
         self.size = gain_frame_size(survey, points_across)
         # A reduced frame is undistorted at its reduced size (a sample is an area average over a cell either way).
-        self._undistort = FrameWarper(_scaled_camera(cam, *self.size) if reduced else cam, None).undistort
+        self.undistort = FrameWarper(_scaled_camera(cam, *self.size) if reduced else cam, None).undistort
         # Where a sample was taken in the frame as decoded: the full-size undistortion maps.
         self._distorted = FrameWarper(cam, None)._maps if positions else None
 
@@ -999,15 +1001,8 @@ class _GainGrid:
         """A full-size decoded frame, corrected, undistorted and reduced to :attr:`size` (float32)."""
         if correct is not None:
             image = correct(image, i)
-        f = self._undistort(image).astype(np.float32)
+        f = self.undistort(image).astype(np.float32)
         return area_average(f if self.per_channel else _luminance(f), self.size)
-
-    def undistort_reduced(self, small: np.ndarray, correct=None, i=None) -> np.ndarray:
-        """A frame reduced as decoded (:func:`area_average` of the raw frame), corrected and undistorted."""
-        if correct is not None:
-            small = correct(small, i)
-        small = self._undistort(small)
-        return small if self.per_channel else _luminance(small)
 
     def sample(self, i: int, small: np.ndarray) -> tuple:
         """Frame ``i``'s samples from ``small`` (undistorted, at :attr:`size`): ``(point, frame, value[, u, v])``."""
@@ -1106,15 +1101,13 @@ def raw_samples(survey, points_across: int = 24, workers=None, skip_bad_frames=F
             return None
         if store is not None:
             store.put(i, image)
-        small = area_average(image, grid.size)
-        small = small if small.ndim == 3 else small[:, :, None]
         # A frame of other bands or dtype fails when gathered, named, before any estimate sees it
         # (with skip_bad_frames it is left out; the compositor lists it).
-        return grid.sample(i, grid.undistort_reduced(small[:, :, 0] if small.shape[2] == 1 else small)), image.dtype
+        return grid.sample(i, grid.undistort(area_average(image, grid.size))), image.dtype
 
     with concurrent.futures.ThreadPoolExecutor(workers or os.cpu_count() or 1) as pool:
         return _gather(survey, pool.map(one, range(len(survey))), True, skip_bad_frames, progress,
-                       "reading frames:")
+                       "reading and sampling")
 
 
 def estimate_gains(point, frame, value, n_frames: int, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
