@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-matrix setup clean benchmark
+.PHONY: demo test test-fast lint test-matrix setup clean benchmark
 
 include mk/qgis.mk
 include mk/web.mk
@@ -42,9 +42,18 @@ demo: $(STAMP)
 # TESTS="-x tests/test_geometry.py"), QGIS_TESTS the plugin's (default tests/qgis). Debian's QGIS
 # first: its python3-gdal brings GDAL's validate_gpkg.py, which a library test runs on the GeoPackage.
 TESTS ?=
-test: qgis-system $(STAMP) web-deps
+test: qgis-system $(STAMP) web-deps lint
 	LSGIS_WEB_NODE_MODULES=$(abspath $(WEB_CACHE)) $(PY) -m pytest -q --ignore=tests/qgis $(TESTS)
 	$(MAKE) test-qgis
+
+# The library's suite without the tests marked slow (end-to-end runs): a minute, for the edit-test loop.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q --ignore=tests/qgis -m "not slow" $(TESTS)
+
+# ruff (pyflakes, pycodestyle, import order) and import-linter (the layers of docs/design.md).
+lint: $(STAMP)
+	$(VENV)/bin/ruff check lsgis tests benchmarks qgis_plugin
+	$(VENV)/bin/lint-imports
 
 # Root: `make test` on Debian 12 and 13, the other release in a chroot (mk/matrix.sh; cached in .cache/).
 test-matrix:

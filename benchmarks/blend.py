@@ -5,9 +5,9 @@
     .venv/bin/python benchmarks/blend.py --frames 0 --lustre-frames 600 --repeats 3   # the cost alone
     .venv/bin/python benchmarks/run.py --section imagery      # the same, as a section of the report
 
-On realistic lamp-lit surveys (``lsgis.synth.realistic_options``: lamps,
+On realistic lamp-lit surveys (``lsgis.testing.synth.realistic_options``: lamps,
 water, vignetting, auto-exposure, noise, JPEG, relief), each setting's
-mosaic is measured against the true albedo with :mod:`lsgis.quality`
+mosaic is measured against the true albedo with :mod:`lsgis.testing.quality`
 (seam excess, DN; RMS, % of the mean). OpenCV's ``cv2.detail`` blenders get
 the same warped frames (lsgis's warp, one frame on its footprint's window)
 with lsgis's nadir seams, or with their own gain compensator and graph-cut
@@ -66,7 +66,7 @@ def log(msg):
 
 def ensure_realistic(frames: int, relief: float, seed: int = 0) -> Path:
     """Render a realistic survey under ``benchmarks/data/`` unless it is there."""
-    from lsgis.synth import make_survey, realistic_options
+    from lsgis.testing.synth import make_survey, realistic_options
 
     out = DATA / f"imagery-{frames}-relief{relief:g}-seed{seed}"
     if (out / "albedo.tif").exists() and (out / "navigation.txt").exists():
@@ -78,9 +78,9 @@ def ensure_realistic(frames: int, relief: float, seed: int = 0) -> Path:
 
 
 def load_survey(d: Path):
-    from lsgis.camera import read_camera
-    from lsgis.navigation import read_navigation
-    from lsgis.survey import prepare_survey
+    from lsgis.core.survey import prepare_survey
+    from lsgis.io.camera import read_camera
+    from lsgis.io.navigation import read_navigation
 
     return prepare_survey(read_navigation(d / "navigation.txt"), read_camera(d / "camera.json"))
 
@@ -88,7 +88,7 @@ def load_survey(d: Path):
 def median_lamp(survey, workers=2):
     """The previous default's lamp correction: the median frame's flat field per altitude bin
     (``estimate_lamp``), then per-channel gains on the flat-fielded frames (two decoding passes)."""
-    from lsgis.illumination import Illumination, estimate_gains, estimate_lamp, overlap_samples
+    from lsgis.mosaic.illumination import Illumination, estimate_gains, estimate_lamp, overlap_samples
 
     illum = Illumination(lamp=estimate_lamp(survey, 240, workers=workers))
     point, frame, value = overlap_samples(survey, correct=lambda im, i: illum._correct(im, i, gain=False),
@@ -101,8 +101,8 @@ def median_lamp(survey, workers=2):
 
 def lsgis_mosaic(survey, grid, blend, correction, legacy, workers=2):
     """(data float64 (bands, rows, cols), valid) through the Compositor, with the illumination planned."""
-    from lsgis.illumination import plan_correction
-    from lsgis.quality import composite
+    from lsgis.mosaic.illumination import plan_correction
+    from lsgis.testing.quality import composite
 
     if correction == "median-lamp":
         illum = median_lamp(survey, workers)
@@ -113,9 +113,9 @@ def lsgis_mosaic(survey, grid, blend, correction, legacy, workers=2):
 
 def warped_frames(survey, grid, correction):
     """Each frame warped by lsgis onto its footprint's window: (corners (x, y), images uint8 BGR-as-read, masks)."""
-    from lsgis.illumination import plan_correction
-    from lsgis.images import read_frame
-    from lsgis.warp import FrameWarper
+    from lsgis.io.images import read_frame
+    from lsgis.mosaic.illumination import plan_correction
+    from lsgis.mosaic.warp import FrameWarper
 
     illum = plan_correction(survey, correction, workers=2)
     warper = FrameWarper(survey.camera, grid)
@@ -249,8 +249,8 @@ def contact_sheet(crops, path, scale=2):
 
 def measure_relief(frames, relief, crops_dir, settings_cv=True):
     """{setting: (seam excess DN, RMS %, wall s)} on one survey; writes its crops."""
-    from lsgis.mosaic import survey_grid
-    from lsgis.quality import albedo_on_grid, albedo_rms, mosaic_labels, seam_excess
+    from lsgis.core.coverage import survey_grid
+    from lsgis.testing.quality import albedo_on_grid, albedo_rms, mosaic_labels, seam_excess
 
     d = ensure_realistic(frames, relief)
     survey = load_survey(d)
@@ -352,7 +352,7 @@ def mosaic_statistics(path) -> tuple:
 #: The third setting of :func:`lustre_cost`: the new default with every frame decoded twice.
 NO_STORE = "new default, frames decoded twice (keep_frames=False)"
 NO_STORE_SCRIPT = (
-    "import sys; from pathlib import Path; from lsgis.mosaic import mosaic_from_files; "
+    "import sys; from pathlib import Path; from lsgis.workflows import mosaic_from_files; "
     "d = Path(sys.argv[1]); mosaic_from_files(d / 'navigation.txt', sys.argv[2], sys.argv[3], "
     "camera_path=d / 'camera.json', pixel_size=float(sys.argv[4]), keep_frames=False)")
 
@@ -413,7 +413,7 @@ def section_imagery(frames: int = 250, reliefs=(0.0, 0.3, 1.0), lustre_frames: i
         lines = ["### Imagery: seams and albedo error of the blend and illumination settings", "",
                  f"Realistic lamp-lit surveys (`realistic_options`, {frames} frames of 384 x 256, ~5 m altitude, "
                  f"true navigation), relief {head}. Seam excess (DN): residual step across nadir seams minus the "
-                 "step inside frames; RMS (%): residual after a per-band scale, of the mean (`lsgis.quality`). "
+                 "step inside frames; RMS (%): residual after a per-band scale, of the mean (`lsgis.testing.quality`). "
                  "Wall: this process, compositing (and planning the correction, and for OpenCV its warped "
                  "frames, compensation, seams and blending) of the flat survey.", "",
                  f"| setting | seam excess DN ({head}) | RMS vs albedo % ({head}) | wall s (flat) |",

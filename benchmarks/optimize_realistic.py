@@ -1,13 +1,13 @@
 """``lsgis optimize`` on realistic renders, before and after: a table for docs/benchmarks.md.
 
-Renders three realistic surveys (:func:`lsgis.synth.realistic_options`: lamps, water,
+Renders three realistic surveys (:func:`lsgis.testing.synth.realistic_options`: lamps, water,
 backscatter, vignetting, auto-exposure, noise, JPEG q85, basalt with sand patches) of
 the same poses over flat ground, 0.3 m and 1 m of relief, with a drifting navigation
 (a random walk of 0.09 m a frame, 3 degrees of heading noise, a fix every 25th frame of
 sigma 0.1 m), then runs ``lsgis optimize`` from two source trees on each: the baseline
 (``--baseline``, default main's commit, exported with ``git archive``) and this tree,
 one after the other in the same session. Each run is measured against the true poses
-with this tree's :mod:`lsgis.synth`: misalignment over every truly overlapping pair
+with this tree's :mod:`lsgis.testing.synth`: misalignment over every truly overlapping pair
 (median, p95, max), absolute position error (median, max), frames linked by method
 (from the report's ``links`` layer), pairs tried / accepted, wall time.
 
@@ -38,14 +38,14 @@ SEEDS = {267: 9, 90: 6}
 
 
 def survey_options(frames: int, relief: float):
-    from lsgis.synth import realistic_options
+    from lsgis.testing.synth import realistic_options
 
     return realistic_options(frames=frames, nav_drift=0.09 * math.sqrt(frames), heading_noise_deg=3.0,
                              fix_every=25, fix_sigma=0.1, relief=relief, seed=SEEDS.get(frames, 9))
 
 
 def ensure_survey(frames: int, relief: float) -> Path:
-    from lsgis.synth import make_survey
+    from lsgis.testing.synth import make_survey
 
     folder = DATA / f"optimize-realistic-{frames}-relief{relief:g}"
     if not (folder / "navigation_true.txt").is_file():
@@ -81,9 +81,9 @@ def run_optimize(tree: Path, survey: Path, out: Path) -> dict:
 def measure(survey: Path, out: Path) -> dict:
     import pyogrio.raw
 
-    from lsgis.camera import read_camera
-    from lsgis.navigation import read_navigation
-    from lsgis.synth import overlapping_pairs, pair_misalignment, position_error
+    from lsgis.io.camera import read_camera
+    from lsgis.io.navigation import read_navigation
+    from lsgis.testing.synth import overlapping_pairs, pair_misalignment, position_error
 
     camera = read_camera(survey / "camera.json")
     truth = read_navigation(survey / "navigation_true.txt")

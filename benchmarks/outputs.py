@@ -33,7 +33,7 @@ CRS = "EPSG:32625"
 CHILD = r"""
 import json, resource, sys, time
 import lsgis
-from lsgis.mosaic import mosaic_from_files
+from lsgis.workflows import mosaic_from_files
 nav, cam, out, kwargs = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 t = time.perf_counter()
 mosaic_from_files(nav, out, sys.argv[5], camera_path=cam, workers=1, **kwargs)
@@ -134,7 +134,7 @@ def main():
                          f"{' (zeros as 1)' if kwargs.get('mask') == 'nodata' else ''} |")
         # The statistics' own cost, free of the machine's noise: the histograms of every 512-px tile of the
         # mosaic (what PyramidWriter does per tile), timed in this process.
-        from lsgis.stats import statistics_tags, tile_histogram
+        from lsgis.mosaic.stats import statistics_tags, tile_histogram
 
         with rasterio_open(base_out) as src:
             tiles = [(src.read(window=w), src.read_masks(1, window=w) > 0) for _, w in src.block_windows(1)]

@@ -280,10 +280,10 @@ def ensure_survey(name: str, spec: dict, frames: int, truth: bool) -> tuple[Path
 
 
 def survey_geometry(survey: Path):
-    """Camera and seafloor footprints (N, 4, 2) of a synthetic survey, from lsgis.geometry."""
-    from lsgis.camera import read_camera
-    from lsgis.geometry import frame_footprints, frame_homography
-    from lsgis.navigation import read_navigation
+    """Camera and seafloor footprints (N, 4, 2) of a synthetic survey, from lsgis.core.geometry."""
+    from lsgis.core.geometry import frame_footprints, frame_homography
+    from lsgis.io.camera import read_camera
+    from lsgis.io.navigation import read_navigation
 
     nav = read_navigation(survey / "navigation.txt")
     camera = read_camera(survey / "camera.json")
@@ -380,7 +380,7 @@ def mosaic_quality(path: Path, survey: Path) -> dict:
     import numpy as np
     import rasterio
 
-    from lsgis.synth import georeferencing_error, load_seafloor
+    from lsgis.testing.synth import georeferencing_error, load_seafloor
 
     with rasterio.open(path) as src:
         mask = src.read_masks(1)
@@ -462,7 +462,7 @@ def section_gdal(frames: int, repeat: int, keep_tps: bool = True) -> tuple[str, 
         f"GeoPackage ({mb(lsg['gpkg'])} MB, footprints/track/coverage), which the GDAL route does not make; "
         "its time is included. Its blending is nadir-closest; its mosaic has an internal mask.",
         f"- GDAL route: per frame `gdal_translate` with the 4 image corners as GCPs (seafloor corners from "
-        f"lsgis.geometry, computed beforehand and not timed) then `gdalwarp`, {GDAL_JOBS} frames at a time "
+        f"lsgis.core.geometry, computed beforehand and not timed) then `gdalwarp`, {GDAL_JOBS} frames at a time "
         "(a ThreadPoolExecutor launching the processes, as a reasonable user script would on 2 cores); then "
         "`gdalbuildvrt` in navigation order (the last frame is on top) and `gdal_translate -of COG`. "
         "The mosaic's mask is its alpha band (read through rasterio's read_masks).",
@@ -498,7 +498,7 @@ def section_gdal(frames: int, repeat: int, keep_tps: bool = True) -> tuple[str, 
 
 def section_lustre(frames: int) -> tuple[str, list]:
     survey, synth_s, synth_cmd = ensure_survey("lustre", LUSTRE, frames, truth=False)
-    from lsgis.geometry import polygon_areas
+    from lsgis.core.geometry import polygon_areas
 
     _, camera, fp = survey_geometry(survey)
     xmin, ymin = fp[..., 0].min(), fp[..., 1].min()
@@ -570,7 +570,8 @@ def section_lustre(frames: int) -> tuple[str, list]:
               f"- Peak RSS is the lsgis process's (os.wait4); machine load average at the start: "
               f"{load} (1, 5, 15 min)."]
     if synth_s is not None:
-        lines.append(f"- Rendering the survey (not benchmarked) took {synth_s:.0f} s, {mb(dir_size(survey / 'images'))} "
+        lines.append(f"- Rendering the survey (not benchmarked) took {synth_s:.0f} s, "
+                     f"{mb(dir_size(survey / 'images'))} "
                      "MB of PNG.")
     else:
         lines.append("- Survey reused from an earlier run (rendering time not measured this run).")
@@ -718,7 +719,8 @@ def align_worker(spec: dict) -> dict:
 
     import numpy as np
 
-    from lsgis.alignment import _pair_rms, _Problem, align_poses, ground_points, synthetic_problem
+    from lsgis.align.alignment import _pair_rms, _Problem, align_poses, ground_points
+    from lsgis.testing.problems import synthetic_problem
 
     frames = spec["frames"]
     per_line = spec.get("frames_per_line") or None
@@ -832,9 +834,9 @@ def section_align(frames: int, baseline_frames=ALIGN_BASELINE_FRAMES) -> tuple[s
              f"{mpx(r['rms_after'][1])} |",
              f"| pair RMS after, median over the {r['far_pairs']:,} pairs >= 1 m before | <= 30 mm | "
              f"{mpx(r['far_after_median']) if r['far_after_median'] is not None else 'n/a'} |",
-             f"| position error before, median / p90 / max, m | | "
+             "| position error before, median / p90 / max, m | | "
              + " / ".join(f"{v:.3f}" for v in r["pos_before"]) + " |",
-             f"| position error after, median / p90 / max, m | no worse than the navigation | "
+             "| position error after, median / p90 / max, m | no worse than the navigation | "
              + " / ".join(f"{v:.3f}" for v in r["pos_after"]) + " |",
              f"| position error after at the fixes, median / p90 / max, m | ~ fix sigma {r['fix_sigma']:g} | "
              + " / ".join(f"{v:.3f}" for v in r["pos_fix_after"]) + " |",
@@ -939,9 +941,9 @@ def section_optimize(frames: int) -> tuple[str, list]:
 
     import numpy as np
 
-    from lsgis.camera import read_camera
-    from lsgis.navigation import read_navigation, write_navigation
-    from lsgis.synth import overlapping_pairs, pair_misalignment, position_error
+    from lsgis.io.camera import read_camera
+    from lsgis.io.navigation import read_navigation, write_navigation
+    from lsgis.testing.synth import overlapping_pairs, pair_misalignment, position_error
 
     survey, synth_s, synth_cmd = ensure_survey("optimize", OPTIMIZE, frames, truth=False)
     out_dir = DATA / "runs" / f"optimize-{frames}"
@@ -1015,7 +1017,7 @@ def section_optimize(frames: int) -> tuple[str, list]:
              "(`navigation_true.txt`), which lsgis never sees.", "",
              f"Misalignment: for each of the {len(pairs):,} truly overlapping pairs (>= 20% overlap), the median "
              "distance between where the mosaic puts the same seafloor point from its two frames "
-             "(`lsgis.synth.pair_misalignment`). Median / p90 / max.", "",
+             "(`lsgis.testing.synth.pair_misalignment`). Median / p90 / max.", "",
              "| measure | recorded navigation (baseline) | lsgis optimize | target |", "|---|---:|---:|---|",
              f"| misalignment, m | {_stats(mis_before)} | {_stats(mis_after, 4)} | |",
              f"| misalignment, px | {_stats(px(mis_before), 1)} | {_stats(px(mis_after), 2)} | "
@@ -1059,12 +1061,14 @@ def seamline_tile_costs(survey: Path, factors=(1, 2, 4, 8)) -> tuple[list, int, 
 
     In this process: the first ``SEAMLINE_TILE_ROWS`` tile rows with data are
     composited (CPU time of all threads), then their labels vectorised row by
-    row as the engine does (:class:`lsgis.seamlines.PartSeamlines`).
+    row as the engine does (:class:`lsgis.mosaic.seamlines.PartSeamlines`).
     """
     import tempfile
 
-    from lsgis.mosaic import Compositor, survey_from_files, survey_grid
-    from lsgis.seamlines import PartSeamlines
+    from lsgis.core.coverage import survey_grid
+    from lsgis.mosaic.compositor import Compositor
+    from lsgis.mosaic.seamlines import PartSeamlines
+    from lsgis.workflows import survey_from_files
 
     _, sv = survey_from_files(survey / "navigation.txt", CRS, survey / "camera.json")
     grid = survey_grid(sv, PIXEL)
@@ -1088,7 +1092,7 @@ def seamline_tile_costs(survey: Path, factors=(1, 2, 4, 8)) -> tuple[list, int, 
 def section_seamlines(frames: int, repeat: int) -> tuple[str, list]:
     survey, _, synth_cmd = ensure_survey("lustre", LUSTRE, frames, truth=False)
     costs, ntiles, composite = seamline_tile_costs(survey)
-    from lsgis.seamlines import FACTOR
+    from lsgis.mosaic.seamlines import FACTOR
 
     lines = [f"### Section 6: what the seamlines cost ({frames:,} frames of the LUSTRE'96-scale survey)", "",
              f"Per tile, CPU time (all threads), {ntiles} tiles of the first {SEAMLINE_TILE_ROWS} tile rows:", "",
@@ -1098,7 +1102,7 @@ def section_seamlines(frames: int, repeat: int) -> tuple[str, list]:
         mark = " (used)" if f == FACTOR else ""
         lines.append(f"| vectorising the labels{mark} | 1/{f} | {c * 1e3:.2f} | {c / composite:.3f} | "
                      f"{f * math.sqrt(2) * PIXEL:.3f} |")
-    code = ("import sys; from lsgis.mosaic import mosaic_from_files; "
+    code = ("import sys; from lsgis.workflows import mosaic_from_files; "
             "mosaic_from_files(sys.argv[1], sys.argv[2], sys.argv[3], camera_path=sys.argv[4], "
             "pixel_size=float(sys.argv[5]), seamlines=sys.argv[6] == 'on')")
     walls = {"off": [], "on": []}

@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lsgis.synth import SynthOptions, make_survey, realistic_options  # noqa: E402
+from lsgis.testing.synth import SynthOptions, make_survey, realistic_options  # noqa: E402
 
 
 def configurations(frames: int) -> dict:

@@ -17,6 +17,11 @@ import os
 import threading
 from contextlib import contextmanager
 
+import cv2
+import rasterio
+from rasterio.env import get_gdal_config, set_gdal_config
+from threadpoolctl import threadpool_limits
+
 MiB = 1 << 20
 #: GDAL block cache while lsgis writes rasters (pyramid levels, the COG copy,
 #: the coverage raster). They stream: a block is written once and read once,
@@ -93,9 +98,6 @@ def gdal_config(cache_bytes: int | None = None, threads=None, **options):
     caller's cache, the last one out restores it (rasterio's own restore
     happens per ``Env`` and would let one thread undo another's).
     """
-    import rasterio
-    from rasterio.env import set_gdal_config
-
     cache = int(GDAL_CACHE_BYTES if cache_bytes is None else cache_bytes)
     config = dict(options)
     if threads is not None:
@@ -138,8 +140,6 @@ def opencv_threads(threads: int | None = None):
 
     ``cv2.setNumThreads`` is process-wide: held as a :class:`_Shared` setting.
     """
-    import cv2
-
     with _OPENCV_THREADS.held(cv2.getNumThreads, cv2.setNumThreads,
                               int(OPENCV_THREADS if threads is None else threads)):
         yield
@@ -147,8 +147,6 @@ def opencv_threads(threads: int | None = None):
 
 def _opencv_log_functions():
     """OpenCV's (get, set) log level: ``cv2.getLogLevel`` up to 4.11, ``cv2.utils.logging`` after."""
-    import cv2
-
     if hasattr(cv2, "getLogLevel"):
         return cv2.getLogLevel, cv2.setLogLevel
     return cv2.utils.logging.getLogLevel, cv2.utils.logging.setLogLevel
@@ -156,8 +154,6 @@ def _opencv_log_functions():
 
 def effective_cache_bytes() -> int:
     """The block cache GDAL has now, bytes (what ``GDALGetCacheMax64`` says, via rasterio)."""
-    from rasterio.env import get_gdal_config
-
     return int(get_gdal_config("GDAL_CACHEMAX"))
 
 
@@ -175,21 +171,15 @@ def blas_threads(threads: int | None = None):
     Through threadpoolctl, which finds the BLAS libraries loaded in the
     process and sets their thread count, then restores it on exit.
     """
-    from threadpoolctl import threadpool_limits
-
     with threadpool_limits(limits=int(BLAS_THREADS if threads is None else threads), user_api="blas"):
         yield
 
 
 def limit_blas_threads(threads: int | None = None) -> None:
     """:func:`blas_threads` for the rest of the process's life: for processes lsgis owns (its workers)."""
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(limits=int(BLAS_THREADS if threads is None else threads), user_api="blas")
 
 
 def limit_opencv_threads(threads: int | None = None) -> None:
     """:func:`opencv_threads` for the rest of the process's life: for processes lsgis owns (its workers)."""
-    import cv2
-
     cv2.setNumThreads(int(OPENCV_THREADS if threads is None else threads))

@@ -10,18 +10,19 @@ from __future__ import annotations
 import platform
 import sys
 
+import cv2
+import numpy
+import pyogrio
+import pyproj
+import rasterio
+import shapely
+
+from lsgis import __version__
+
 
 def show_versions() -> dict:
     """``{name: version}`` of lsgis, Python, numpy, rasterio and its GDAL, pyogrio and its GDAL,
     shapely and its GEOS, pyproj and its PROJ, and OpenCV, in that order."""
-    import cv2
-    import numpy
-    import pyogrio
-    import pyproj
-    import rasterio
-    import shapely
-
-    from . import __version__
 
     return {
         "lsgis": __version__,

@@ -3,7 +3,7 @@
 #
 #   web-deps        Chromium and Node (apt, root on Debian), then `npm ci` of web/package-lock.json
 #                   into .cache/web (git-ignored): esbuild, playwright-core, OpenLayers, proj4
-#   web-assets      rebuild lsgis/web_assets/lsgis-web.{js,css} + licences + BUILD.json from web/
+#   web-assets      rebuild lsgis/products/web_assets/lsgis-web.{js,css} + licences + BUILD.json from web/
 #   web-screenshot  re-render docs/img/web-viewer.png (tests/test_web.py in headless Chromium)
 #
 # The built bundle is committed (package data), so `pip install` needs no Node; tests/test_web.py

@@ -83,14 +83,17 @@ def library_available() -> bool:
 
 
 def _library_self_test() -> bool:
-    import lsgis.mosaic  # noqa: F401  (numpy, rasterio, cv2, shapely)
-    import lsgis.query  # noqa: F401  (pyogrio)
+    # lsgis first: the order the native libraries load in decides whether qgis_process crashes (SIGSEGV).
+    # isort: off
+    import lsgis.mosaic.compositor  # noqa: F401  (numpy, rasterio, cv2, shapely)
+    import lsgis.products.query  # noqa: F401  (pyogrio)
     import numpy as np
     import pyogrio
     import pyproj
     import shapely
     from rasterio import Affine
     from rasterio.io import MemoryFile
+    # isort: on
 
     box = shapely.box(0.0, 0.0, 1.0, 1.0)
     ok = shapely.equals(shapely.from_wkb(shapely.to_wkb(box)), box)
@@ -117,7 +120,7 @@ def child_environment(environ=None) -> dict:
 def temporary_siblings(path) -> list:
     """Temporaries lsgis leaves beside ``path`` if it is killed.
 
-    The pattern is ``lsgis.output.temporary_name``'s
+    The pattern is ``lsgis.io.output.temporary_name``'s
     (``.{stem}.lsgis-XXXXXXXX.tmp{suffix}``, plus GDAL sidecars after it).
     """
     path = Path(path)
@@ -180,7 +183,7 @@ class Backend:
     def find_frames(self, gpkg, wkt, base_dir=None, limit=None, layer="footprints") -> list:
         """Frames whose footprint sees the geometry ``wkt`` (the GeoPackage's CRS), nearest first.
 
-        The dicts of :func:`lsgis.query.find_frames`.
+        The dicts of :func:`lsgis.products.query.find_frames`.
         """
         return self._run("frames", dict(locals(), progress=None, cancelled=None))
 
@@ -467,7 +470,7 @@ def _in_fresh_thread(function, *args):
 
 
 def _work_folder(mosaic) -> Path:
-    """The work folder ``lsgis.engine.work_folder`` names (spelled out: executable mode cannot import lsgis)."""
+    """The work folder ``lsgis.mosaic.engine.work_folder`` names (spelled out: executable mode cannot import lsgis)."""
     mosaic = Path(mosaic)
     return mosaic.with_name(f".{mosaic.name}.lsgis-work")
 
@@ -493,7 +496,7 @@ _EXPORT_SIDECARS = {".tif": (".tfw", ".prj"), ".tiff": (".tfw", ".prj"), ".png":
 def export_files(output) -> list:
     """The files ``lsgis export -o output`` writes: the image, its world file, its CRS (.prj or .aux.xml).
 
-    As :func:`lsgis.export.export_area` names them; an unknown extension (which
+    As :func:`lsgis.products.export.export_area` names them; an unknown extension (which
     lsgis refuses) gives the image alone.
     """
     output = Path(output)
@@ -553,7 +556,7 @@ def _cog_args(p):
 
 
 def _cog_call(p, report):
-    from lsgis.mosaic import mosaic_from_files
+    from lsgis.workflows import mosaic_from_files
 
     return mosaic_from_files(p["navigation"], p["mosaic"], p["crs"], camera_path=p["camera"], fov=p["fov"],
                              degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], gpkg_path=p["gpkg"],
@@ -562,7 +565,7 @@ def _cog_call(p, report):
 
 
 def _footprints_call(p, report):
-    from lsgis.mosaic import footprints_from_files
+    from lsgis.workflows import footprints_from_files
 
     return footprints_from_files(p["navigation"], p["gpkg"], p["crs"], camera_path=p["camera"], fov=p["fov"],
                                  degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"],
@@ -570,7 +573,8 @@ def _footprints_call(p, report):
 
 
 def _frames_call(p, report):
-    from lsgis.query import geometry_from_wkt, query_frames
+    from lsgis.products.query import geometry_from_wkt
+    from lsgis.workflows import query_frames
 
     return query_frames(p["gpkg"], geometry_from_wkt(p["wkt"]), layer=p["layer"], base_dir=p["base_dir"],
                         limit=p["limit"])
@@ -588,7 +592,7 @@ def _frame_geotiff_args(p):
 
 
 def _frame_geotiff_call(p, report):
-    from lsgis.query import query_frames
+    from lsgis.workflows import query_frames
 
     return query_frames(p["gpkg"], indices=[int(p["index"])], geotiff_dir=p["out_dir"], navigation=p["navigation"],
                         crs=p["crs"], camera_path=p["camera"], fov=p["fov"], degrees=p["degrees"],
@@ -604,14 +608,14 @@ def _export_args(p):
 
 
 def _export_call(p, report):
-    from lsgis.export import export_area
+    from lsgis.products.export import export_area
 
     return export_area(p["mosaic"], p["output"], bbox=p["bbox"], polygon=p["polygon"], window=p["window"],
                        quality=int(p["quality"]), progress=report)
 
 
 def _select_call(p, report):
-    from lsgis.select import select_from_files
+    from lsgis.workflows import select_from_files
 
     return select_from_files(p["navigation"], p["output"], float(p["max_overlap"]), camera_path=p["camera"],
                              fov=p["fov"], degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], crs=p["crs"])
@@ -628,14 +632,14 @@ def _compare_args(p):
 
 
 def _compare_call(p, report):
-    from lsgis.compare import compare_mosaics
+    from lsgis.products.compare import compare_mosaics
 
     return compare_mosaics(p["a"], p["b"], p["output"], changes_path=p["changes"], k_sigma=float(p["k_sigma"]),
                            threshold=p["threshold"], shift=p["shift"], clean_px=int(p["clean_px"]), progress=report)
 
 
 def _gmml_call(p, report):
-    from lsgis.gmml import gmml_from_files
+    from lsgis.workflows import gmml_from_files
 
     return gmml_from_files(p["navigation"], p["output"], p["crs"], camera_path=p["camera"], fov=p["fov"],
                            degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], pixel_size=p["pixel_size"])
@@ -652,7 +656,7 @@ def _navjoin_args(p):
 
 
 def _navjoin_call(p, report):
-    from lsgis.navjoin import join_navigation
+    from lsgis.io.navjoin import join_navigation
 
     return join_navigation(p["navigation"], p["images"], p["output"], crs=p["crs"] or "auto",
                            max_gap=float(p["max_gap"]), degrees=p["degrees"], time_format=p["time_format"],
@@ -674,7 +678,7 @@ def _optimize_args(p):
 
 
 def _optimize_call(p, report):
-    from lsgis.optimize import optimize_from_files
+    from lsgis.workflows import optimize_from_files
 
     def optional(v):
         return None if v is None else float(v)
@@ -700,8 +704,9 @@ def _heading_args(p):
 
 
 def _heading_call(p, report):
-    from lsgis.heading import HeadingOptions, heading_from_files
-    from lsgis.registration import RegistrationOptions
+    from lsgis.align.heading import HeadingOptions
+    from lsgis.align.registration import RegistrationOptions
+    from lsgis.workflows import heading_from_files
 
     options = HeadingOptions(step=int(p["step"]), fit=p["fit"], max_gap=int(p["max_gap"]),
                              keep_unrecovered=bool(p["keep_unrecovered"]),
@@ -744,7 +749,8 @@ OPERATIONS = {
     "frame_geotiff": Operation("frames", _frame_geotiff_args, _frame_geotiff_call,
                                lambda found, p: found["frames"][0]["geotiff"]),
     "export": Operation("export", _export_args, _export_call,
-                        lambda found, p: {"path": str(p["output"]), "files": [str(f) for f in export_files(p["output"])],
+                        lambda found, p: {"path": str(p["output"]),
+                                          "files": [str(f) for f in export_files(p["output"])],
                                           "window": tuple(found["window"]), "valid_pixels": found["valid_pixels"]},
                         lambda p: export_files(p["output"])),
     "select": Operation("select", _survey_command_args(("--max-overlap", "max_overlap"), ("-o", "output")),

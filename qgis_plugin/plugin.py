@@ -8,7 +8,6 @@ from qgis.core import QgsApplication
 from qgis.PyQt.QtGui import QIcon
 
 from .compat import QAction
-
 from .processing.provider import LsgisProvider
 
 ICONS = Path(__file__).resolve().parent / "icons"

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.testing.synth import SynthOptions, make_survey
 
 #: A survey exercising every convention at once: attitude, crab, lever arm,
 #: a non-default K with an off-centre principal point.

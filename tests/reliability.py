@@ -21,7 +21,7 @@ from pathlib import Path
 from click.testing import CliRunner
 
 from lsgis.cli.main import cli
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.testing.synth import SynthOptions, make_survey
 
 #: 12 frames of 64 x 48 px: every command runs in a fraction of a second.
 TINY = SynthOptions(frames=12, width=64, height=48, altitude=3.0, spacing=0.8, line_spacing=1.2, truth=False)

@@ -1,4 +1,4 @@
-"""Global alignment (lsgis.alignment) against known true poses.
+"""Global alignment (lsgis.align.alignment) against known true poses.
 
 Every problem is built by ``synthetic_problem`` from true poses: its
 correspondences are exact projections (plus pixel noise), and the checks
@@ -10,12 +10,23 @@ import math
 import numpy as np
 import pytest
 
-from lsgis.alignment import (LOSSES, Fiducials, Fixes, Motion, Priors, _Pattern, _Problem, align_poses,
-                             ground_points, motion_constraints, synthetic_problem, wrap_angle)
-from lsgis.camera import Camera
+from lsgis.align.alignment import (
+    LOSSES,
+    Fiducials,
+    Fixes,
+    Priors,
+    _Pattern,
+    _Problem,
+    align_poses,
+    ground_points,
+    motion_constraints,
+    wrap_angle,
+)
+from lsgis.align.matches import Matches
+from lsgis.core.camera import Camera
+from lsgis.core.geometry import apply_homography, frame_homography
 from lsgis.errors import OptionError
-from lsgis.geometry import apply_homography, frame_homography
-from lsgis.matches import Matches
+from lsgis.testing.problems import synthetic_problem
 
 
 def position_error(poses, truth):
@@ -391,7 +402,7 @@ def relief_problem(relief, seed=0):
     Nothing here uses the alignment's own projection: each pixel of frame a is cast onto the
     terrain with the true pose and projected into frame b through the pinhole model.
     """
-    from lsgis.geometry import R_BC, rotation_body_to_ned
+    from lsgis.core.geometry import R_BC, rotation_body_to_ned
 
     p = synthetic_problem(120, 12, altitude=6.0, spacing=1.5, line_spacing=3.0, cross_fraction=1.0,
                           fix_every=30, fix_sigma=0.02, drift=1.0, position_noise=0.0, seed=seed)

@@ -16,9 +16,9 @@ from rio_cogeo.cogeo import cog_validate
 
 from lsgis.cli.main import cli
 from lsgis.errors import OptionError
-from lsgis.mosaic import mosaic_from_files
-from lsgis.stats import statistics_tags, tile_histogram
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.mosaic.stats import statistics_tags, tile_histogram
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import mosaic_from_files
 
 pytestmark = pytest.mark.slow
 

@@ -1,7 +1,7 @@
 """Seam-free blending (``multiband``) and the lamp correction, on realistic lamp-lit surveys.
 
 Every measure is against the survey's true albedo (``albedo.tif``, written by
-the renderer), with :mod:`lsgis.quality`; the earlier default (``nadir``
+the renderer), with :mod:`lsgis.testing.quality`; the earlier default (``nadir``
 without correction) is measured on the same survey beside the new one, so
 each test can fail both ways.
 """
@@ -13,17 +13,17 @@ import pytest
 import rasterio
 from click.testing import CliRunner
 
-from lsgis.blend import BLEND_METHODS, MULTIBAND, BandSplit, upsample
-from lsgis.camera import read_camera
 from lsgis.cli.main import cli
-from lsgis.engine import Job, job_fingerprint
-from lsgis.illumination import plan_correction
-from lsgis.mosaic import survey_grid
-from lsgis.navigation import read_navigation
-from lsgis.quality import albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
-from lsgis.quality import composite as quality_composite
-from lsgis.survey import prepare_survey
-from lsgis.synth import make_survey, realistic_options
+from lsgis.core.coverage import survey_grid
+from lsgis.core.survey import prepare_survey
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.mosaic.blend import BLEND_METHODS, MULTIBAND, BandSplit, upsample
+from lsgis.mosaic.engine import Job, job_fingerprint
+from lsgis.mosaic.illumination import plan_correction
+from lsgis.testing.quality import albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
+from lsgis.testing.quality import composite as quality_composite
+from lsgis.testing.synth import make_survey, realistic_options
 
 CRS = "EPSG:32625"
 
@@ -184,7 +184,7 @@ def test_upsample_is_bilinear_on_the_grids_and_window_independent():
 def test_fingerprint_tells_blend_and_correction_apart(flat):
     survey = flat["survey"]
     grid = survey_grid(survey)
-    from lsgis.crs import resolve_crs
+    from lsgis.io.crs import resolve_crs
 
     crs = resolve_crs(CRS)
     lamp = plan_correction(survey, "lamp", workers=2)
@@ -221,7 +221,8 @@ def test_cli_default_is_multiband_with_lamp_correction(flat, tmp_path):
 def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
     """Few, evenly lit frames: the median frame is texture, not a fall-off; fitted to the overlaps, the
     texture moves with the map and the light stays put, so nothing is divided out."""
-    s = _survey(tmp_path, frames=24, seed=0, texture_size=1024, lamps=(), attenuation=(0.0, 0.0, 0.0), backscatter=0.0, vignetting=0.0,
+    s = _survey(tmp_path, frames=24, seed=0, texture_size=1024, lamps=(), attenuation=(0.0, 0.0, 0.0),
+                backscatter=0.0, vignetting=0.0,
                 auto_exposure=False, noise=0.0, jpeg_quality=None)
     result = measures(s, [("raw", "nadir", "none"), ("lamp", "nadir", "lamp")])
     report(capsys, "uniform", result)
@@ -231,7 +232,7 @@ def test_lamp_correction_leaves_uniformly_lit_frames_alone(tmp_path, capsys):
 
 def test_kth_neighbour_distance_by_hand():
     """:meth:`BandSplit.taus`' spacing: the distance to the k-th nearest frame (the frame itself the 0th)."""
-    from lsgis.blend import _kth_distance
+    from lsgis.mosaic.blend import _kth_distance
 
     xy = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [6.0, 0.0], [10.0, 0.0]])
     assert np.allclose(_kth_distance(xy, xy, 1), [1, 1, 2, 3, 4])

@@ -4,8 +4,9 @@ import math
 
 import pytest
 
-from lsgis.camera import camera_from_dict, camera_from_fov, read_camera
+from lsgis.core.camera import camera_from_fov
 from lsgis.errors import CameraError
+from lsgis.io.camera import camera_from_dict, read_camera
 
 from .conftest import write_json
 

@@ -369,12 +369,12 @@ def test_internal_error_exits_70_in_one_line_with_the_traceback_on_request(small
                                                                            as_json):
     """A bug (an exception that is no LsgisError) is exit 70, apart from click's usage errors (2): one
     line naming it; the traceback only with LSGIS_DEBUG=1; with --json the error object says 70."""
-    import lsgis.mosaic
+    import lsgis.workflows
 
     def broken(*args, **kwargs):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr(lsgis.mosaic, "mosaic_from_files", broken)
+    monkeypatch.setattr(lsgis.workflows, "mosaic_from_files", broken)
     extra = ("--json",) if as_json else ()
     result = run_cog(small_survey, tmp_path / "out", *extra)
     assert result.exit_code == 70, result.output
@@ -404,8 +404,9 @@ def test_show_versions_names_every_library_and_its_native_one():
 def test_every_option_has_help_and_every_command_examples():
     """``--help`` explains every option and shows each command run (an ``Examples:`` paragraph, kept as
     written), and every example names only options its command has."""
-    import click
     import shlex
+
+    import click
 
     for name, command in cli.commands.items():
         options = {opt for p in command.params if isinstance(p, click.Option) for opt in p.opts + p.secondary_opts}

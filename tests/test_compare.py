@@ -13,14 +13,14 @@ import pytest
 import rasterio
 from click.testing import CliRunner
 
-from lsgis.camera import read_camera
 from lsgis.cli.main import cli
-from lsgis.compare import compare_mosaics
-from lsgis.images import read_frame
-from lsgis.mosaic import mosaic_from_files
-from lsgis.navigation import read_navigation, write_navigation
-from lsgis.survey import prepare_survey
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.core.survey import prepare_survey
+from lsgis.io.camera import read_camera
+from lsgis.io.images import read_frame
+from lsgis.io.navigation import read_navigation, write_navigation
+from lsgis.products.compare import compare_mosaics
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import mosaic_from_files
 
 DX, DY = 0.05, 0.03
 OPTS = dict(frames=50, width=192, height=128, altitude=4.0, spacing=0.8, line_spacing=1.2, frames_per_line=10,

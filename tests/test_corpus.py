@@ -531,7 +531,8 @@ CASES = [
 
     # --- optimize: fixes and fiducials files, options (its registration and solving: tests/test_optimize.py)
     Case("optimize/fixes-unknown-image",
-         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2 0.1\nimages/nope.png 1 2 0.1\n"))),
+         lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 2 0.1\n"
+                                                        "images/nope.png 1 2 0.1\n"))),
          ("fx.txt", "line 2", "field 'image'", "not in the navigation")),
     Case("optimize/fixes-not-a-number",
          lambda w: w.optimize("--fixes", str(w.write("fx.txt", "images/frame_00001.png 1 y2 0.1\n"))),

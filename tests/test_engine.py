@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import rasterio
 
-from lsgis import engine
-from lsgis.mosaic import mosaic_from_files
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.mosaic import engine
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import mosaic_from_files
 
 pytestmark = pytest.mark.slow
 
@@ -57,7 +57,8 @@ def reference(tall_survey, tmp_path_factory):
 
 
 def test_survey_splits_into_several_parts(tall_survey, reference):
-    from lsgis.mosaic import survey_from_files, survey_grid, tile_frames
+    from lsgis.core.coverage import survey_grid, tile_frames
+    from lsgis.workflows import survey_from_files
     _, survey = survey_from_files(tall_survey["navigation"], "EPSG:32625", tall_survey["camera"])
     grid = survey_grid(survey, 0.002)
     assert len(engine.plan_parts(tile_frames(survey, grid), grid)) >= 3

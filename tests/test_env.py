@@ -15,10 +15,10 @@ import rasterio.shutil
 from rasterio.env import get_gdal_config
 
 from lsgis import _env
-from lsgis.cog import cog_profile, write_cog
-from lsgis.crs import resolve_crs
-from lsgis.grid import MosaicGrid
-from lsgis.pyramid import PyramidWriter
+from lsgis.core.grid import MosaicGrid
+from lsgis.io.crs import resolve_crs
+from lsgis.mosaic.cog import cog_profile, write_cog
+from lsgis.mosaic.pyramid import PyramidWriter
 
 MiB = 1 << 20
 
@@ -78,10 +78,10 @@ def test_gdal_threads_follow_workers():
 
 
 def test_importing_lsgis_leaves_opencv_and_gdal_alone():
-    """In a fresh interpreter: the levels before and after ``import lsgis.images`` (and the CLI) are equal."""
+    """In a fresh interpreter: the levels before and after ``import lsgis.io.images`` (and the CLI) are equal."""
     code = ("import rasterio.env as e; from lsgis._env import _opencv_log_functions as f; get = f()[0]\n"
             "before = (get(), e.get_gdal_config('GDAL_CACHEMAX'))\n"
-            "import lsgis.images, lsgis.mosaic, lsgis.cli.main\n"
+            "import lsgis.io.images, lsgis.workflows, lsgis.cli.main\n"
             "print(before == (get(), e.get_gdal_config('GDAL_CACHEMAX')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True", out.stderr
@@ -117,8 +117,8 @@ def test_blas_threads_limited_inside_and_restored_after():
 
 def test_the_mosaic_fits_its_lamp_model_with_one_blas_thread(small_survey, tmp_path, monkeypatch):
     """lsgis's own threads do the parallel work; BLAS's on top of them spun against them."""
-    import lsgis.illumination as illumination
-    from lsgis.mosaic import mosaic_from_files
+    import lsgis.mosaic.illumination as illumination
+    from lsgis.workflows import mosaic_from_files
 
     seen = []
     real = illumination.fit_lamp
@@ -148,8 +148,8 @@ def test_the_mosaic_warps_with_one_opencv_thread(small_survey, tmp_path, monkeyp
     """lsgis's threads keep the cores busy; OpenCV's pool under each call only spun."""
     import cv2
 
-    import lsgis.warp as warp
-    from lsgis.mosaic import mosaic_from_files
+    import lsgis.mosaic.warp as warp
+    from lsgis.workflows import mosaic_from_files
 
     seen = set()
     real = warp.FrameWarper.warp_score

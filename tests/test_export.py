@@ -10,9 +10,9 @@ from affine import Affine
 from click.testing import CliRunner
 
 from lsgis.cli.main import cli
-from lsgis.cog import cog_profile, write_cog
 from lsgis.errors import InputError, OptionError
-from lsgis.export import export_area, read_world_file, snap_bbox
+from lsgis.mosaic.cog import cog_profile, write_cog
+from lsgis.products.export import export_area, read_world_file, snap_bbox
 
 X0, Y0, S = 564300.0, 4127106.0, 0.02
 W, H = 300, 200
@@ -201,14 +201,14 @@ def test_cli_errors_one_line(mosaic, tmp_path, args, name, words):
 
 
 def test_window_transform_is_rasterios_without_its_deprecated_product():
-    """lsgis.grid.window_transform against numbers by hand (a window 10 columns right, 4 rows down of a
+    """lsgis.core.grid.window_transform against numbers by hand (a window 10 columns right, 4 rows down of a
     0.5 m north-up raster, and of a rotated one), and against rasterio's own."""
     import warnings
 
     import rasterio.windows
     from affine import Affine
 
-    from lsgis.grid import window_transform
+    from lsgis.core.grid import window_transform
 
     north_up = Affine(0.5, 0.0, 100.0, 0.0, -0.5, 200.0)
     assert window_transform(north_up, 10, 4) == Affine(0.5, 0.0, 105.0, 0.0, -0.5, 198.0)

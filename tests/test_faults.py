@@ -27,11 +27,21 @@ import pytest
 import rasterio
 import rasterio.errors
 
-from lsgis.output import OutputSet, remove_stale_temporaries, temporary_name
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.io.output import OutputSet, remove_stale_temporaries, temporary_name
+from lsgis.testing.synth import SynthOptions, make_survey
 
-from .reliability import (CRS, LSGIS, Workspace, assert_clean_failure, can_unshare, in_namespace, invoke, leftovers,
-                          run_lsgis, snapshot)
+from .reliability import (
+    CRS,
+    LSGIS,
+    Workspace,
+    assert_clean_failure,
+    can_unshare,
+    in_namespace,
+    invoke,
+    leftovers,
+    run_lsgis,
+    snapshot,
+)
 
 #: One 300-frame line rendered at 4 mm: a 624 x 22838 px mosaic in 6 parts, 2-3 s a run.
 LONG = SynthOptions(frames=300, width=64, height=48, altitude=3.0, spacing=0.3, line_spacing=1.2,
@@ -264,15 +274,15 @@ def _enospc(*_args, **_kw):
 
 
 def test_full_disk_while_writing_the_cog(tiny_template, tmp_path, monkeypatch, capfd):
-    import lsgis.cog
+    import lsgis.mosaic.cog
 
     def half_then_full(src, dst, **kw):  # GDAL's copy stopped by the disk, half a file written
         with open(dst, "wb") as f:
             f.write(b"II*\x00" + b"\0" * 4096)
         raise rasterio.errors.RasterioIOError("TIFFAppendToStrip:Write error at scanline 0")
 
-    monkeypatch.setattr(lsgis.cog.rasterio.shutil, "copy", half_then_full)
-    monkeypatch.setattr("lsgis.output.shutil.disk_usage", lambda _p: type("U", (), {"free": 0})())
+    monkeypatch.setattr(lsgis.mosaic.cog.rasterio.shutil, "copy", half_then_full)
+    monkeypatch.setattr("lsgis.io.output.shutil.disk_usage", lambda _p: type("U", (), {"free": 0})())
     w = Workspace(tiny_template, tmp_path)
     capfd.readouterr()
     result = invoke(w.cog())
@@ -295,10 +305,11 @@ def test_full_disk_at_the_python_write_layer(tiny_template, tmp_path, monkeypatc
     monkeypatch.setattr(type(w.nav), "write_text", write_text)
     words = ("cannot write", "No space left on device")
     if command == "gmml":  # lxml writes itself, and says IO_ENOSPC
-        import lsgis.gmml
         from lxml import etree
 
-        real_tree = lsgis.gmml.gmml_tree
+        import lsgis.io.gmml
+
+        real_tree = lsgis.io.gmml.gmml_tree
 
         class Full:
             def __init__(self, tree):
@@ -308,8 +319,8 @@ def test_full_disk_at_the_python_write_layer(tiny_template, tmp_path, monkeypatc
                 self.tree.write(path, **kw)
                 raise etree.SerialisationError("IO_ENOSPC")
 
-        monkeypatch.setattr(lsgis.gmml, "gmml_tree", lambda *a, **kw: Full(real_tree(*a, **kw)))
-        monkeypatch.setattr("lsgis.output.shutil.disk_usage", lambda _p: type("U", (), {"free": 0})())
+        monkeypatch.setattr(lsgis.io.gmml, "gmml_tree", lambda *a, **kw: Full(real_tree(*a, **kw)))
+        monkeypatch.setattr("lsgis.io.output.shutil.disk_usage", lambda _p: type("U", (), {"free": 0})())
         words = ("cannot write: no space left on the device", "IO_ENOSPC")
     before = snapshot(w.inp)
     capfd.readouterr()
@@ -362,7 +373,7 @@ def test_read_only_folder_by_permissions(tiny_template, tmp_path, capfd):
 
 
 def test_read_only_folder_checked_before_decoding(tiny_template, tmp_path, monkeypatch, capfd):
-    import lsgis.mosaic
+    import lsgis.mosaic.compositor
 
     def no_work(*_a, **_kw):
         raise AssertionError("a frame was decoded before the output was checked")
@@ -370,7 +381,7 @@ def test_read_only_folder_checked_before_decoding(tiny_template, tmp_path, monke
     w = Workspace(tiny_template, tmp_path)
     w.out.mkdir()
     access = os.access
-    monkeypatch.setattr(lsgis.mosaic, "read_frame", no_work)
+    monkeypatch.setattr(lsgis.mosaic.compositor, "read_frame", no_work)
     monkeypatch.setattr(os, "access", lambda path, mode: access(path, mode) and os.path.realpath(path) != str(w.out))
     capfd.readouterr()
     result = invoke(w.cog())

@@ -5,14 +5,14 @@ import pytest
 import rasterio
 from pyproj import CRS
 
-import lsgis.mosaic as mosaic
-from lsgis.framestore import FrameStore
-from lsgis.mosaic import build_mosaic
-from lsgis.camera import read_camera
+import lsgis.mosaic.compositor as compositor
+from lsgis.core.survey import prepare_survey
 from lsgis.errors import LsgisError
-from lsgis.navigation import read_navigation
-from lsgis.survey import prepare_survey
-from lsgis.synth import make_survey, realistic_options
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.mosaic.framestore import FrameStore
+from lsgis.testing.synth import make_survey, realistic_options
+from lsgis.workflows import build_mosaic
 
 
 def test_frames_come_back_as_they_were_put(tmp_path):
@@ -46,10 +46,10 @@ def _survey(d):
 
 
 def _decodes(monkeypatch):
-    """Frames the compositor decodes (the planning pass's decoding is in lsgis.illumination)."""
+    """Frames the compositor decodes (the planning pass's decoding is in lsgis.mosaic.illumination)."""
     seen = []
-    real = mosaic.read_frame
-    monkeypatch.setattr(mosaic, "read_frame", lambda path, *a, **k: seen.append(str(path)) or real(path, *a, **k))
+    real = compositor.read_frame
+    monkeypatch.setattr(compositor, "read_frame", lambda path, *a, **k: seen.append(str(path)) or real(path, *a, **k))
     return seen
 
 
@@ -91,7 +91,7 @@ def test_no_store_for_raw_pixels_and_none_left_after_a_failure(realistic, tmp_pa
     build_mosaic(survey, CRS.from_epsg(32625), tmp_path / "raw" / "m.tif", correction="none")
     assert made == []  # nothing decodes the frames before the compositor
     # a failure after the planning pass (here: the compositor) leaves no store behind
-    monkeypatch.setattr(mosaic.Compositor, "tiles", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "No space")))
+    monkeypatch.setattr(compositor.Compositor, "tiles", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "No space")))
     with pytest.raises(LsgisError, match="space"):
         build_mosaic(survey, CRS.from_epsg(32625), tmp_path / "fail" / "m.tif")
     assert len(made) == 1 and not made[0].folder.exists()

@@ -27,12 +27,13 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from lsgis.camera import read_camera
+from lsgis.core.geometry import frame_homography
+from lsgis.core.navigation import ALTITUDE_RANGE, MAX_COORDINATE
 from lsgis.errors import LsgisError
-from lsgis.geometry import frame_homography
-from lsgis.gmml import GmmlDocument, read_gmml, survey_from_gmml
-from lsgis.images import read_frame
-from lsgis.navigation import ALTITUDE_RANGE, MAX_COORDINATE, read_navigation
+from lsgis.io.camera import read_camera
+from lsgis.io.gmml import GmmlDocument, read_gmml, survey_from_gmml
+from lsgis.io.images import read_frame
+from lsgis.io.navigation import read_navigation
 
 from .reliability import Workspace
 

@@ -7,10 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lsgis.camera import Camera, camera_from_dict
-from lsgis.geometry import (apply_homography, camera_centres, frame_footprints, frame_homography,
-                            horizon_frames, polygon_areas, principal_points_on_seafloor,
-                            rotation_body_to_ned)
+from lsgis.core.camera import Camera
+from lsgis.core.geometry import (
+    apply_homography,
+    camera_centres,
+    frame_footprints,
+    frame_homography,
+    horizon_frames,
+    polygon_areas,
+    principal_points_on_seafloor,
+    rotation_body_to_ned,
+)
+from lsgis.io.camera import camera_from_dict
 
 VECTORS = Path(__file__).resolve().parent / "data" / "geometry-vectors.json"
 CASES = json.loads(VECTORS.read_text())["cases"]

@@ -10,14 +10,15 @@ import shapely
 from click.testing import CliRunner
 from lxml import etree
 
-import lsgis.gmml as gmml_module
-from lsgis.camera import Camera, read_camera
+import lsgis.io.gmml as gmml_module
 from lsgis.cli.main import cli
-from lsgis.crs import resolve_crs
-from lsgis.gmml import (GmmlError, GmmlWarning, gmml_from_files, gmml_schema, mosaic_from_gmml, read_gmml,
-                        survey_from_gmml, write_gmml)
-from lsgis.mosaic import mosaic_from_files, survey_from_files, survey_grid
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.core.camera import Camera
+from lsgis.core.coverage import survey_grid
+from lsgis.io.camera import read_camera
+from lsgis.io.crs import resolve_crs
+from lsgis.io.gmml import GmmlError, GmmlWarning, gmml_schema, read_gmml, survey_from_gmml, write_gmml
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import gmml_from_files, mosaic_from_files, mosaic_from_gmml, survey_from_files
 
 from .test_select import memory_survey
 
@@ -308,7 +309,7 @@ def test_cli_gmml_error_leaves_nothing(survey_files, tmp_path):
 
 
 def test_mosaic_from_gmml_max_overlap(gmml_file, tmp_path):
-    from lsgis.select import select_frames
+    from lsgis.core.select import select_frames
 
     _, survey, _ = survey_from_gmml(gmml_file)
     want = select_frames(survey, 0.05)

@@ -1,4 +1,4 @@
-"""lsgis.gpkg: the survey GeoPackage read back with pyogrio and rasterio."""
+"""lsgis.products.gpkg: the survey GeoPackage read back with pyogrio and rasterio."""
 
 import sqlite3
 
@@ -11,9 +11,9 @@ import rasterio
 import shapely
 from rasterio.windows import Window
 
-from lsgis import gpkg
 from lsgis.errors import CancelledError, OutputError
-from lsgis.gpkg import write_gpkg
+from lsgis.products import gpkg
+from lsgis.products.gpkg import write_gpkg
 
 UTM31 = pyproj.CRS.from_epsg(32631)
 E0, N0 = 500000.0, 6000000.0

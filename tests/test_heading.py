@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from lsgis.camera import read_camera
+from lsgis.align.heading import HeadingOptions, frame_sets, recover_heading
+from lsgis.align.registration import RegistrationOptions
 from lsgis.cli.main import cli
+from lsgis.core.navigation import Navigation
 from lsgis.errors import FrameError, InputError, OptionError
-from lsgis.heading import HeadingOptions, frame_sets, recover_heading
-from lsgis.navigation import Navigation, read_navigation, write_navigation
-from lsgis.registration import RegistrationOptions
-from lsgis.synth import Seafloor, SynthOptions, _render, lawnmower, make_survey, make_texture
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation, write_navigation
+from lsgis.testing.synth import Seafloor, SynthOptions, _render, lawnmower, make_survey, make_texture
 
 #: Small frames are enough for the heading; fewer features keep the test short.
 FAST = HeadingOptions(registration=RegistrationOptions(max_features=500))
@@ -78,7 +79,7 @@ def test_line_ends_and_crab_are_right(grid):
 
 
 def render_survey(out, opts: SynthOptions, pose: dict, recorded: dict | None = None) -> Navigation:
-    """Frames of ``pose`` rendered as :func:`lsgis.synth.make_survey` does, with a navigation file.
+    """Frames of ``pose`` rendered as :func:`lsgis.testing.synth.make_survey` does, with a navigation file.
 
     For poses synth's patterns do not make (a vehicle that keeps its
     orientation while the track reverses).
@@ -210,7 +211,7 @@ def test_featureless_frames_at_the_start_and_in_a_turn_are_carried_along_the_tra
     assert out.exit_code == 0, out.output
     assert "interpolated from neighbours" in out.output and "frame_00013" in out.output
     # baseline: interpolation between recovered frames alone stops on frame 0
-    monkeypatch.setattr("lsgis.heading.carry_along_track", lambda heading, *a: np.zeros(len(heading), bool))
+    monkeypatch.setattr("lsgis.align.heading.carry_along_track", lambda heading, *a: np.zeros(len(heading), bool))
     with pytest.raises(FrameError, match="frame_00000"):
         recover_heading(garble(nav), cam, window=10, options=FAST, consecutive=result.registration)
 

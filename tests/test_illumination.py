@@ -13,14 +13,15 @@ import cv2
 import numpy as np
 import pytest
 
-import lsgis.mosaic as mosaic
-from lsgis.illumination import Illumination, area_average, estimate_gains, plan_illumination
-from lsgis.images import read_frame
-from lsgis.mosaic import Compositor, survey_grid
-from lsgis.navigation import read_navigation
-from lsgis.camera import read_camera
-from lsgis.survey import prepare_survey
-from lsgis.synth import SynthOptions, load_seafloor, make_survey
+import lsgis.mosaic.compositor as compositor
+from lsgis.core.coverage import survey_grid
+from lsgis.core.survey import prepare_survey
+from lsgis.io.camera import read_camera
+from lsgis.io.images import read_frame
+from lsgis.io.navigation import read_navigation
+from lsgis.mosaic.compositor import Compositor
+from lsgis.mosaic.illumination import Illumination, area_average, estimate_gains, plan_illumination
+from lsgis.testing.synth import SynthOptions, load_seafloor, make_survey
 
 W, H = 192, 128
 
@@ -68,7 +69,7 @@ def composite(monkeypatch, survey, grid, illumination=None, label=False):
             image = illumination.apply(image, i)
         return self.warper.undistort(image)
 
-    monkeypatch.setattr(mosaic._FrameCache, "_load", _load)
+    monkeypatch.setattr(compositor._FrameCache, "_load", _load)
     out = np.full((grid.height, grid.width), np.nan)
     for window, data, mask, _labels in Compositor(survey, grid, "nadir", workers=2).tiles():
         sl = (slice(window.row_off, window.row_off + window.height),
@@ -172,7 +173,7 @@ def test_gains_from_the_survey_match_known_gains(surveys):
 
 def test_lamp_plan_decodes_each_frame_once_and_finds_the_known_gains(surveys, monkeypatch):
     """The lamp fit (flat field, veil, gains) reads each frame once, reduced as it is decoded."""
-    import lsgis.illumination as illumination
+    import lsgis.mosaic.illumination as illumination
 
     reads = []
     real = illumination.read_frame
@@ -235,7 +236,7 @@ def test_unreadable_frame_raises_or_is_ignored(surveys, tmp_path):
 @pytest.fixture(scope="module")
 def lamp_lit(tmp_path_factory):
     """A realistic lamp-lit survey (lamps, red-eating water, backscatter, auto-exposure, noise, JPEG)."""
-    from lsgis.synth import realistic_options
+    from lsgis.testing.synth import realistic_options
 
     paths = make_survey(tmp_path_factory.mktemp("lamp"), realistic_options(frames=60, width=W, height=H, seed=11))
     return paths, load(paths["dir"])
@@ -244,7 +245,7 @@ def lamp_lit(tmp_path_factory):
 def true_light(paths, k):
     """Frame ``k``'s true flat field and veil in DN (rows, cols, 3): the renderer's own, with the albedo
     set to 1 and to 0 (the frame is ``flat * albedo + veil`` before noise and JPEG)."""
-    from lsgis.synth import render_radiance
+    from lsgis.testing.synth import render_radiance
 
     scene, pose, gain = paths["scene"], paths["pose"], paths["gains"][k] * 255.0
     camera = load(paths["dir"]).camera
@@ -262,7 +263,7 @@ def test_fit_lamp_recovers_the_synthetic_flat_field_and_veil(lamp_lit):
     """Corrected with the fitted model, the renderer's own light on a uniform grey seafloor is uniform, and
     twice the albedo gives twice the value (the additive veil is gone): checked on the true light of
     five frames, not on the samples the model was fitted to."""
-    from lsgis.illumination import fit_lamp, overlap_samples
+    from lsgis.mosaic.illumination import fit_lamp, overlap_samples
 
     paths, survey = lamp_lit
     samples = overlap_samples(survey, workers=2, per_channel=True, positions=True)
@@ -304,7 +305,7 @@ def test_fit_lamp_gains_hold_along_a_line_the_light_subset_misses(monkeypatch, v
     them, and their gains must still come from their overlaps. Known exposure (a slow swing of
     +-30 %) is recovered up to the survey's scale; evenly lit frames keep one gain (their per-frame
     gains would fit the noise, which adds up along the line)."""
-    import lsgis.illumination as illumination
+    import lsgis.mosaic.illumination as illumination
 
     monkeypatch.setattr(illumination, "FIT_CELLS", 12)
     n = 90
@@ -323,8 +324,8 @@ def test_fit_lamp_gains_hold_along_a_line_the_light_subset_misses(monkeypatch, v
 def test_luma_guided_chroma_restores_a_dim_channels_detail(tmp_path):
     """A dim red channel (as under water) through JPEG 4:2:0 gets the luminance's detail; luma-guided
     chroma gives it back its own, in proportion."""
-    from lsgis.illumination import luma_guided_chroma
-    from lsgis.images import jpeg_chroma_subsampled
+    from lsgis.io.images import jpeg_chroma_subsampled
+    from lsgis.mosaic.illumination import luma_guided_chroma
 
     rng = np.random.default_rng(3)
     d = cv2.GaussianBlur(rng.standard_normal((128, 192)).astype(np.float32), (0, 0), 1.2)
@@ -353,7 +354,7 @@ def test_lamp_correction_in_opencv_matches_the_float_formula(lamp_lit):
     with a frame's light so strong that pixels saturate."""
     import dataclasses
 
-    from lsgis.illumination import fit_lamp, overlap_samples
+    from lsgis.mosaic.illumination import fit_lamp, overlap_samples
 
     paths, survey = lamp_lit
     samples = overlap_samples(survey, workers=2, per_channel=True, positions=True)

@@ -17,9 +17,9 @@ import numpy as np
 import pyogrio.raw
 import pytest
 
-import lsgis.navigation as navigation
-from lsgis.navigation import read_navigation
-from lsgis.synth import SynthOptions, make_survey
+import lsgis.io.navigation as navigation
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import SynthOptions, make_survey
 
 from .reliability import CRS, run_lsgis
 

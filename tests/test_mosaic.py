@@ -9,13 +9,13 @@ import rasterio
 from click.testing import CliRunner
 from rio_cogeo.cogeo import cog_validate
 
-from lsgis.blend import BLEND_METHODS
 from lsgis.cli.main import cli
-from lsgis.mosaic import survey_grid
-from lsgis.navigation import read_navigation
-from lsgis.camera import read_camera
-from lsgis.survey import prepare_survey
-from lsgis.synth import SynthOptions, georeferencing_error, load_seafloor, make_survey
+from lsgis.core.coverage import survey_grid
+from lsgis.core.survey import prepare_survey
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.mosaic.blend import BLEND_METHODS
+from lsgis.testing.synth import SynthOptions, georeferencing_error, load_seafloor, make_survey
 
 pytestmark = pytest.mark.slow
 
@@ -136,7 +136,7 @@ def test_blend_rules_against_brute_force(tmp_path, rule):
     assert cog_cli(survey, out, "--blend", rule, "--no-correction", "--pixel-size", "0.01").exit_code == 0
     with rasterio.open(out) as src:
         data, mask = src.read(1), src.read_masks(1) > 0
-        from lsgis.grid import MosaicGrid
+        from lsgis.core.grid import MosaicGrid
         grid = MosaicGrid(src.transform.c, src.transform.f, src.transform.a, src.width, src.height)
     expect, seen = _brute_force_labels(nav, grid, rule)
     assert (mask == seen).mean() > 0.995
@@ -248,7 +248,7 @@ def test_memory_does_not_hold_the_mosaic(hard_survey, tmp_path):
     """Tiles stream in strip order, and decoded frames are only those of the current strips."""
     nav = read_navigation(hard_survey["navigation"])
     survey = prepare_survey(nav, read_camera(hard_survey["camera"]))
-    from lsgis.mosaic import Compositor
+    from lsgis.mosaic.compositor import Compositor
     grid = survey_grid(survey, 0.003)
     comp = Compositor(survey, grid)
     seen_rows = []

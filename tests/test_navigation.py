@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lsgis.errors import LsgisError, NavigationError
-from lsgis.navigation import read_navigation, write_navigation
+from lsgis.io.navigation import read_navigation, write_navigation
 
 from .conftest import write_nav
 

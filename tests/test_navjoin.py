@@ -1,7 +1,7 @@
 """Navigation joins: a 1 Hz series of a known smooth trajectory, images every 13 s (as ARGO II's).
 
 Every expected value comes from the analytic trajectory or from pyproj called
-here directly, never from lsgis.navjoin itself.
+here directly, never from lsgis.io.navjoin itself.
 """
 
 import math
@@ -15,8 +15,8 @@ from click.testing import CliRunner
 
 from lsgis.cli.main import cli
 from lsgis.errors import BadFrameWarning, FrameError, NavigationError
-from lsgis.navigation import read_navigation
-from lsgis.navjoin import join_navigation, read_nav_series, time_from_name, utm_crs
+from lsgis.io.navigation import read_navigation
+from lsgis.io.navjoin import join_navigation, read_nav_series, time_from_name, utm_crs
 
 T0 = datetime(1996, 7, 23, 1, 0, 0, tzinfo=timezone.utc)
 

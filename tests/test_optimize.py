@@ -2,7 +2,7 @@
 poses, whose recorded navigation drifts; the truth is never shown to the optimiser.
 
 Misalignment and position error are measured with the TRUE poses
-(:func:`lsgis.synth.pair_misalignment`, :func:`lsgis.synth.position_error`),
+(:func:`lsgis.testing.synth.pair_misalignment`, :func:`lsgis.testing.synth.position_error`),
 independently of the registration and of the solver's own residuals.
 """
 
@@ -13,14 +13,14 @@ import pyogrio
 import pytest
 from click.testing import CliRunner
 
-from lsgis.camera import read_camera
+from lsgis.align.optimize import optimize_navigation
 from lsgis.cli.main import cli
 from lsgis.errors import FixesError, OptimizeError
-from lsgis.fixes import read_fiducials, read_fixes
-from lsgis.navigation import read_navigation
-from lsgis.optimize import optimize_from_files, optimize_navigation
-from lsgis.synth import (SynthOptions, make_survey, overlapping_pairs, pair_misalignment,
-                         position_error)
+from lsgis.io.camera import read_camera
+from lsgis.io.fixes import read_fiducials, read_fixes
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import SynthOptions, make_survey, overlapping_pairs, pair_misalignment, position_error
+from lsgis.workflows import optimize_from_files
 
 from .test_cli import assert_clean_failure
 
@@ -182,7 +182,7 @@ def test_fiducials_file(small, tmp_path):
 
 def test_fiducials_pull_the_survey_into_place(small, tmp_path):
     """Without fixes, three landmarks seen at their true pixels move the survey onto them."""
-    from lsgis.geometry import apply_homography, frame_homography
+    from lsgis.core.geometry import apply_homography, frame_homography
 
     camera = read_camera(small["camera"])
     truth = read_navigation(small["navigation_true"])
@@ -237,7 +237,7 @@ def test_textureless_frames_are_rejected_with_a_reason(tmp_path, kind):
 
 def test_a_worse_solution_is_refused_unless_forced(small, tmp_path, monkeypatch):
     """Fault injection: a solver returning a higher cost than the navigation's."""
-    import lsgis.optimize as opt
+    import lsgis.align.optimize as opt
 
     real = opt.align_poses
 

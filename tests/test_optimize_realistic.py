@@ -1,10 +1,10 @@
 """``lsgis optimize`` on realistic renders (lamps, water, vignetting, auto-exposure, noise,
-JPEG, basalt with sand patches; :func:`lsgis.synth.realistic_options`) with a drifting
+JPEG, basalt with sand patches; :func:`lsgis.testing.synth.realistic_options`) with a drifting
 navigation: no frame falls out, relief is named, the report says how each frame was linked.
 
 Misalignment and position error are measured against the true poses
-(:func:`lsgis.synth.pair_misalignment` over every truly overlapping pair,
-:func:`lsgis.synth.position_error`), never against the solver's own residuals.
+(:func:`lsgis.testing.synth.pair_misalignment` over every truly overlapping pair,
+:func:`lsgis.testing.synth.position_error`), never against the solver's own residuals.
 """
 
 import dataclasses
@@ -13,11 +13,11 @@ import numpy as np
 import pyogrio.raw
 import pytest
 
-from lsgis.alignment import align_poses
-from lsgis.camera import read_camera
-from lsgis.navigation import read_navigation
-from lsgis.optimize import optimize_from_files
-from lsgis.synth import make_survey, overlapping_pairs, pair_misalignment, position_error, realistic_options
+from lsgis.align.alignment import align_poses
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import make_survey, overlapping_pairs, pair_misalignment, position_error, realistic_options
+from lsgis.workflows import optimize_from_files
 
 pytestmark = pytest.mark.slow
 

@@ -21,16 +21,25 @@ import shapely
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-import lsgis.navigation as navigation
-from lsgis.camera import Camera, camera_from_dict, camera_to_dict, read_camera
-from lsgis.crs import resolve_crs
+import lsgis.io.navigation as navigation
+from lsgis.core.camera import Camera
+from lsgis.core.geometry import (
+    apply_homography,
+    camera_centres,
+    frame_footprints,
+    frame_homography,
+    horizon_frames,
+    polygon_areas,
+    principal_points_on_seafloor,
+)
+from lsgis.core.navigation import Navigation
+from lsgis.core.survey import Survey
 from lsgis.errors import NavigationError
-from lsgis.geometry import (apply_homography, camera_centres, frame_footprints, frame_homography,
-                            horizon_frames, polygon_areas, principal_points_on_seafloor)
-from lsgis.gmml import read_gmml, write_gmml
-from lsgis.images import frame_header
-from lsgis.navigation import Navigation, read_navigation
-from lsgis.survey import Survey
+from lsgis.io.camera import camera_from_dict, camera_to_dict, read_camera
+from lsgis.io.crs import resolve_crs
+from lsgis.io.gmml import read_gmml, write_gmml
+from lsgis.io.images import frame_header
+from lsgis.io.navigation import read_navigation
 
 GEOMETRY = settings(max_examples=300, deadline=None)
 FILES = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])

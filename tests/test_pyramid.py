@@ -5,9 +5,9 @@ import pytest
 import rasterio
 from rasterio.windows import Window
 
-from lsgis.crs import resolve_crs
-from lsgis.grid import MosaicGrid
-from lsgis.pyramid import PyramidWriter, assemble_pyramid, overview_count, reduce_tile
+from lsgis.core.grid import MosaicGrid
+from lsgis.io.crs import resolve_crs
+from lsgis.mosaic.pyramid import PyramidWriter, assemble_pyramid, overview_count, reduce_tile
 
 
 def brute_mean(data, valid, f):

@@ -1,4 +1,4 @@
-"""lsgis.query and ``lsgis frames``: which frames see a place."""
+"""lsgis.products.query and ``lsgis frames``: which frames see a place."""
 
 import json
 
@@ -11,9 +11,10 @@ from click.testing import CliRunner
 
 from lsgis.cli.main import cli
 from lsgis.errors import FrameError, InputError, OptionError
-from lsgis.gpkg import write_gpkg
-from lsgis.query import find_frames, footprints_crs, frame_geotiffs, frames_by_index
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.products.gpkg import write_gpkg
+from lsgis.products.query import find_frames, footprints_crs, frames_by_index
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import frame_geotiffs
 
 E0, N0 = 500000.0, 6000000.0
 
@@ -198,8 +199,8 @@ def test_frames_polygon_file_matches_the_same_box(tmp_path):
     from click.testing import CliRunner
 
     from lsgis.cli.main import cli
-    from lsgis.mosaic import footprints_from_files
-    from lsgis.synth import SynthOptions, make_survey
+    from lsgis.testing.synth import SynthOptions, make_survey
+    from lsgis.workflows import footprints_from_files
 
     s = make_survey(tmp_path / "s", SynthOptions(frames=12, width=96, height=64, altitude=3.0, spacing=0.8,
                                                   line_spacing=1.2))

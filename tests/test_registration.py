@@ -1,7 +1,7 @@
 """Frame-pair registration against the synthetic ground truth.
 
-The truth is synth's own ray caster (:func:`lsgis.synth.ray_cast_image_to_map`,
-independent of :mod:`lsgis.geometry`) on the poses the frames were rendered
+The truth is synth's own ray caster (:func:`lsgis.testing.synth.ray_cast_image_to_map`,
+independent of :mod:`lsgis.core.geometry`) on the poses the frames were rendered
 from; the navigation the registration sees carries drift.
 """
 
@@ -12,15 +12,22 @@ import numpy as np
 import pytest
 import shapely
 
-from lsgis.camera import read_camera
+from lsgis.align.registration import (
+    DETECTORS,
+    Features,
+    RegistrationOptions,
+    candidate_pairs,
+    detect_features,
+    register_pair,
+    register_pairs,
+)
+from lsgis.core.geometry import apply_homography, frame_footprints, frame_homography, ground_sampling_distance
+from lsgis.core.survey import prepare_survey
 from lsgis.errors import OptionError
-from lsgis.geometry import apply_homography, frame_footprints, frame_homography, ground_sampling_distance
-from lsgis.images import read_frame
-from lsgis.navigation import read_navigation
-from lsgis.registration import (DETECTORS, Features, RegistrationOptions, candidate_pairs, detect_features,
-                                register_pair, register_pairs)
-from lsgis.survey import prepare_survey
-from lsgis.synth import SynthOptions, make_survey, ray_cast_image_to_map
+from lsgis.io.camera import read_camera
+from lsgis.io.images import read_frame
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import SynthOptions, make_survey, ray_cast_image_to_map
 
 W, H = 192, 128
 #: Attitude, crab, lever arm and an off-centre principal point, on crossing lines.

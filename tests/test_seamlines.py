@@ -1,4 +1,7 @@
-"""The GeoPackage's seamlines, checked against the synthetic truth (poses cast by lsgis.synth, SciPy rotations)."""
+"""The GeoPackage's seamlines, checked against the synthetic truth.
+
+Poses cast by lsgis.testing.synth, with SciPy rotations.
+"""
 
 import json
 import subprocess
@@ -12,14 +15,15 @@ import rasterio.features
 import shapely
 from click.testing import CliRunner
 
-from lsgis import engine
-from lsgis.camera import read_camera
 from lsgis.cli.main import cli
-from lsgis.mosaic import footprints_from_files, mosaic_from_files
-from lsgis.navigation import read_navigation
-from lsgis.query import find_frames
-from lsgis.seamlines import PART_SUFFIX, tolerance_m
-from lsgis.synth import SynthOptions, make_survey, ray_cast_image_to_map
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.mosaic import engine
+from lsgis.mosaic.parts import PART_SUFFIX
+from lsgis.mosaic.seamlines import tolerance_m
+from lsgis.products.query import find_frames
+from lsgis.testing.synth import SynthOptions, make_survey, ray_cast_image_to_map
+from lsgis.workflows import footprints_from_files, mosaic_from_files
 
 PIXEL = 0.002
 TOL = tolerance_m(PIXEL)
@@ -61,10 +65,10 @@ class Truth:
     """Which frame sees a ground point nearest its principal point, by brute force over every frame.
 
     Each frame's image -> map homography is cast from the true pose by
-    :func:`lsgis.synth.ray_cast_image_to_map` (SciPy's rotations, not
-    :mod:`lsgis.geometry`); the nadir score is the squared distance from the
+    :func:`lsgis.testing.synth.ray_cast_image_to_map` (SciPy's rotations, not
+    :mod:`lsgis.core.geometry`); the nadir score is the squared distance from the
     principal point in focal lengths of the frame pixel's centre
-    (``lsgis.warp.nadir_score_image``): a frame pixel here covers a dozen
+    (``lsgis.mosaic.warp.nadir_score_image``): a frame pixel here covers a dozen
     mosaic pixels, so that rounding moves seams by more than a mosaic pixel.
     """
 

@@ -7,14 +7,15 @@ import pytest
 import shapely
 from click.testing import CliRunner
 
-from lsgis.camera import read_camera
 from lsgis.cli.main import cli
+from lsgis.core.geometry import camera_centres, frame_footprints, frame_homography
+from lsgis.core.navigation import Navigation
+from lsgis.core.select import restrict_survey, select_frames, subset_survey
+from lsgis.core.survey import Survey, prepare_survey
 from lsgis.errors import OptionError
-from lsgis.geometry import camera_centres, frame_footprints, frame_homography
-from lsgis.navigation import Navigation, read_navigation
-from lsgis.select import restrict_survey, select_frames, subset_survey
-from lsgis.survey import Survey, prepare_survey
-from lsgis.synth import SynthOptions, lawnmower, make_survey
+from lsgis.io.camera import read_camera
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import SynthOptions, lawnmower, make_survey
 
 
 def memory_survey(frames, camera=None, seed=0, **opts):
@@ -149,7 +150,7 @@ def test_cli_select_bad_fraction_leaves_nothing(degree_survey, tmp_path):
 def test_mosaic_max_overlap_hook(degree_survey, tmp_path):
     import pyogrio
 
-    from lsgis.mosaic import mosaic_from_files
+    from lsgis.workflows import mosaic_from_files
 
     result = mosaic_from_files(degree_survey["navigation"], tmp_path / "m.tif", "EPSG:32625",
                                camera_path=degree_survey["camera"], degrees=True, max_overlap=0.05, workers=1)

@@ -19,10 +19,21 @@ from scipy import ndimage
 
 from lsgis.cli.main import cli
 from lsgis.errors import OptionError
-from lsgis.quality import albedo_fit, albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
-from lsgis.scene import Layer, Terrain
-from lsgis.synth import (Scene, Seafloor, SynthOptions, build_scene, frame_rays, is_realistic, load_scene, make_survey,
-                         make_texture, realistic_options, render_radiance)
+from lsgis.testing.quality import albedo_fit, albedo_on_grid, albedo_rms, mosaic_labels, read_mosaic, seam_excess
+from lsgis.testing.scene import Layer, Terrain
+from lsgis.testing.synth import (
+    Scene,
+    Seafloor,
+    SynthOptions,
+    build_scene,
+    frame_rays,
+    is_realistic,
+    load_scene,
+    make_survey,
+    make_texture,
+    realistic_options,
+    render_radiance,
+)
 
 LEVEL = dict(attitude_deg=0.0, crab_deg=0.0, altitude_wobble=0.0)
 
@@ -275,7 +286,8 @@ def _cog(survey_dir, out):
 @pytest.mark.slow
 def test_albedo_rms_and_seam_excess_see_the_lamps(tmp_path):
     """True navigation, nadir blend: only the lighting differs between the two mosaics."""
-    from lsgis.mosaic import survey_from_files, survey_grid
+    from lsgis.core.coverage import survey_grid
+    from lsgis.workflows import survey_from_files
 
     small = dict(frames=24, width=192, height=128, texture_size=1024)
     lit = make_survey(tmp_path / "lit", realistic_options(**small))
@@ -365,7 +377,8 @@ def test_albedo_fit_and_rms():
 
 
 def test_mosaic_labels_and_albedo_on_grid(tmp_path):
-    from lsgis.mosaic import survey_from_files, survey_grid
+    from lsgis.core.coverage import survey_grid
+    from lsgis.workflows import survey_from_files
 
     paths = make_survey(tmp_path, SynthOptions(frames=6, width=64, height=48, altitude=3.0, spacing=0.8,
                                                line_spacing=1.2, seabed="basalt", texture_size=256))

@@ -25,11 +25,19 @@ from rasterio.windows import Window
 
 from lsgis.cli.main import cli
 from lsgis.errors import InputError, OptionError, OutputError
-from lsgis.mosaic import mosaic_from_files
-from lsgis.query import find_frames
-from lsgis.synth import SynthOptions, make_survey
-from lsgis.web import (ASSETS_DIR, MANIFEST, _parse_range, assets_digest, proj4_definition, serve, serving,
-                       write_site)
+from lsgis.products.query import find_frames
+from lsgis.products.web import (
+    ASSETS_DIR,
+    MANIFEST,
+    _parse_range,
+    assets_digest,
+    proj4_definition,
+    serve,
+    serving,
+    write_site,
+)
+from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.workflows import mosaic_from_files
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_MODULES = Path(os.environ.get("LSGIS_WEB_NODE_MODULES", ROOT / ".cache" / "web"))
@@ -237,7 +245,8 @@ def _browser_missing():
 
 
 def _drive(server, out_dir, clicks, screenshot=None, width=512, height=384, view=None):
-    job = {"view": view, "url": server.url, "node_modules": str(NODE_MODULES), "chromium": CHROMIUM, "out_dir": str(out_dir),
+    job = {"view": view, "url": server.url, "node_modules": str(NODE_MODULES), "chromium": CHROMIUM,
+           "out_dir": str(out_dir),
            "width": width, "height": height, "clicks": clicks, "screenshot": screenshot and str(screenshot)}
     (out_dir / "job.json").write_text(json.dumps(job))
     proc = subprocess.run(["node", str(DRIVER), str(out_dir / "job.json")], capture_output=True, text=True,
@@ -331,7 +340,8 @@ def test_viewer_screenshot(survey_site, tmp_path):
         view = _drive(server, tmp_path, [click], screenshot=shot, width=880, height=520,
                       view={"center": [click[0] - 1.5, click[1]], "resolution": 0.02})
     assert view["errors"] == [], view["errors"]
-    assert view["clicks"][0]["frames"][0] == 10 and len(view["clicks"][0]["frames"]) >= 2 and view["clicks"][0]["thumbs_loaded"] >= 2
+    first = view["clicks"][0]
+    assert first["frames"][0] == 10 and len(first["frames"]) >= 2 and first["thumbs_loaded"] >= 2
     picture = cv2.imread(str(shot))
     assert picture.shape[:2] == (520, 880)
     assert picture[100:500, 100:600].std() > 20  # the mosaic is there, not an empty page

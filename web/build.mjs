@@ -1,4 +1,4 @@
-// Bundle main.js + style.css into lsgis/web_assets (one minified JS and CSS), with the licence of every
+// Bundle main.js + style.css into lsgis/products/web_assets (one minified JS and CSS), with the licence of every
 // package bundled, and BUILD.json recording the digest of the sources (tests/test_web.py checks it).
 // Usage: node web/build.mjs NODE_MODULES_PARENT   (the folder where `npm ci` ran: mk/web.mk)
 import {createRequire} from 'node:module';
@@ -9,7 +9,7 @@ import {fileURLToPath} from 'node:url';
 
 const webDir = path.dirname(fileURLToPath(import.meta.url));
 const cacheDir = path.resolve(process.argv[2] || path.join(webDir, '..', '.cache', 'web'));
-const outDir = path.join(webDir, '..', 'lsgis', 'web_assets');
+const outDir = path.join(webDir, '..', 'lsgis', 'products', 'web_assets');
 const require = createRequire(path.join(cacheDir, 'package.json'));
 const esbuild = require('esbuild');
 

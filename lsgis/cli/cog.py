@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import click
 
-from .options import (coverage_tif_option, json_option, progress_option, quiet_option, report, run,
-                      survey_options)
+from lsgis.errors import OptionError
+
+from .options import coverage_tif_option, json_option, progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
@@ -64,9 +65,7 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --max-overlap 0.05 --pixel-size 0.015 -o mosaic.tif
       lsgis cog --gmml survey.gmml --blend nadir --no-correction -o mosaic.tif --json
     """
-    from ..errors import OptionError
-    from ..gmml import mosaic_from_gmml
-    from ..mosaic import mosaic_from_files
+    from lsgis.workflows import mosaic_from_files, mosaic_from_gmml  # lazy: lsgis --help loads no library
 
     def task(progress):
         common = dict(gpkg_path=gpkg, pixel_size=pixel_size, blend=blend, compress=compress,

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import click
+
+from lsgis.errors import LsgisError, OptionError
 
 from .options import json_option, progress_option, quiet_option, report, run
 
@@ -37,14 +42,11 @@ def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress
       lsgis compare before.tif after.tif -o diff.tif
       lsgis compare before.tif after.tif -o diff.tif --changes changes.gpkg --json
     """
-    import math
-    import warnings
 
-    from rasterio.errors import NotGeoreferencedWarning, RasterioError
+    from rasterio.errors import NotGeoreferencedWarning, RasterioError  # lazy: lsgis --help loads no library
 
-    from ..compare import compare_mosaics
-    from ..errors import LsgisError, OptionError
-    from ..output import write_error
+    from lsgis.io.output import write_error  # lazy: lsgis --help loads no library
+    from lsgis.products.compare import compare_mosaics  # lazy: lsgis --help loads no library
 
     def task(progress):
         if shift and not all(math.isfinite(v) for v in shift):

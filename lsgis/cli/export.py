@@ -28,7 +28,7 @@ def export(mosaic, bbox, polygon, window, output, quality, as_json, quiet, progr
       lsgis export mosaic.tif --bbox 564300 4127080 564320 4127100 -o area.png
       lsgis export mosaic.tif --bbox 564300 4127080 564320 4127100 -o area.tif --json
     """
-    from ..export import export_area
+    from lsgis.products.export import export_area  # lazy: lsgis --help loads no library
 
     result = run(lambda progress: export_area(mosaic, output, bbox=bbox or None, polygon=polygon,
                                               window=window or None, quality=quality, progress=progress),

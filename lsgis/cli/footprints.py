@@ -25,7 +25,7 @@ def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, ski
       lsgis footprints NAV.txt --camera CAMERA.json --crs EPSG:32625 -o survey.gpkg
       lsgis footprints NAV.txt --fov 45 31 --crs EPSG:32625 --coverage-cell 0.5 -o survey.gpkg
     """
-    from ..mosaic import footprints_from_files
+    from lsgis.workflows import footprints_from_files  # lazy: lsgis --help loads no library
 
     result = run(lambda progress: footprints_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from lsgis.errors import OptionError
+
 from .options import progress_option, quiet_option, report, run
 
 
@@ -48,8 +50,7 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
       lsgis frames mosaic.gpkg --point 564310.2 4127093.5
       lsgis frames mosaic.gpkg --bbox 564300 4127080 564320 4127100 --limit 20 --json
     """
-    from ..errors import OptionError
-    from ..query import query_frames
+    from lsgis.workflows import query_frames  # lazy: lsgis --help loads no library
 
     def task(progress):
         given = [name for name, v in (("--point", point), ("--bbox", bbox), ("--wkt", wkt),
@@ -79,9 +80,8 @@ def _human(result):
 
 
 def _geometry(point, bbox, wkt):
-    import shapely
+    import shapely  # lazy: lsgis --help loads no library
 
-    from ..errors import OptionError
 
     if point:
         return shapely.Point(*point)
@@ -90,6 +90,6 @@ def _geometry(point, bbox, wkt):
         if not (xmax > xmin and ymax > ymin):
             raise OptionError("--bbox: give XMIN YMIN XMAX YMAX with XMAX > XMIN and YMAX > YMIN")
         return shapely.box(xmin, ymin, xmax, ymax)
-    from ..query import geometry_from_wkt
+    from lsgis.products.query import geometry_from_wkt  # lazy: lsgis --help loads no library
 
     return geometry_from_wkt(wkt)

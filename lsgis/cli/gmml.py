@@ -25,7 +25,7 @@ def gmml(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_
     Examples:
       lsgis gmml NAV.txt --camera CAMERA.json --crs EPSG:32625 -o survey.gmml
     """
-    from ..gmml import gmml_from_files
+    from lsgis.workflows import gmml_from_files  # lazy: lsgis --help loads no library
 
     result = run(lambda progress: gmml_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,

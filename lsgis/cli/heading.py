@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import click
 
-from .options import (chosen_threads, json_option, progress_option, quiet_option, report, run, survey_options,
-                      threads_option)
+from .options import (
+    chosen_threads,
+    json_option,
+    progress_option,
+    quiet_option,
+    report,
+    run,
+    survey_options,
+    threads_option,
+)
 
 #: Frames listed by name in the summary, at most.
 LIST_LIMIT = 20
@@ -46,8 +54,9 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
       lsgis heading NAV.txt --camera CAMERA.json -o NAV_HEADING.txt
       lsgis heading NAV.txt --camera CAMERA.json --window 25 --threads 2 -o NAV_HEADING.txt
     """
-    from ..heading import HeadingOptions, heading_from_files
-    from ..registration import RegistrationOptions
+    from lsgis.align.heading import HeadingOptions  # lazy: lsgis --help loads no library
+    from lsgis.align.registration import RegistrationOptions  # lazy: lsgis --help loads no library
+    from lsgis.workflows import heading_from_files  # lazy: lsgis --help loads no library
 
     threads = chosen_threads(threads, deprecated_workers, 1)
     options = HeadingOptions(step=step, fit=fit, max_gap=max_gap, keep_unrecovered=keep_unrecovered,
@@ -60,7 +69,7 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
 
 
 def _human(result):
-    import numpy as np
+    import numpy as np  # lazy: lsgis --help loads no library
 
     window, output = result.window, result.output
     reg = result.registration

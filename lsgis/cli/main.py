@@ -2,25 +2,26 @@
 
 import click
 
-from .. import __version__
+from lsgis import __version__
+
 from .cog import cog
+from .compare import compare
 from .export import export
 from .footprints import footprints
 from .frames import frames
 from .gmml import gmml
+from .heading import heading
+from .navjoin import navjoin
+from .optimize import optimize
 from .select import select
 from .synth import synth
-from .navjoin import navjoin
-from .compare import compare
-from .heading import heading
-from .optimize import optimize
 from .web import web
 
 
 def _show_versions(ctx, _param, value):
     if not value or ctx.resilient_parsing:
         return
-    from ..versions import show_versions
+    from lsgis.versions import show_versions  # lazy: lsgis --help loads no library
 
     for name, v in show_versions().items():
         click.echo(f"{name}: {v}")

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import click
+
+from lsgis.errors import OptionError
 
 from .options import json_option, progress_option, quiet_option, report, run
 
@@ -12,9 +17,12 @@ from .options import json_option, progress_option, quiet_option, report, run
 @click.option("--images", required=True, type=click.Path(),
               help="Folder of images (times from their names) or a list file: 'path [time]' per line.")
 @click.option("--time-pattern", "time_format", default="%y%m%d_%H%M%S", show_default=True,
-              help="strptime format of the time stamp in image names (ESC.960723_014628 = 1996-07-23 01:46:28).")
-@click.option("--time-regex", help="Regex finding the stamp in a name (its first group) [default: from --time-pattern].")
-@click.option("--nav-time-format", help="strptime format of the series' time column [default: Unix seconds or ISO 8601].")
+              help="strptime format of the time stamp in image names "
+                   "(ESC.960723_014628 = 1996-07-23 01:46:28).")
+@click.option("--time-regex",
+              help="Regex finding the stamp in a name (its first group) [default: from --time-pattern].")
+@click.option("--nav-time-format",
+              help="strptime format of the series' time column [default: Unix seconds or ISO 8601].")
 @click.option("--crs", default="auto", show_default=True,
               help="For lon/lat series: 'auto' (UTM zone of the median position) or a projected CRS (EPSG:32625).")
 @click.option("--max-gap", default=5.0, show_default=True, type=float,
@@ -37,12 +45,9 @@ def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_g
       lsgis navjoin NAV.csv --images images/ --crs auto -o NAV.txt
       lsgis navjoin NAV.csv --images images/ --crs EPSG:32625 --max-gap 2 -o NAV.txt
     """
-    import re
-    from pathlib import Path
 
-    from ..errors import OptionError
-    from ..navjoin import join_navigation, time_regex_for
-    from ..output import check_writable
+    from lsgis.io.navjoin import join_navigation, time_regex_for  # lazy: lsgis --help loads no library
+    from lsgis.io.output import check_writable  # lazy: lsgis --help loads no library
 
     def task(progress):
         # Checked here, before any file is read: inside the join they would surface per image.

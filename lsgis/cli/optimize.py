@@ -57,11 +57,11 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
       lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --fixes FIXES.txt -o NAV_OPT.txt
       lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --report report.txt -o NAV_OPT.txt --json
     """
-    from ..optimize import optimize_from_files
+    from lsgis.workflows import optimize_from_files  # lazy: lsgis --help loads no library
 
     threads = chosen_threads(threads, deprecated_workers)
 
-    def task(progress):  # a missing --crs is the library's error (lsgis.crs.resolve_crs), as for every command
+    def task(progress):  # a missing --crs is the library's error (lsgis.io.crs.resolve_crs), as for every command
         return optimize_from_files(
             navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
             degrees=degrees, fixes_path=fixes_path, fiducials_path=fiducials_path, report_path=report_path,

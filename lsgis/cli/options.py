@@ -13,7 +13,7 @@ import warnings
 
 import click
 
-from ..errors import BadFrameWarning, LsgisError
+from lsgis.errors import BadFrameWarning, LsgisError
 
 #: OSError numbers that are the machine's answer, not a bug: a full disk or quota, a read-only
 #: or forbidden place, too many open files, a name too long.
@@ -69,7 +69,7 @@ class ProgressDisplay:
             sys.stderr.flush()
         elif self.mode == "bar":
             if self.bar is None:
-                from tqdm import tqdm
+                from tqdm import tqdm  # lazy: lsgis --help loads no library
 
                 self.bar = tqdm(total=1000, file=sys.stderr, leave=False, dynamic_ncols=True,
                                 bar_format="{l_bar}{bar}| {elapsed}<{remaining}")

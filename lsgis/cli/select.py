@@ -27,7 +27,7 @@ def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_ba
     Examples:
       lsgis select NAV.txt --camera CAMERA.json --max-overlap 0.05 -o NAV_SUBSET.txt
     """
-    from ..select import select_from_files
+    from lsgis.workflows import select_from_files  # lazy: lsgis --help loads no library
 
     result = run(lambda progress: select_from_files(
         navigation, output, max_overlap, camera_path=camera_path, fov=fov or None,

@@ -95,7 +95,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
       lsgis synth OUT_DIR --frames 200 --attitude-deg 3 --lever-arm 0.17 -0.06 0.25
       lsgis synth OUT_DIR --realistic
     """
-    from ..synth import SynthOptions, make_survey, realistic_options
+    from lsgis.testing.synth import SynthOptions, make_survey, realistic_options  # lazy: lsgis --help loads no library
 
     ctx = click.get_current_context()
     given = {name for name in ctx.params

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from lsgis.errors import OptionError
+
 from .options import json_option, progress_option, quiet_option, report, run
 
 
@@ -38,9 +40,8 @@ def web(mosaic, gpkg, output, images, no_thumbnails, title, hide_footprints, ser
       lsgis web mosaic.tif mosaic.gpkg -o site/
       lsgis web mosaic.tif mosaic.gpkg -o site/ --title "Lucky Strike 1996" --serve
     """
-    from ..errors import OptionError
-    from ..web import serve as make_server
-    from ..web import write_site
+    from lsgis.products.web import serve as make_server  # lazy: lsgis --help loads no library
+    from lsgis.products.web import write_site  # lazy: lsgis --help loads no library
 
     def task(progress):
         if (mosaic is None) != (gpkg is None) or (mosaic is None and not serve):

@@ -3,7 +3,7 @@
 Only Qt (through ``qgis.PyQt``), no ``qgis.core``: the library suite runs it
 under PyQt6 from PyPI as QGIS 4 would (tests/qt6), the QGIS suite under
 QGIS 3's PyQt5. The map tool (:mod:`.maptool`) fills it with the dicts of
-:func:`lsgis.query.find_frames`.
+:func:`lsgis.products.query.find_frames`.
 """
 
 from __future__ import annotations

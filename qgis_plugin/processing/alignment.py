@@ -11,18 +11,24 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from qgis.core import (QgsProcessingOutputNumber, QgsProcessingOutputVectorLayer, QgsProcessingParameterBoolean,
-                       QgsProcessingParameterEnum, QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterNumber)
+from qgis.core import (
+    QgsProcessingOutputNumber,
+    QgsProcessingOutputVectorLayer,
+    QgsProcessingParameterBoolean,
+    QgsProcessingParameterEnum,
+    QgsProcessingParameterFile,
+    QgsProcessingParameterFileDestination,
+    QgsProcessingParameterNumber,
+)
 
 from .. import compat
 from ..styles import REPORT_STYLES, tag_footprints
 from .algorithms import LsgisAlgorithm, feedback_progress
 from .toolkit import StyleWith, load_on_completion
 
-#: ``--detector`` choices (:data:`lsgis.registration.DETECTORS`).
+#: ``--detector`` choices (:data:`lsgis.align.registration.DETECTORS`).
 DETECTORS = ["sift", "orb", "akaze"]
-#: ``lsgis heading --fit`` choices (:data:`lsgis.heading.FITS`).
+#: ``lsgis heading --fit`` choices (:data:`lsgis.align.heading.FITS`).
 FITS = ["track", "seed"]
 TEXT_FILTER = "Text (*.txt *.csv);;All files (*.*)"
 

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from lsgis.synth import SynthOptions, make_survey  # noqa: E402
+from lsgis.testing.synth import SynthOptions, make_survey  # noqa: E402
 from qgis_plugin import settings  # noqa: E402
 from qgis_plugin.plugin import LsgisPlugin  # noqa: E402
 

@@ -12,8 +12,8 @@ import processing
 import pytest
 from qgis.core import QgsApplication, QgsProcessingException, QgsProcessingFeedback, QgsProject
 
-from lsgis.navigation import read_navigation
-from lsgis.synth import SynthOptions, make_survey
+from lsgis.io.navigation import read_navigation
+from lsgis.testing.synth import SynthOptions, make_survey
 from qgis_plugin import compat
 from qgis_plugin.backend import Backend
 from qgis_plugin.styles import survey_of

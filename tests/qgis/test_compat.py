@@ -8,8 +8,13 @@ import ast
 import re
 
 from qgis import core
-from qgis.core import (Qgis, QgsCoordinateReferenceSystem, QgsField, QgsProcessingParameterDefinition,
-                       QgsProcessingParameterNumber)
+from qgis.core import (
+    Qgis,
+    QgsCoordinateReferenceSystem,
+    QgsField,
+    QgsProcessingParameterDefinition,
+    QgsProcessingParameterNumber,
+)
 from qgis.PyQt import QtCore
 
 from qgis_plugin import compat

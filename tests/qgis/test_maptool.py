@@ -8,7 +8,7 @@ from qgis.core import Qgis, QgsCoordinateReferenceSystem, QgsPointXY, QgsProject
 from qgis.gui import QgsMapMouseEvent
 from qgis.PyQt.QtCore import QEvent, QPoint, Qt
 
-from lsgis.query import find_frames
+from lsgis.products.query import find_frames
 from qgis_plugin.backend import Backend
 from qgis_plugin.styles import add_results
 
@@ -112,7 +112,7 @@ def test_double_click_adds_the_frame_georeferenced(mode, plugin, loaded, survey,
     assert frame.crs().authid() == "EPSG:32625"
     assert Path(frame.source()) == Path(mosaic["gpkg"]).with_name("dive_frames") / "frame_00008.tif"
     # On the mosaic's grid, and inside that frame's footprint's bounding box (give or take the
-    # pixels whose centres may fall inside it: lsgis.grid.pixel_window reaches 1.5 px out).
+    # pixels whose centres may fall inside it: lsgis.core.grid.pixel_window reaches 1.5 px out).
     assert frame.rasterUnitsPerPixelX() == pytest.approx(mosaic["pixel_size"])
     footprints = loaded[0]
     [feature] = [f for f in footprints.getFeatures() if f["index"] == 8]

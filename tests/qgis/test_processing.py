@@ -9,8 +9,17 @@ import time
 import numpy as np
 import processing
 import pytest
-from qgis.core import (QgsApplication, QgsFeature, QgsGeometry, QgsPointXY, QgsProcessingException,
-                       QgsProcessingFeedback, QgsProject, QgsRasterLayer, QgsVectorLayer)
+from qgis.core import (
+    QgsApplication,
+    QgsFeature,
+    QgsGeometry,
+    QgsPointXY,
+    QgsProcessingException,
+    QgsProcessingFeedback,
+    QgsProject,
+    QgsRasterLayer,
+    QgsVectorLayer,
+)
 from qgis.PyQt.QtCore import Qt
 
 from qgis_plugin import compat
@@ -28,7 +37,7 @@ def mosaic_params(survey, out, **extra):
 
 def footprint_bounds(survey):
     """Bounds of all footprints, from lsgis itself (the reference the layers must match)."""
-    from lsgis.mosaic import survey_from_files
+    from lsgis.workflows import survey_from_files
 
     _, s = survey_from_files(survey["navigation"], "EPSG:32625", survey["camera"])
     fp = s.footprints
@@ -234,7 +243,7 @@ def survey_gpkg(survey, tmp_path, plugin):
 def test_findframes_points(mode, survey, survey_gpkg):
     import shapely
 
-    from lsgis.query import find_frames
+    from lsgis.products.query import find_frames
 
     cx, cy = float(survey["pose"]["x"][4]), float(survey["pose"]["y"][4])
     # The second point is in WGS 84, far away: transformed, and seen by no frame.
@@ -416,9 +425,14 @@ def test_toolbox_style_background_runs(plugin, survey, tmp_path):
 
 def test_graphical_modeler_chain(mode, survey):
     """A model as the graphical modeler builds it: footprints -> its GeoPackage -> findframes."""
-    from qgis.core import (QgsProcessingModelAlgorithm, QgsProcessingModelChildAlgorithm,
-                           QgsProcessingModelChildParameterSource as Source, QgsProcessingModelOutput,
-                           QgsProcessingModelParameter, QgsProcessingParameterFile)
+    from qgis.core import (
+        QgsProcessingModelAlgorithm,
+        QgsProcessingModelChildAlgorithm,
+        QgsProcessingModelOutput,
+        QgsProcessingModelParameter,
+        QgsProcessingParameterFile,
+    )
+    from qgis.core import QgsProcessingModelChildParameterSource as Source
 
     model = QgsProcessingModelAlgorithm("frames near the start", "lsgis tests")
     model.addModelParameter(QgsProcessingParameterFile("nav", "Navigation"), QgsProcessingModelParameter("nav"))

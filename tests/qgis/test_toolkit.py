@@ -2,8 +2,17 @@
 
 import processing
 import pytest
-from qgis.core import (QgsApplication, QgsFeature, QgsGeometry, QgsPointXY, QgsProcessingException,
-                       QgsProcessingFeedback, QgsProject, QgsRasterLayer, QgsVectorLayer)
+from qgis.core import (
+    QgsApplication,
+    QgsFeature,
+    QgsGeometry,
+    QgsPointXY,
+    QgsProcessingException,
+    QgsProcessingFeedback,
+    QgsProject,
+    QgsRasterLayer,
+    QgsVectorLayer,
+)
 
 from qgis_plugin.backend import Backend
 
@@ -84,7 +93,7 @@ def test_toolkit_algorithms_registered(plugin):
 
 
 def test_exportarea_extent_geotiff(mode, mosaic, tmp_path):
-    from lsgis.export import read_world_file
+    from lsgis.products.export import read_world_file
 
     box = inner_box(mosaic)
     out = tmp_path / "area.tif"
@@ -114,7 +123,7 @@ def test_exportarea_polygon_png_masks_outside(mode, mosaic, tmp_path):
     import numpy as np
     import rasterio
 
-    from lsgis.export import read_world_file
+    from lsgis.products.export import read_world_file
 
     xmin, ymin, xmax, ymax = inner_box(mosaic, 0.4)
     # A triangle: the export is its bounding box, the top-right corner outside it masked.
@@ -199,7 +208,7 @@ def test_exportarea_needs_one_area(plugin, mosaic, tmp_path):
 
 
 def test_selectframes_writes_a_smaller_navigation(mode, survey, tmp_path):
-    from lsgis.navigation import read_navigation
+    from lsgis.io.navigation import read_navigation
 
     out = tmp_path / "sub" / "selected.txt"
     out.parent.mkdir()
@@ -296,7 +305,7 @@ def test_comparemosaics_bad_input_is_the_one_line_lsgis_message(mode, mosaic, tm
 
 
 def test_writegmml_validates(mode, survey, tmp_path):
-    from lsgis.gmml import read_gmml
+    from lsgis.io.gmml import read_gmml
 
     out = tmp_path / "survey.gmml"
     result = processing.run("lsgis:writegmml", survey_params(survey, PIXEL_SIZE=0.02, OUTPUT=str(out)))
@@ -308,7 +317,7 @@ def test_writegmml_validates(mode, survey, tmp_path):
 
 
 def test_writegmml_default_pixel_size(mode, survey, mosaic, tmp_path):
-    from lsgis.gmml import read_gmml
+    from lsgis.io.gmml import read_gmml
 
     result = processing.run("lsgis:writegmml", survey_params(survey, OUTPUT=str(tmp_path / "s.gmml")))
     assert read_gmml(result["OUTPUT"]).pixel_size == pytest.approx(mosaic["pixel_size"])
@@ -342,7 +351,7 @@ def nav_series(folder, shots=(5, 18, 31, 44, 57), name_of=None):
 def test_joinnavigation_writes_a_navigation(mode, tmp_path):
     import numpy as np
 
-    from lsgis.navigation import read_navigation
+    from lsgis.io.navigation import read_navigation
 
     series, images = nav_series(tmp_path / "in")
     out = tmp_path / "out" / "nav.txt"

@@ -73,8 +73,8 @@ def test_the_panel_lists_frames_marks_the_source_and_a_missing_image(qt, panel_m
                                    "double-click one to add it to the map.")
     items = [panel.list.item(i) for i in range(panel.list.count())]
     assert [it.data(Qt.ItemDataRole.UserRole) for it in items] == frames  # the dicts, in the order given
-    assert items[0].text() == f"frame 12   0.25 m from nadir\nESC.0012.png"
-    assert items[1].text() == f"frame 13   0.80 m from nadir   ◀ mosaic pixel\nESC.0013.png"
+    assert items[0].text() == "frame 12   0.25 m from nadir\nESC.0012.png"
+    assert items[1].text() == "frame 13   0.80 m from nadir   ◀ mosaic pixel\nESC.0013.png"
     assert items[2].text().endswith("ESC.0040.png  (image not found)")
     assert [it.font().bold() for it in items] == [False, True, False]
     assert [it.icon().isNull() for it in items] == [False, False, True]

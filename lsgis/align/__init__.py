@@ -1,0 +1,1 @@
+"""Navigation from the images: matches, registration, global alignment, the optimiser, heading recovery."""

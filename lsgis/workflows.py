@@ -1,0 +1,650 @@
+"""Workflows: each command's work from file names and parameter values.
+
+Every ``*_from_files`` function lives here and does the same four things:
+read the inputs once (checking every output can be written before any frame
+is decoded), prepare the survey (:func:`lsgis.core.survey.prepare_survey`,
+where every input check is), call the domain (:mod:`lsgis.mosaic`,
+:mod:`lsgis.align`, :mod:`lsgis.products`), and commit the outputs together
+(:class:`lsgis.io.output.OutputSet`). The CLI and the QGIS plugin call these;
+the domain modules below never read a navigation file themselves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rasterio
+import rasterio.crs
+
+from lsgis._env import blas_threads, gdal_threads, opencv_threads
+from lsgis.align.heading import DEFAULT_WINDOW, HeadingOptions, recover_heading
+from lsgis.align.optimize import OptimizeResult, optimize_navigation
+from lsgis.core.coverage import check_coverage_cell, footprint_attributes, survey_grid, tile_frames
+from lsgis.core.grid import MosaicGrid
+from lsgis.core.select import check_fraction, select_frames, subset_survey
+from lsgis.core.survey import Survey, prepare_survey
+from lsgis.errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
+from lsgis.io.camera import survey_camera
+from lsgis.io.crs import resolve_crs
+from lsgis.io.fixes import read_fiducials, read_fixes
+from lsgis.io.gmml import GmmlWarning, survey_from_gmml, write_gmml
+from lsgis.io.navigation import read_navigation, write_navigation
+from lsgis.io.output import OutputSet, check_writable, refuse_inputs, write_error
+from lsgis.mosaic import engine
+from lsgis.mosaic.blend import BLEND_METHODS, DEFAULT_BLEND
+from lsgis.mosaic.cog import check_mask, cog_profile, write_cog
+from lsgis.mosaic.compositor import write_frame_geotiffs
+from lsgis.mosaic.framestore import FrameStore
+from lsgis.mosaic.illumination import CORRECTIONS, DEFAULT_CORRECTION, plan_correction
+from lsgis.mosaic.parts import part_stem
+from lsgis.mosaic.pyramid import PyramidWriter, assemble_pyramid
+from lsgis.mosaic.seamlines import mosaic_seamlines
+from lsgis.products.export import read_polygons
+from lsgis.products.gpkg import coverage_tif_path, write_coverage_tif, write_gpkg
+from lsgis.products.query import find_frames, footprints_crs, frames_by_index
+from lsgis.products.report import write_report
+from lsgis.products.stac import stac_path, write_survey_item
+from lsgis.progress import Stages
+from lsgis.results import grid_dict, plain, skipped_dicts
+
+
+def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
+                       crs=None, inputs=()):
+    """What a command reads before any work: ``(crs, nav, camera)``.
+
+    Checks every output can be written and is none of the inputs (the
+    navigation, the camera, ``inputs``, any frame), resolves ``crs`` when given
+    (None when not), reads the navigation and the camera. Decodes no frame
+    (except the first, for a ``fov``/``resolution_at_1m`` camera).
+
+    Raises
+    ------
+    OutputError, OptionError, NavigationError, CameraError, ImageError
+    """
+    outputs = [o for o in outputs if o is not None]
+    given = [navigation, camera_path, *inputs]
+    for k, path in enumerate(outputs):
+        check_writable(path, inputs=given + outputs[:k])
+    crs = resolve_crs(crs) if crs is not None else None
+    nav = read_navigation(navigation, degrees=degrees)
+    frames = [str(p) for p in nav.paths]
+    for path in outputs:
+        refuse_inputs(path, frames, "frame")
+    return crs, nav, survey_camera(nav, camera_path, fov, resolution_at_1m)
+
+
+@dataclass
+class MosaicResult:
+    """What :func:`build_mosaic` made."""
+
+    mosaic: Path
+    gpkg: Path | None
+    grid: MosaicGrid
+    frames_used: int
+    skipped: list = field(default_factory=list)
+    frames_dir: Path | None = None
+    pixel_size_default: bool = False
+    coverage_tif: Path | None = None
+    stac: Path | None = None
+    mask: str = "internal"
+
+    def to_dict(self) -> dict:
+        """``lsgis cog --json``: the outputs, the grid (px, m, map units) and the frames (docs/json.md)."""
+        return plain({"mosaic": self.mosaic, "gpkg": self.gpkg, "coverage_tif": self.coverage_tif,
+                      "stac": self.stac, "mask": self.mask, "frames_dir": self.frames_dir,
+                      **grid_dict(self.grid), "pixel_size_default": self.pixel_size_default,
+                      "frames_used": self.frames_used, "skipped": skipped_dicts(self.skipped)})
+
+
+@dataclass
+class FootprintsResult:
+    """What :func:`footprints_from_files` wrote: the GeoPackage of ``survey``."""
+
+    gpkg: Path
+    survey: Survey
+    layers: tuple = ("footprints", "track", "coverage")
+    coverage_tif: Path | None = None
+
+    def to_dict(self) -> dict:
+        """``lsgis footprints --json`` (docs/json.md)."""
+        return plain({"gpkg": self.gpkg, "coverage_tif": self.coverage_tif, "layers": self.layers,
+                      "frames": len(self.survey),
+                      "skipped": skipped_dicts(self.survey.skipped)})
+
+
+@blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS, OPENCV_THREADS)
+@opencv_threads()
+def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend=DEFAULT_BLEND,
+                 compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
+                 workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
+                 vignetting=False, correction=DEFAULT_CORRECTION, progress=None,
+                 seamlines=True, mask="internal", statistics=True, coverage_tif=True,
+                 stac=False, keep_frames=True) -> MosaicResult:
+    """Build the navigation-based mosaic COG and the survey GeoPackage.
+
+    Parameters
+    ----------
+    survey : Survey
+        From :func:`lsgis.core.survey.prepare_survey`.
+    crs : pyproj.CRS
+        The projected CRS of the navigation's x, y.
+    mosaic_path : path-like
+        The COG to write.
+    gpkg_path : path-like, optional
+        Default: beside the mosaic, same stem, ``.gpkg``.
+    pixel_size : float, optional
+        Metres; default the median ground sampling distance of the frames.
+    blend : str
+        A key of :data:`lsgis.mosaic.blend.BLEND_METHODS`; default ``"multiband"``
+        (seam-free), ``"nadir"`` the earlier default.
+    compress : str
+        A key of :data:`lsgis.mosaic.cog.COG_PROFILES`.
+    coverage_cell : float
+        Cell size of the GeoPackage's coverage raster, metres.
+    frames_dir : path-like, optional
+        Also write each frame as its own GeoTIFF on the mosaic grid.
+    skip_bad_frames : bool
+        Drop frames that fail to decode, with a warning each, instead of failing.
+    workers : int, optional
+        Local worker processes (default: all cores). The result is the same
+        for any number.
+    scheduler : str, optional
+        Address of a dask.distributed scheduler to run the parts on instead.
+    resume : bool
+        Reuse the parts an interrupted run of the same job finished.
+    clahe, normalise_gain, vignetting : bool
+        The earlier illumination corrections (:mod:`lsgis.mosaic.illumination`):
+        CLAHE, one gain per frame so overlaps agree, and division by the
+        survey's smoothed median frame. Any of them replaces ``correction``.
+    correction : str
+        ``"lamp"`` (default): each frame divided by the survey's lamp flat
+        field at its altitude and by one gain per colour channel
+        (:func:`lsgis.mosaic.illumination.plan_correction`); ``"none"``: raw pixels.
+    progress : callable, optional
+        ``progress(fraction, message)``.
+    seamlines : bool
+        Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.mosaic.seamlines`);
+        False only to measure what it costs.
+    mask : str
+        How the COG marks pixels no frame saw (:data:`lsgis.mosaic.cog.MASK_MODES`):
+        ``"internal"`` (default) a TIFF internal mask, ``"alpha"`` an alpha
+        band, ``"nodata"`` nodata 0 with valid zeros written as 1.
+    statistics : bool
+        Write GDAL's ``STATISTICS_*`` over the valid pixels into the COG's
+        bands (:mod:`lsgis.mosaic.stats`); False only to measure what it costs.
+    coverage_tif : bool
+        Also write the coverage counts as a COG beside the GeoPackage
+        (:func:`lsgis.products.gpkg.coverage_tif_path`).
+    stac : bool
+        Also write a STAC Item beside the mosaic (:mod:`lsgis.products.stac`).
+    keep_frames : bool
+        Keep the frames the lamp correction decodes (raw, in a hidden folder
+        beside the mosaic, removed at the end: :mod:`lsgis.mosaic.framestore`) so the
+        compositor does not decode them again; False only to measure what it saves.
+
+    Returns
+    -------
+    MosaicResult
+
+    Raises
+    ------
+    LsgisError
+        Subclasses naming the file, line and field of bad input. Nothing is
+        left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
+    """
+    mosaic_path = Path(mosaic_path)
+    gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
+    nav_source = survey.nav.source
+    check_writable(mosaic_path, inputs=[nav_source])
+    check_writable(gpkg_path, inputs=[nav_source, mosaic_path])
+    if gpkg_path.resolve() == mosaic_path.resolve():
+        raise OptionError(f"--gpkg: {gpkg_path} is the mosaic's own path")
+    frames = [str(p) for p in survey.nav.paths]
+    coverage_path, item_path = coverage_tif_path(gpkg_path), stac_path(mosaic_path)
+    extras = [p for p, wanted in ((coverage_path, coverage_tif), (item_path, stac)) if wanted]
+    for path in [mosaic_path, gpkg_path, *extras]:
+        refuse_inputs(path, frames, "frame")
+    for path in extras:
+        check_writable(path, inputs=[nav_source, mosaic_path, gpkg_path])
+    if frames_dir is not None:
+        check_writable(Path(frames_dir) / "frame.tif")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise OptionError(f"--workers: 1 (one thread) or more (processes), got {workers!r}")
+    profile = cog_profile(compress)
+    check_mask(mask, compress)
+    is_default = pixel_size is None
+    grid = survey_grid(survey, pixel_size)
+    check_coverage_cell(survey, coverage_cell)
+    if blend not in BLEND_METHODS:
+        raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
+
+    if correction not in CORRECTIONS:
+        raise OptionError(f"correction: {correction!r} is not one of {', '.join(CORRECTIONS)}")
+    corrections = clahe or normalise_gain or vignetting or correction != "none"
+    stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
+                               "frames": 2 if frames_dir else 0})
+    # The lamp correction decodes every frame: kept, the compositor need not decode them again.
+    lamp = correction == "lamp" and not (clahe or normalise_gain or vignetting)
+    with contextlib.ExitStack() as cleanup:
+        store = None
+        if keep_frames and lamp:
+            try:
+                store = FrameStore.beside(mosaic_path)
+            except OSError:
+                pass  # the store only saves time: without it, the compositor decodes the frames again
+            else:
+                cleanup.callback(store.remove)
+        illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
+                                       vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
+                                       progress=stages.stage("illumination"), store=store)
+        index = tile_frames(survey, grid)
+        parts = engine.plan_parts(index, grid)
+        folder = engine.work_folder(mosaic_path)
+        job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index,
+                         illumination=illumination, seamlines=seamlines, statistics=statistics, store=store)
+        nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
+        try:
+            done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+        except OSError as exc:
+            engine.remove_folder(folder)
+            raise write_error(folder, exc) from None
+
+        keep_folder = False
+        try:
+            with OutputSet() as out:
+                tmp_mosaic = out.add(mosaic_path)
+                tmp_gpkg = out.add(gpkg_path)
+                # An earlier run's coverage COG beside this GeoPackage would describe another survey.
+                tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
+                tmp_item = out.add(item_path) if stac else None
+                try:
+                    summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
+                except KeyboardInterrupt:
+                    keep_folder = True  # finished parts stay for --resume
+                    raise
+                except LsgisError:
+                    raise
+                except (OSError, rasterio.errors.RasterioError) as exc:  # the parts' files (frames raise ImageError)
+                    raise write_error(folder, exc) from None
+                if store is not None:
+                    store.remove()  # its disk back as soon as the frames are composited
+                bad = {int(k): v for s in summaries for k, v in s["bad"].items()}
+                for k in sorted(bad):
+                    warnings.warn(bad[k], BadFrameWarning, stacklevel=2)
+                kind = engine.check_kinds(summaries, survey)
+                if kind is None:
+                    raise ImageError(survey.nav.source, "no frame could be read: nothing to mosaic" if bad else
+                                     "no frame left a pixel on the mosaic: is the camera's distortion right?")
+                bands, dtype = kind
+                writers = [PyramidWriter(part_stem(folder, s["rows"]), grid, bands, dtype, crs, s["rows"])
+                           for s in summaries if s["written"]]
+                stages.report("cog", 0.0, "writing COG")
+                try:
+                    pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder, mask, statistics)
+                except (OSError, rasterio.errors.RasterioError) as exc:
+                    raise write_error(folder, exc) from None
+                write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
+                stages.report("cog", 1.0, "COG written")
+                used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
+                seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
+                try:
+                    histogram = write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used),
+                                           used.centres[:, :2], coverage_cell=coverage_cell,
+                                           progress=stages.stage("gpkg"), seamlines=seams)
+                    if coverage_tif:
+                        write_coverage_tif(tmp_gpkg, tmp_coverage, histogram, threads=gdal_threads(workers))
+                except OutputError as exc:
+                    raise write_error(gpkg_path, exc) from None  # says when the disk is full
+                if stac:
+                    write_survey_item(tmp_item, item_path, used, crs, grid, mosaic_path, gpkg_path,
+                                      coverage_path if coverage_tif else None)
+        finally:
+            if not keep_folder:
+                engine.remove_folder(folder)
+        if frames_dir is not None:
+            write_frame_geotiffs(used, grid, frames_dir, crs, progress=stages.stage("frames"))
+        if progress is not None:
+            progress(1.0, "done")
+        return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
+                            Path(frames_dir) if frames_dir else None, is_default,
+                            coverage_path if coverage_tif else None, item_path if stac else None, mask)
+
+
+def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                      degrees=False, skip_bad_frames=False, max_overlap=None, **kwargs) -> MosaicResult:
+    """:func:`build_mosaic` from file names and option values, as the CLI gives them.
+
+    Reads the navigation, resolves the camera (file or shortcut) and the CRS,
+    and checks the outputs can be written, all before any frame is decoded.
+    ``max_overlap`` keeps only the frames :func:`lsgis.core.select.select_frames` keeps.
+    """
+    check_writable(mosaic_path, inputs=[navigation, camera_path])
+    crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                    skip_bad_frames)
+    survey = subset_survey(survey, max_overlap)
+    return build_mosaic(survey, crs, mosaic_path, skip_bad_frames=skip_bad_frames, **kwargs)
+
+
+def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
+                      skip_bad_frames=False):
+    """``(crs, survey)`` from a navigation file, a camera (file or shortcut) and a CRS string."""
+    crs = resolve_crs(crs)
+    nav = read_navigation(navigation, degrees=degrees)
+    camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    return crs, survey
+
+
+def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                          degrees=False, skip_bad_frames=False, coverage_cell=0.1,
+                          progress=None, coverage_tif=True) -> FootprintsResult:
+    """The survey GeoPackage (footprints, track, coverage) without a mosaic.
+
+    Decodes no frame (except the first, for a --fov/--resolution camera), so
+    it previews a 20k-frame survey in seconds. Returns the GeoPackage's path
+    and the survey it holds. ``coverage_tif``: also the coverage counts as a
+    COG beside it (:func:`lsgis.products.gpkg.write_coverage_tif`).
+    """
+    gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path])
+    crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                    skip_bad_frames)
+    coverage_path = coverage_tif_path(gpkg_path)
+    refuse_inputs(gpkg_path, [str(p) for p in survey.nav.paths], "frame")
+    if coverage_tif:
+        refuse_inputs(coverage_path, [str(p) for p in survey.nav.paths], "frame")
+        check_writable(coverage_path, inputs=[navigation, camera_path])
+    check_coverage_cell(survey, coverage_cell)
+    with OutputSet() as out:
+        tmp_gpkg = out.add(gpkg_path)
+        tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
+        try:
+            histogram = write_gpkg(tmp_gpkg, crs, survey.footprints, footprint_attributes(survey),
+                                   survey.centres[:, :2], coverage_cell=coverage_cell, progress=progress)
+            if coverage_tif:
+                write_coverage_tif(tmp_gpkg, tmp_coverage, histogram)
+        except OutputError as exc:
+            raise write_error(gpkg_path, exc) from None  # says when the disk is full
+    return FootprintsResult(Path(gpkg_path), survey, coverage_tif=coverage_path if coverage_tif else None)
+
+
+@dataclass
+class SelectResult:
+    """What :func:`select_from_files` wrote: the rows of ``survey`` at positions ``kept``."""
+
+    navigation: Path
+    survey: Survey
+    kept: np.ndarray
+    max_overlap: float
+
+    def to_dict(self) -> dict:
+        """``lsgis select --json`` (docs/json.md)."""
+        return plain({"navigation": self.navigation, "frames": len(self.survey), "selected": len(self.kept),
+                      "max_overlap": self.max_overlap, "kept": self.survey.index[self.kept],
+                      "skipped": skipped_dicts(self.survey.skipped)})
+
+
+def select_from_files(navigation, output, max_overlap, camera_path=None, fov=None, resolution_at_1m=None,
+                      degrees=False, skip_bad_frames=False, crs=None) -> SelectResult:
+    """Write the navigation rows kept by :func:`select_frames` (``lsgis select``).
+
+    The output has the seed's Table A1 layout, in the input's angle unit. Its
+    image paths are rewritten relative to the output's folder when that is
+    not the input's, so the subset file finds the same images.
+
+    Parameters
+    ----------
+    crs : str, optional
+        Checked when given; the selection itself needs no CRS.
+
+    Returns
+    -------
+    SelectResult
+        The output, the whole (checked) survey and the kept positions into it.
+    """
+    check_fraction(max_overlap)
+    output = Path(output)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    kept = select_frames(survey, max_overlap)
+    write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
+    return SelectResult(output, survey, kept, float(max_overlap))
+
+
+@dataclass
+class GmmlResult:
+    """What :func:`gmml_from_files` wrote: the GMML file of ``survey`` on ``grid``."""
+
+    gmml: Path
+    survey: Survey
+    grid: MosaicGrid
+
+    def to_dict(self) -> dict:
+        """``lsgis gmml --json`` (docs/json.md)."""
+        return plain({"gmml": self.gmml, "frames": len(self.survey), **grid_dict(self.grid),
+                      "skipped": skipped_dicts(self.survey.skipped)})
+
+
+def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                    degrees=False, skip_bad_frames=False, pixel_size=None) -> GmmlResult:
+    """Write the GMML file of a navigation file, as ``lsgis gmml`` does.
+
+    Returns
+    -------
+    GmmlResult
+        The file, the survey (its nodes) and the mosaic grid.
+    """
+
+    check_writable(gmml_path, inputs=[navigation, camera_path])
+    crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                    skip_bad_frames)
+    refuse_inputs(gmml_path, [str(p) for p in survey.nav.paths], "frame")
+    return GmmlResult(Path(gmml_path), survey, write_gmml(gmml_path, survey, crs, pixel_size))
+
+
+def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, max_overlap=None, crs=None,
+                     **kwargs):
+    """:func:`lsgis.workflows.build_mosaic` from a GMML file (``lsgis cog --gmml``).
+
+    Parameters
+    ----------
+    gmml_path, mosaic_path : path-like
+    pixel_size : float, optional
+        Default the GMML's ``INIT/RESOLUTION``.
+    skip_bad_frames : bool
+    max_overlap : float, optional
+        Keep only the frames :func:`lsgis.core.select.select_frames` keeps (``--max-overlap``).
+    crs : optional
+        The CRS the caller expects (anything :func:`lsgis.io.crs.resolve_crs` reads): the GMML
+        file's own is used, and a different one is an :class:`~lsgis.errors.OptionError`.
+    **kwargs
+        Passed to :func:`~lsgis.workflows.build_mosaic` (``gpkg_path``, ``blend``,
+        ``compress``, ``progress``, ...).
+
+    Returns
+    -------
+    MosaicResult
+
+    Warns
+    -----
+    GmmlWarning
+        Edited homographies (see :func:`read_gmml`), or an ``INIT`` grid other
+        than the one the footprints give: the mosaic grid is always derived
+        from the footprints and the resolution, so that it covers every frame.
+    """
+    check_writable(mosaic_path, inputs=[gmml_path])
+    expected = None if crs is None else resolve_crs(crs)
+    crs, survey, doc = survey_from_gmml(gmml_path, skip_bad_frames)
+    if expected is not None and expected != crs:
+        raise OptionError(f"--crs: {expected.to_string()} is not the CRS of {gmml_path} ({crs.to_string()}); "
+                          "the GMML file's own is used: leave it out or give that one")
+    own = pixel_size is None
+    pixel_size = doc.pixel_size if own else pixel_size
+    # INIT describes the whole survey: a subset or a different pixel size has another grid.
+    if own and not survey.skipped and max_overlap is None:
+        grid = survey_grid(survey, pixel_size)
+        if (not math.isclose(grid.x0, doc.grid.x0, abs_tol=1e-9 * max(1.0, abs(grid.x0)))
+                or not math.isclose(grid.y0, doc.grid.y0, abs_tol=1e-9 * max(1.0, abs(grid.y0)))
+                or (grid.width, grid.height) != (doc.grid.width, doc.grid.height)):
+            warnings.warn(f"{gmml_path}: INIT says origin ({doc.grid.x0:.4f}, {doc.grid.y0:.4f}), "
+                          f"{doc.grid.width} x {doc.grid.height} px; the footprints give ({grid.x0:.4f}, "
+                          f"{grid.y0:.4f}), {grid.width} x {grid.height} px, which is used", GmmlWarning,
+                          stacklevel=2)
+    survey = subset_survey(survey, max_overlap)
+    return build_mosaic(survey, crs, mosaic_path, pixel_size=pixel_size, skip_bad_frames=skip_bad_frames,
+                        **kwargs)
+
+
+def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                        degrees=False, fixes_path=None, fiducials_path=None, report_path=None,
+                        skip_bad_frames=False, progress=None, **options) -> OptimizeResult:
+    """:func:`optimize_navigation` from file names, as the CLI gives them; writes the outputs.
+
+    Checks every input and that the outputs can be written before any frame
+    is decoded; the optimised navigation (and the report) appear at their
+    final paths only when complete.
+    """
+
+
+    resolve_crs(crs)  # required here (the report's CRS), optional for read_survey_inputs
+    crs, nav, camera = read_survey_inputs(navigation, [output, report_path], camera_path, fov, resolution_at_1m,
+                                          degrees, crs, inputs=[fixes_path, fiducials_path])
+    fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
+    fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None
+    result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,
+                                 progress=progress, **options)
+    with OutputSet() as out:
+        write_navigation(out.add(output), result.nav.relocated(Path(output).resolve().parent))
+        if report_path is not None:
+            write_report(out.add(report_path), crs, result)
+    result.output, result.report_path = output, report_path
+    return result
+
+
+def heading_from_files(navigation, output, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
+                       skip_bad_frames=False, crs=None, window=DEFAULT_WINDOW, options: HeadingOptions | None = None,
+                       workers=1, progress=None):
+    """``lsgis heading``: read a navigation, recover its heading, write it in the same layout.
+
+    The output keeps the input's rows, order, image column and angle unit;
+    only the heading column changes. Frames skipped as bad (missing image,
+    horizon) with ``skip_bad_frames`` keep their recorded heading and are
+    listed by the usual warnings.
+
+    Returns
+    -------
+    HeadingResult
+        The result over the usable frames, with ``output``, ``rows`` (their
+        rows in the input, 0-based) and ``window`` set.
+    """
+    output = Path(output)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
+    rows = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames).index
+    result = recover_heading(nav.subset(rows), camera, window, options, workers, progress)
+    heading = nav.heading.copy()
+    heading[rows] = result.heading
+    write_navigation(output, dataclasses.replace(nav, heading=heading).relocated(Path(output).resolve().parent))
+    return dataclasses.replace(result, output=output, rows=rows, window=window)
+
+
+@dataclass
+class FramesResult:
+    """What :func:`query_frames` found: footprint records (the dicts of :func:`find_frames`)."""
+
+    gpkg: Path
+    frames: list
+
+    def to_dict(self) -> dict:
+        """``lsgis frames --json`` (docs/json.md)."""
+        return plain({"gpkg": self.gpkg, "count": len(self.frames), "frames": self.frames})
+
+
+def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="footprints", base_dir=None,
+                 limit=None, geotiff_dir=None, navigation=None, crs=None, camera_path=None, fov=None,
+                 resolution_at_1m=None, degrees=False, pixel_size=None, progress=None) -> FramesResult:
+    """``lsgis frames``: the frames that see ``geometry``, a ``polygon`` file or have these ``indices``.
+
+    Give exactly one of them. With ``geotiff_dir`` (and the survey's
+    ``navigation`` and camera) the frames found are also written as GeoTIFFs
+    (:func:`frame_geotiffs`; ``crs`` default: the GeoPackage's) and each
+    record gains ``"geotiff"``. ``base_dir`` default: the navigation's
+    folder when given, else the GeoPackage's.
+
+    Raises
+    ------
+    OptionError
+        Not exactly one place, a missing navigation, a limit below 1.
+    """
+    if (geometry is not None) + (polygon is not None) + bool(indices) != 1:
+        raise OptionError("give one of a geometry, a polygon file or frame indices")
+    if geotiff_dir and not navigation:
+        raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
+    if limit is not None and limit < 1:
+        raise OptionError(f"--limit: at least 1 frame, got {limit}")
+    base = base_dir or (Path(navigation).resolve().parent if navigation else None)
+    if indices:
+        found = frames_by_index(gpkg_path, indices, layer=layer, base_dir=base)
+    else:
+        if polygon:
+
+            geometry = read_polygons(polygon, rasterio.crs.CRS.from_user_input(footprints_crs(gpkg_path, layer)))
+        found = find_frames(gpkg_path, geometry, layer=layer, base_dir=base, limit=limit)
+    if geotiff_dir and found:
+        written = frame_geotiffs(navigation, [f["index"] for f in found], geotiff_dir,
+                                 crs or footprints_crs(gpkg_path, layer), camera_path=camera_path, fov=fov,
+                                 resolution_at_1m=resolution_at_1m, degrees=degrees, pixel_size=pixel_size,
+                                 progress=progress)
+        for f, path in zip(found, written):
+            f["geotiff"] = str(path)
+    return FramesResult(Path(gpkg_path), found)
+
+
+def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None, resolution_at_1m=None,
+                   degrees=False, pixel_size=None, overwrite=False, progress=None) -> list:
+    """Frames (by navigation index) as georeferenced GeoTIFFs on the mosaic's grid.
+
+    The grid is the one ``lsgis cog`` lays over the whole survey at the same
+    ``pixel_size``, so a frame lines up pixel for pixel with the mosaic.
+    Files are named after the images' stems; with ``overwrite=False`` one
+    already there is reused (the plugin builds each frame once).
+
+    Returns
+    -------
+    list of Path, one per index, in order.
+
+    Raises
+    ------
+    LsgisError
+        Bad navigation or camera; :class:`FrameError` when a requested frame
+        cannot be used (its reason given).
+    """
+    # Other frames' problems (a missing image elsewhere) must not stop this one.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BadFrameWarning)
+        crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
+                                        skip_bad_frames=True)
+    skipped = dict(survey.skipped)
+    positions = []
+    for i in indices:
+        found = np.flatnonzero(survey.index == int(i))
+        if not found.size:
+            reason = skipped.get(int(i), f"the navigation has {len(survey.index) + len(skipped)} frames")
+            raise FrameError(navigation, f"frame index {i} cannot be exported: {reason}")
+        positions.append(int(found[0]))
+    out_dir = Path(out_dir)
+    targets = [out_dir / (Path(survey.nav.images[p]).stem + ".tif") for p in positions]
+    todo = [p for p, t in zip(positions, targets) if overwrite or not t.is_file()]
+    if todo:
+        grid = survey_grid(survey, pixel_size)
+        write_frame_geotiffs(survey, grid, out_dir, crs, positions=todo, progress=progress)
+    elif progress is not None:
+        progress(1.0, "frame GeoTIFF already built")
+    missing = [t for t in targets if not t.is_file()]
+    if missing:
+        raise FrameError(navigation, f"{missing[0].name}: the frame's footprint is empty on the grid")
+    return targets
