@@ -26,7 +26,7 @@ setup: $(STAMP)
 DEMO := out/demo
 
 demo: $(STAMP)
-	$(VENV)/bin/lsgis cog samples/survey/navigation.txt --camera samples/survey/camera.json \
+	$(VENV)/bin/lsgis cog samples/survey/navigation.txt --camera samples/survey/camera.json --overwrite \
 	  --crs EPSG:32625 -o $(DEMO)/mosaic.tif --gpkg $(DEMO)/mosaic.gpkg --frames-dir $(DEMO)/frames
 	@echo
 	@echo "Outputs in $(DEMO)/:"
@@ -43,11 +43,14 @@ demo: $(STAMP)
 # first: its python3-gdal brings GDAL's validate_gpkg.py, which a library test runs on the GeoPackage.
 TESTS ?=
 test: qgis-system $(STAMP) web-deps lint
+	$(PY) -m pytest -q -p no:cacheprovider --doctest-modules lsgis
 	LSGIS_WEB_NODE_MODULES=$(abspath $(WEB_CACHE)) $(PY) -m pytest -q --ignore=tests/qgis $(TESTS)
 	$(MAKE) test-qgis
 
-# The library's suite without the tests marked slow (end-to-end runs): a minute, for the edit-test loop.
+# The library's suite without the tests marked slow (end-to-end runs) and the docstrings' examples:
+# about a minute, for the edit-test loop.
 test-fast: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider --doctest-modules lsgis
 	$(PY) -m pytest -q --ignore=tests/qgis -m "not slow" $(TESTS)
 
 # ruff (pyflakes, pycodestyle, import order) and import-linter (the layers of docs/design.md).

@@ -22,6 +22,7 @@ import argparse
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -62,7 +63,8 @@ def export_tree(commit: str) -> Path:
 
 
 def run_optimize(tree: Path, survey: Path, out: Path) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(out, ignore_errors=True)  # lsgis refuses existing outputs (and an older tree knows no --overwrite)
+    out.mkdir(parents=True)
     cmd = [sys.executable, "-m", "lsgis.cli.main", "optimize", str(survey / "navigation.txt"), "--camera",
            str(survey / "camera.json"), "--crs", "EPSG:32625", "--fixes", str(survey / "fixes.txt"),
            "--nav-sigma", "1.5", "-o", str(out / "nav_opt.txt"), "--report", str(out / "report.gpkg"), "--quiet"]

@@ -14,10 +14,15 @@ modules are arranged in layers (docs/design.md): :mod:`lsgis.core` (geometry),
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 
+from lsgis import _compat
+
 try:
     __version__ = version("lsgis")
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0"
+
+# The module paths lsgis 0.1's README documented (lsgis.navigation, ...) answer for one release.
+_compat.install()
 
 #: Public name -> the module that defines it.
 _API = {

@@ -107,6 +107,21 @@ def gdal_config(cache_bytes: int | None = None, threads=None, **options):
             yield
 
 
+@contextmanager
+def gdal_options(options: dict | None = None):
+    """The caller's GDAL configuration options (``lsgis cog --config NAME=VALUE``) while the block runs.
+
+    Names are GDAL's (``GDAL_CACHEMAX``, ``GDAL_TIFF_OVR_BLOCKSIZE``, ...),
+    upper-cased; lsgis's own settings made inside the block (its threads, its
+    bounded cache while writing) still apply to the calls they wrap.
+    """
+    if not options:
+        yield
+        return
+    with rasterio.Env(**{str(k).upper(): v for k, v in options.items()}):
+        yield
+
+
 _OPENCV_LOG = _Shared()
 
 

@@ -3,11 +3,35 @@
 One root, :class:`LsgisError`; each subclass also inherits the builtin it
 resembles, so callers may catch either (as rasterio's ``errors`` module does).
 Nothing here imports click: the CLI turns these into one-line messages.
+
+Messages name the library's parameters, in backticks (```crs```,
+```coverage_cell```), never a command-line flag: :meth:`LsgisError.spelled`
+lets a caller name them its own way (the CLI as ``--crs``, ``--coverage-cell``).
 """
+
+import re
+
+#: A parameter named in a message: an identifier in backticks.
+PARAMETER = re.compile(r"`([A-Za-z_][A-Za-z0-9_]*)`")
 
 
 class LsgisError(Exception):
     """Root of every error lsgis raises on purpose."""
+
+    def spelled(self, spell=None) -> str:
+        """The message with each parameter it names (```name```) written as ``spell(name)``.
+
+        ``spell`` None writes the bare name.
+
+        Examples
+        --------
+        >>> err = OptionError("coverage_cell", "must be a positive number of metres, got -1")
+        >>> str(err)
+        '`coverage_cell`: must be a positive number of metres, got -1'
+        >>> err.spelled(lambda name: "--" + name.replace("_", "-"))
+        '--coverage-cell: must be a positive number of metres, got -1'
+        """
+        return PARAMETER.sub(lambda m: m.group(1) if spell is None else spell(m.group(1)), str(self))
 
 
 class InputError(LsgisError, ValueError):
@@ -58,7 +82,22 @@ class HorizonError(FrameError):
 
 
 class OptionError(LsgisError, ValueError):
-    """An option value is invalid (a CRS pyproj does not know, a bad size)."""
+    """A parameter's value is invalid (a CRS pyproj does not know, a bad size).
+
+    ``OptionError(parameter, reason)`` reads ```parameter```: reason``;
+    ``OptionError(message)`` is a message that names its parameters itself
+    (``give one of `camera_path`, `fov` or `resolution_at_1m```).
+    """
+
+    def __init__(self, parameter, reason=None):
+        if reason is None:
+            parameter, reason = None, parameter
+        self.parameter = parameter
+        self.reason = reason
+        super().__init__(reason if parameter is None else f"`{parameter}`: {reason}")
+
+    def __reduce__(self):  # pickled across processes (the engine's workers) with its parameter
+        return type(self), (self.parameter, self.reason)
 
 
 class OutputError(LsgisError, OSError):

@@ -22,8 +22,8 @@ from lsgis import __version__
 
 def show_versions() -> dict:
     """``{name: version}`` of lsgis, Python, numpy, rasterio and its GDAL, pyogrio and its GDAL,
-    shapely and its GEOS, pyproj and its PROJ, and OpenCV, in that order."""
-
+    shapely and its GEOS, pyproj and its PROJ, and OpenCV, in that order.
+    """
     return {
         "lsgis": __version__,
         "python": f"{platform.python_version()} ({sys.executable})",

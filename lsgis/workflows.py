@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ import rasterio
 import rasterio.crs
 
 from lsgis._env import blas_threads, gdal_threads, opencv_threads
+from lsgis._env import gdal_options as use_gdal_options
 from lsgis.align.heading import DEFAULT_WINDOW, HeadingOptions, recover_heading
 from lsgis.align.optimize import OptimizeResult, optimize_navigation
 from lsgis.core.coverage import check_coverage_cell, footprint_attributes, survey_grid, tile_frames
@@ -35,7 +37,7 @@ from lsgis.io.crs import resolve_crs
 from lsgis.io.fixes import read_fiducials, read_fixes
 from lsgis.io.gmml import GmmlWarning, survey_from_gmml, write_gmml
 from lsgis.io.navigation import read_navigation, write_navigation
-from lsgis.io.output import OutputSet, check_writable, refuse_inputs, write_error
+from lsgis.io.output import OutputSet, check_writable, refuse_existing, refuse_inputs, write_error
 from lsgis.mosaic import engine
 from lsgis.mosaic.blend import BLEND_METHODS, DEFAULT_BLEND
 from lsgis.mosaic.cog import check_mask, cog_profile, write_cog
@@ -53,12 +55,16 @@ from lsgis.products.stac import stac_path, write_survey_item
 from lsgis.progress import Stages
 from lsgis.results import grid_dict, plain, skipped_dicts
 
+#: What a run does, for ``-v`` (the CLI shows this logger's records on stderr; a script configures logging).
+log = logging.getLogger(__name__)
+
 
 def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
-                       crs=None, inputs=()):
+                       crs=None, inputs=(), overwrite=True):
     """What a command reads before any work: ``(crs, nav, camera)``.
 
-    Checks every output can be written and is none of the inputs (the
+    Checks every output can be written (and, with ``overwrite`` False, that
+    none exists) and is none of the inputs (the
     navigation, the camera, ``inputs``, any frame), resolves ``crs`` when given
     (None when not), reads the navigation and the camera. Decodes no frame
     (except the first, for a ``fov``/``resolution_at_1m`` camera).
@@ -76,6 +82,7 @@ def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resoluti
     frames = [str(p) for p in nav.paths]
     for path in outputs:
         refuse_inputs(path, frames, "frame")
+        refuse_existing(path, overwrite)
     return crs, nav, survey_camera(nav, camera_path, fov, resolution_at_1m)
 
 
@@ -125,7 +132,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                  workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
                  vignetting=False, correction=DEFAULT_CORRECTION, progress=None,
                  seamlines=True, mask="internal", statistics=True, coverage_tif=True,
-                 stac=False, keep_frames=True) -> MosaicResult:
+                 stac=False, keep_frames=True, overwrite=True, creation_options=None,
+                 gdal_options=None, scheduler_timeout=engine.SCHEDULER_TIMEOUT) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -156,6 +164,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         for any number.
     scheduler : str, optional
         Address of a dask.distributed scheduler to run the parts on instead.
+    scheduler_timeout : float
+        Seconds to wait for ``scheduler`` before failing.
     resume : bool
         Reuse the parts an interrupted run of the same job finished.
     clahe, normalise_gain, vignetting : bool
@@ -187,6 +197,15 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Keep the frames the lamp correction decodes (raw, in a hidden folder
         beside the mosaic, removed at the end: :mod:`lsgis.mosaic.framestore`) so the
         compositor does not decode them again; False only to measure what it saves.
+    overwrite : bool
+        Replace outputs that exist (default); False refuses them before any
+        work (``lsgis cog`` without ``--overwrite``).
+    creation_options : dict, optional
+        GDAL COG creation options over ``compress``'s profile
+        (:data:`lsgis.mosaic.cog.COG_PROFILES`), e.g. ``{"BLOCKSIZE": 256}``.
+    gdal_options : dict, optional
+        GDAL configuration options for the whole run, worker processes
+        included (:func:`lsgis._env.gdal_options`).
 
     Returns
     -------
@@ -198,40 +217,31 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         Subclasses naming the file, line and field of bad input. Nothing is
         left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
     """
+    # Long: the run's stages share one output set, work folder and frame store, whose
+    # cleanup must hold across all of them (the checks are _check_mosaic_outputs).
     mosaic_path = Path(mosaic_path)
     gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
+    coverage_path, item_path = _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_tif, stac,
+                                                     overwrite)
     nav_source = survey.nav.source
-    check_writable(mosaic_path, inputs=[nav_source])
-    check_writable(gpkg_path, inputs=[nav_source, mosaic_path])
-    if gpkg_path.resolve() == mosaic_path.resolve():
-        raise OptionError(f"--gpkg: {gpkg_path} is the mosaic's own path")
-    frames = [str(p) for p in survey.nav.paths]
-    coverage_path, item_path = coverage_tif_path(gpkg_path), stac_path(mosaic_path)
-    extras = [p for p, wanted in ((coverage_path, coverage_tif), (item_path, stac)) if wanted]
-    for path in [mosaic_path, gpkg_path, *extras]:
-        refuse_inputs(path, frames, "frame")
-    for path in extras:
-        check_writable(path, inputs=[nav_source, mosaic_path, gpkg_path])
-    if frames_dir is not None:
-        check_writable(Path(frames_dir) / "frame.tif")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise OptionError(f"--workers: 1 (one thread) or more (processes), got {workers!r}")
-    profile = cog_profile(compress)
-    check_mask(mask, compress)
+        raise OptionError("workers", f"1 (one thread) or more (processes), got {workers!r}")
+    profile = cog_profile(compress, **(creation_options or {}))
+    check_mask(mask, profile["compress"])
     is_default = pixel_size is None
     grid = survey_grid(survey, pixel_size)
     check_coverage_cell(survey, coverage_cell)
     if blend not in BLEND_METHODS:
-        raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
-
+        raise OptionError("blend", f"{blend!r} is not one of {', '.join(BLEND_METHODS)}")
     if correction not in CORRECTIONS:
-        raise OptionError(f"correction: {correction!r} is not one of {', '.join(CORRECTIONS)}")
+        raise OptionError("correction", f"{correction!r} is not one of {', '.join(CORRECTIONS)}")
     corrections = clahe or normalise_gain or vignetting or correction != "none"
     stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
                                "frames": 2 if frames_dir else 0})
     # The lamp correction decodes every frame: kept, the compositor need not decode them again.
     lamp = correction == "lamp" and not (clahe or normalise_gain or vignetting)
     with contextlib.ExitStack() as cleanup:
+        cleanup.enter_context(use_gdal_options(gdal_options))
         store = None
         if keep_frames and lamp:
             try:
@@ -245,12 +255,19 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                                        progress=stages.stage("illumination"), store=store)
         index = tile_frames(survey, grid)
         parts = engine.plan_parts(index, grid)
+        log.info("%d frames onto a %d x %d px grid (%.4g m pixels, origin %.3f %.3f), %d tiles in %d parts; "
+                 "blend %s, correction %s", len(survey), grid.width, grid.height, grid.pixel_size, grid.x0,
+                 grid.y0, len(index), len(parts), blend, correction if not (clahe or normalise_gain or vignetting)
+                 else "earlier ones")
         folder = engine.work_folder(mosaic_path)
         job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index,
-                         illumination=illumination, seamlines=seamlines, statistics=statistics, store=store)
+                         illumination=illumination, seamlines=seamlines, statistics=statistics, store=store,
+                         gdal_options=gdal_options)
         nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
         try:
             done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+            if done:
+                log.info("resuming: %d of %d parts reused from %s", len(done), len(parts), folder)
         except OSError as exc:
             engine.remove_folder(folder)
             raise write_error(folder, exc) from None
@@ -264,7 +281,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                 tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
                 tmp_item = out.add(item_path) if stac else None
                 try:
-                    summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"))
+                    summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"),
+                                                 scheduler_timeout)
                 except KeyboardInterrupt:
                     keep_folder = True  # finished parts stay for --resume
                     raise
@@ -289,7 +307,9 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                     pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder, mask, statistics)
                 except (OSError, rasterio.errors.RasterioError) as exc:
                     raise write_error(folder, exc) from None
+                log.debug("COG creation options: %s", profile)
                 write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
+                log.info("COG written: %d bands %s, %s", bands, dtype, profile.get("compress"))
                 stages.report("cog", 1.0, "COG written")
                 used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
                 seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
@@ -316,6 +336,30 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                             coverage_path if coverage_tif else None, item_path if stac else None, mask)
 
 
+def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_tif, stac, overwrite):
+    """Every output of :func:`build_mosaic` can be written and is no input: ``(coverage_path, item_path)``."""
+    nav_source = survey.nav.source
+    check_writable(mosaic_path, inputs=[nav_source])
+    check_writable(gpkg_path, inputs=[nav_source, mosaic_path])
+    if gpkg_path.resolve() == mosaic_path.resolve():
+        raise OptionError("gpkg_path", f"{gpkg_path} is the mosaic's own path")
+    frames = [str(p) for p in survey.nav.paths]
+    coverage_path, item_path = coverage_tif_path(gpkg_path), stac_path(mosaic_path)
+    extras = [p for p, wanted in ((coverage_path, coverage_tif), (item_path, stac)) if wanted]
+    for path in [mosaic_path, gpkg_path, *extras]:
+        refuse_inputs(path, frames, "frame")
+    for path in extras:
+        check_writable(path, inputs=[nav_source, mosaic_path, gpkg_path])
+    for path in [mosaic_path, gpkg_path, *extras]:
+        refuse_existing(path, overwrite)
+    if frames_dir is not None:
+        check_writable(Path(frames_dir) / "frame.tif")
+        if not overwrite:
+            for name in survey.nav.images:
+                check_writable(Path(frames_dir) / (Path(name).stem + ".tif"), overwrite=False)
+    return coverage_path, item_path
+
+
 def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
                       degrees=False, skip_bad_frames=False, max_overlap=None, **kwargs) -> MosaicResult:
     """:func:`build_mosaic` from file names and option values, as the CLI gives them.
@@ -324,7 +368,7 @@ def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, 
     and checks the outputs can be written, all before any frame is decoded.
     ``max_overlap`` keeps only the frames :func:`lsgis.core.select.select_frames` keeps.
     """
-    check_writable(mosaic_path, inputs=[navigation, camera_path])
+    check_writable(mosaic_path, inputs=[navigation, camera_path])  # existing outputs: build_mosaic, after frames
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
     survey = subset_survey(survey, max_overlap)
@@ -338,15 +382,17 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
     nav = read_navigation(navigation, degrees=degrees)
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    log.info("%s: %d frames, %d usable; camera %d x %d px, fx %.6g", navigation, len(nav), len(survey),
+             camera.width, camera.height, camera.fx)
     return crs, survey
 
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
                           degrees=False, skip_bad_frames=False, coverage_cell=0.1,
-                          progress=None, coverage_tif=True) -> FootprintsResult:
+                          progress=None, coverage_tif=True, overwrite=True) -> FootprintsResult:
     """The survey GeoPackage (footprints, track, coverage) without a mosaic.
 
-    Decodes no frame (except the first, for a --fov/--resolution camera), so
+    Decodes no frame (except the first, for a ``fov``/``resolution_at_1m`` camera), so
     it previews a 20k-frame survey in seconds. Returns the GeoPackage's path
     and the survey it holds. ``coverage_tif``: also the coverage counts as a
     COG beside it (:func:`lsgis.products.gpkg.write_coverage_tif`).
@@ -359,6 +405,8 @@ def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None
     if coverage_tif:
         refuse_inputs(coverage_path, [str(p) for p in survey.nav.paths], "frame")
         check_writable(coverage_path, inputs=[navigation, camera_path])
+    for path in [gpkg_path] + ([coverage_path] if coverage_tif else []):
+        refuse_existing(path, overwrite)
     check_coverage_cell(survey, coverage_cell)
     with OutputSet() as out:
         tmp_gpkg = out.add(gpkg_path)
@@ -370,6 +418,7 @@ def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None
                 write_coverage_tif(tmp_gpkg, tmp_coverage, histogram)
         except OutputError as exc:
             raise write_error(gpkg_path, exc) from None  # says when the disk is full
+    log.info("%d footprints, track and coverage (%.3g m cells) written", len(survey), coverage_cell)
     return FootprintsResult(Path(gpkg_path), survey, coverage_tif=coverage_path if coverage_tif else None)
 
 
@@ -390,7 +439,7 @@ class SelectResult:
 
 
 def select_from_files(navigation, output, max_overlap, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, skip_bad_frames=False, crs=None) -> SelectResult:
+                      degrees=False, skip_bad_frames=False, crs=None, overwrite=True) -> SelectResult:
     """Write the navigation rows kept by :func:`select_frames` (``lsgis select``).
 
     The output has the seed's Table A1 layout, in the input's angle unit. Its
@@ -409,7 +458,8 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     """
     check_fraction(max_overlap)
     output = Path(output)
-    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs,
+                                        overwrite=overwrite)
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
@@ -431,7 +481,7 @@ class GmmlResult:
 
 
 def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                    degrees=False, skip_bad_frames=False, pixel_size=None) -> GmmlResult:
+                    degrees=False, skip_bad_frames=False, pixel_size=None, overwrite=True) -> GmmlResult:
     """Write the GMML file of a navigation file, as ``lsgis gmml`` does.
 
     Returns
@@ -439,11 +489,11 @@ def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, reso
     GmmlResult
         The file, the survey (its nodes) and the mosaic grid.
     """
-
     check_writable(gmml_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
                                     skip_bad_frames)
     refuse_inputs(gmml_path, [str(p) for p in survey.nav.paths], "frame")
+    refuse_existing(gmml_path, overwrite)
     return GmmlResult(Path(gmml_path), survey, write_gmml(gmml_path, survey, crs, pixel_size))
 
 
@@ -477,11 +527,11 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
         than the one the footprints give: the mosaic grid is always derived
         from the footprints and the resolution, so that it covers every frame.
     """
-    check_writable(mosaic_path, inputs=[gmml_path])
+    check_writable(mosaic_path, inputs=[gmml_path])  # existing outputs: build_mosaic, after frames
     expected = None if crs is None else resolve_crs(crs)
     crs, survey, doc = survey_from_gmml(gmml_path, skip_bad_frames)
     if expected is not None and expected != crs:
-        raise OptionError(f"--crs: {expected.to_string()} is not the CRS of {gmml_path} ({crs.to_string()}); "
+        raise OptionError("crs", f"{expected.to_string()} is not the CRS of {gmml_path} ({crs.to_string()}); "
                           "the GMML file's own is used: leave it out or give that one")
     own = pixel_size is None
     pixel_size = doc.pixel_size if own else pixel_size
@@ -502,18 +552,16 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
 
 def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,
                         degrees=False, fixes_path=None, fiducials_path=None, report_path=None,
-                        skip_bad_frames=False, progress=None, **options) -> OptimizeResult:
+                        skip_bad_frames=False, progress=None, overwrite=True, **options) -> OptimizeResult:
     """:func:`optimize_navigation` from file names, as the CLI gives them; writes the outputs.
 
     Checks every input and that the outputs can be written before any frame
     is decoded; the optimised navigation (and the report) appear at their
     final paths only when complete.
     """
-
-
     resolve_crs(crs)  # required here (the report's CRS), optional for read_survey_inputs
     crs, nav, camera = read_survey_inputs(navigation, [output, report_path], camera_path, fov, resolution_at_1m,
-                                          degrees, crs, inputs=[fixes_path, fiducials_path])
+                                          degrees, crs, inputs=[fixes_path, fiducials_path], overwrite=overwrite)
     fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
     fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None
     result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,
@@ -528,7 +576,7 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
 
 def heading_from_files(navigation, output, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
                        skip_bad_frames=False, crs=None, window=DEFAULT_WINDOW, options: HeadingOptions | None = None,
-                       workers=1, progress=None):
+                       threads=1, progress=None, overwrite=True):
     """``lsgis heading``: read a navigation, recover its heading, write it in the same layout.
 
     The output keeps the input's rows, order, image column and angle unit;
@@ -543,9 +591,10 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
         rows in the input, 0-based) and ``window`` set.
     """
     output = Path(output)
-    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs)
+    _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs,
+                                        overwrite=overwrite)
     rows = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames).index
-    result = recover_heading(nav.subset(rows), camera, window, options, workers, progress)
+    result = recover_heading(nav.subset(rows), camera, window, options, threads, progress)
     heading = nav.heading.copy()
     heading[rows] = result.heading
     write_navigation(output, dataclasses.replace(nav, heading=heading).relocated(Path(output).resolve().parent))
@@ -565,15 +614,17 @@ class FramesResult:
 
 
 def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="footprints", base_dir=None,
-                 limit=None, geotiff_dir=None, navigation=None, crs=None, camera_path=None, fov=None,
-                 resolution_at_1m=None, degrees=False, pixel_size=None, progress=None) -> FramesResult:
+                 limit=None, frames_dir=None, navigation=None, crs=None, camera_path=None, fov=None,
+                 resolution_at_1m=None, degrees=False, pixel_size=None, progress=None,
+                 overwrite=False) -> FramesResult:
     """``lsgis frames``: the frames that see ``geometry``, a ``polygon`` file or have these ``indices``.
 
-    Give exactly one of them. With ``geotiff_dir`` (and the survey's
+    Give exactly one of them. With ``frames_dir`` (and the survey's
     ``navigation`` and camera) the frames found are also written as GeoTIFFs
     (:func:`frame_geotiffs`; ``crs`` default: the GeoPackage's) and each
-    record gains ``"geotiff"``. ``base_dir`` default: the navigation's
-    folder when given, else the GeoPackage's.
+    record gains ``"geotiff"``; one already there is reused unless
+    ``overwrite``. ``base_dir`` default: the navigation's folder when given,
+    else the GeoPackage's.
 
     Raises
     ------
@@ -582,23 +633,22 @@ def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="fo
     """
     if (geometry is not None) + (polygon is not None) + bool(indices) != 1:
         raise OptionError("give one of a geometry, a polygon file or frame indices")
-    if geotiff_dir and not navigation:
-        raise OptionError("--geotiff-dir needs --navigation (and --camera, --fov or --resolution-at-1m)")
+    if frames_dir and not navigation:
+        raise OptionError("frames_dir", "needs `navigation` (and `camera_path`, `fov` or `resolution_at_1m`)")
     if limit is not None and limit < 1:
-        raise OptionError(f"--limit: at least 1 frame, got {limit}")
+        raise OptionError("limit", f"at least 1 frame, got {limit}")
     base = base_dir or (Path(navigation).resolve().parent if navigation else None)
     if indices:
         found = frames_by_index(gpkg_path, indices, layer=layer, base_dir=base)
     else:
         if polygon:
-
             geometry = read_polygons(polygon, rasterio.crs.CRS.from_user_input(footprints_crs(gpkg_path, layer)))
         found = find_frames(gpkg_path, geometry, layer=layer, base_dir=base, limit=limit)
-    if geotiff_dir and found:
-        written = frame_geotiffs(navigation, [f["index"] for f in found], geotiff_dir,
+    if frames_dir and found:
+        written = frame_geotiffs(navigation, [f["index"] for f in found], frames_dir,
                                  crs or footprints_crs(gpkg_path, layer), camera_path=camera_path, fov=fov,
                                  resolution_at_1m=resolution_at_1m, degrees=degrees, pixel_size=pixel_size,
-                                 progress=progress)
+                                 overwrite=overwrite, progress=progress)
         for f, path in zip(found, written):
             f["geotiff"] = str(path)
     return FramesResult(Path(gpkg_path), found)

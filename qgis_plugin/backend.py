@@ -283,16 +283,21 @@ class Backend:
         outputs = [Path(o) for o in op.outputs(p)]
         if self.mode == "library":
             found = self._library(lambda report: op.call(p, report).to_dict(), outputs, p["progress"],
-                                  p["cancelled"])
+                                  p["cancelled"], op.command)
         else:
-            found = self._process([op.command, *op.args(p), "--json"], outputs, p["progress"], p["cancelled"])
+            # The user chose these outputs (QGIS asks before replacing a file); frames reuses its GeoTIFFs.
+            overwrite = ["--overwrite"] if op.command != "frames" else []
+            found = self._process([op.command, *op.args(p), *overwrite, "--json"], outputs, p["progress"],
+                                  p["cancelled"])
         return op.read(found, p)
 
     # -- the two ways of running ---------------------------------------------
 
-    def _library(self, call, outputs, progress, cancelled):
+    def _library(self, call, outputs, progress, cancelled, command=None):
         import warnings
 
+        from lsgis.cli.main import cli
+        from lsgis.cli.options import flag_spelling
         from lsgis.errors import BadFrameWarning, CancelledError, LsgisError
 
         existed = {p: p.exists() for p in outputs}
@@ -312,7 +317,8 @@ class Backend:
                 _remove_new(existed)
                 raise RunCancelled() from None
             except LsgisError as exc:
-                raise LsgisRunError(str(exc)) from None
+                # The parameters named as the command's flags: the same words as the executable's message.
+                raise LsgisRunError(exc.spelled(flag_spelling(cli.commands.get(command)))) from None
             except Exception as exc:  # a bug in lsgis: one line for the user, the traceback for the log
                 self.log(traceback.format_exc())
                 raise LsgisRunError(f"internal error: {type(exc).__name__}: {exc}") from None
@@ -581,7 +587,7 @@ def _frames_call(p, report):
 
 
 def _frame_geotiff_args(p):
-    args = [str(p["gpkg"]), "--index", str(int(p["index"])), "--geotiff-dir", str(p["out_dir"]),
+    args = [str(p["gpkg"]), "--index", str(int(p["index"])), "--frames-dir", str(p["out_dir"]),
             "--navigation", str(p["navigation"]), "--crs", p["crs"]]
     args += ["--camera", str(p["camera"])] if p["camera"] else ["--fov", *(_number(v) for v in p["fov"])]
     if p["degrees"]:
@@ -594,7 +600,7 @@ def _frame_geotiff_args(p):
 def _frame_geotiff_call(p, report):
     from lsgis.workflows import query_frames
 
-    return query_frames(p["gpkg"], indices=[int(p["index"])], geotiff_dir=p["out_dir"], navigation=p["navigation"],
+    return query_frames(p["gpkg"], indices=[int(p["index"])], frames_dir=p["out_dir"], navigation=p["navigation"],
                         crs=p["crs"], camera_path=p["camera"], fov=p["fov"], degrees=p["degrees"],
                         pixel_size=p["pixel_size"], progress=report)
 
@@ -689,7 +695,7 @@ def _optimize_call(p, report):
                                nav_sigma=float(p["nav_sigma"]), heading_sigma=optional(p["heading_sigma"]),
                                attitude_sigma=float(p["attitude_sigma"]), altitude_sigma=float(p["altitude_sigma"]),
                                motion_sigma=optional(p["motion_sigma"]), detector=p["detector"],
-                               max_rounds=int(p["rounds"]), workers=int(p["workers"]) if p["workers"] else None,
+                               max_rounds=int(p["rounds"]), threads=int(p["workers"]) if p["workers"] else None,
                                force=p["force"])
 
 
@@ -711,7 +717,7 @@ def _heading_call(p, report):
     options = HeadingOptions(step=int(p["step"]), fit=p["fit"], max_gap=int(p["max_gap"]),
                              keep_unrecovered=bool(p["keep_unrecovered"]),
                              registration=RegistrationOptions(detector=p["detector"]))
-    extra = {k: int(p[k]) for k in ("window", "workers") if p[k]}
+    extra = {name: int(p[k]) for name, k in (("window", "window"), ("threads", "workers")) if p[k]}
     return heading_from_files(p["navigation"], p["output"], camera_path=p["camera"], fov=p["fov"],
                               degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], crs=p["crs"],
                               options=options, progress=report, **extra)

@@ -1,11 +1,14 @@
 """Shared fixtures: tiny synthetic surveys rendered in code, with known poses."""
 
+import copy
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from lsgis.testing.synth import SynthOptions, make_survey
+from lsgis.testing.synth import SurveyFiles, SynthOptions, make_survey
 
 #: A survey exercising every convention at once: attitude, crab, lever arm,
 #: a non-default K with an off-centre principal point.
@@ -19,11 +22,24 @@ def hard_survey(tmp_path_factory):
     return make_survey(tmp_path_factory.mktemp("hard"), SynthOptions(**HARD))
 
 
+@pytest.fixture(scope="session")
+def _small_template(tmp_path_factory):
+    """The 12-frame survey :func:`small_survey` copies, rendered once per session."""
+    return make_survey(tmp_path_factory.mktemp("small") / "survey",
+                       SynthOptions(frames=12, width=96, height=64, altitude=3.0, spacing=0.8, line_spacing=1.2))
+
+
 @pytest.fixture
-def small_survey(tmp_path):
-    """A fresh 12-frame survey each test may damage."""
-    return make_survey(tmp_path / "survey", SynthOptions(frames=12, width=96, height=64, altitude=3.0,
-                                                         spacing=0.8, line_spacing=1.2))
+def small_survey(tmp_path, _small_template):
+    """A fresh copy of a 12-frame survey each test may damage (a copy: rendering it each time cost ~0.7 s a test)."""
+    source = Path(_small_template["dir"])
+    target = tmp_path / "survey"
+    shutil.copytree(source, target)
+    def moved(value):
+        inside = isinstance(value, Path) and value.is_relative_to(source)
+        return target / value.relative_to(source) if inside else copy.deepcopy(value)
+
+    return SurveyFiles({k: moved(v) for k, v in _small_template.items()})
 
 
 def write_nav(path, rows, header=True):

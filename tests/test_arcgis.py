@@ -159,7 +159,7 @@ def test_nodata_mode_has_no_valid_zero(mosaics):
 
 
 def test_an_unknown_mask_mode_fails_before_any_frame_is_read(survey, tmp_path):
-    with pytest.raises(OptionError, match="--mask"):
+    with pytest.raises(OptionError, match="`mask`: .transparent. is not one of"):
         mosaic_from_files(survey["navigation"], tmp_path / "m.tif", CRS, camera_path=survey["camera"],
                           mask="transparent")
     assert not list(tmp_path.iterdir())
@@ -169,7 +169,7 @@ def test_an_unknown_mask_mode_fails_before_any_frame_is_read(survey, tmp_path):
 @pytest.mark.parametrize("mask", ["alpha", "nodata"])
 def test_lossy_codecs_keep_the_internal_mask(survey, tmp_path, compress, mask):
     # With JPEG the COG driver turns an alpha band into a mask, and lossy edges move a nodata boundary.
-    with pytest.raises(OptionError, match=f"--mask {mask}: {compress.upper()} is lossy"):
+    with pytest.raises(OptionError, match=f"`mask`: {mask} with {compress.upper()}, which is lossy"):
         mosaic_from_files(survey["navigation"], tmp_path / "m.tif", CRS, camera_path=survey["camera"],
                           mask=mask, compress=compress)
     assert not list(tmp_path.iterdir())
@@ -228,11 +228,11 @@ def test_coverage_tif_is_replaced_and_removed_on_rerun(survey, tmp_path):
     assert first["coverage_tif"] == str(coverage) and coverage.exists()
     aux = coverage.with_name(coverage.name + ".aux.xml")
     aux.write_text("<PAMDataset/>")  # what a client leaves
-    second = cog_cli(survey, out, "--pixel-size", "0.02", "--coverage-cell", "0.2")
+    second = cog_cli(survey, out, "--pixel-size", "0.02", "--coverage-cell", "0.2", "--overwrite")
     assert not aux.exists()
     with rasterio.open(coverage) as src:
         assert src.res == (0.2, 0.2)
-    third = cog_cli(survey, out, "--pixel-size", "0.02", "--no-coverage-tif")
+    third = cog_cli(survey, out, "--pixel-size", "0.02", "--no-coverage-tif", "--overwrite")
     assert third["coverage_tif"] is None and second["coverage_tif"] == str(coverage)
     assert not coverage.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.gpkg", "m.tif"]
@@ -245,7 +245,7 @@ def test_footprints_writes_the_coverage_tif_too(survey, tmp_path):
     assert res.exit_code == 0, res.output
     assert json.loads(res.output)["coverage_tif"] == str(tmp_path / "s.coverage.tif")
     assert cog_validate(str(tmp_path / "s.coverage.tif"), strict=True)[0]
-    res = CliRunner().invoke(cli, args + ["--no-coverage-tif"], catch_exceptions=False)
+    res = CliRunner().invoke(cli, args + ["--no-coverage-tif", "--overwrite"], catch_exceptions=False)
     assert json.loads(res.output)["coverage_tif"] is None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.gpkg"]
 

@@ -25,6 +25,9 @@ from lsgis.testing.quality import albedo_on_grid, albedo_rms, mosaic_labels, rea
 from lsgis.testing.quality import composite as quality_composite
 from lsgis.testing.synth import make_survey, realistic_options
 
+# `make test-fast` skips these: whole mosaics of realistic lamp-lit surveys.
+pytestmark = pytest.mark.slow
+
 CRS = "EPSG:32625"
 
 

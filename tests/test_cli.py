@@ -216,9 +216,11 @@ def test_gmml_round_trip_through_cog(small_survey, tmp_path):
     res = CliRunner().invoke(cli, ["cog", str(small_survey["navigation"]), "--gmml", str(gmml), "-o", str(b), "-q"])
     assert res.exit_code == 1 and "not both" in res.output
     # a --crs that says what the GMML says is redundant, not wrong; another one is refused, named
-    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32625", "-o", str(b), "-q"])
+    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32625", "-o", str(b), "-q",
+                                   "--overwrite"])
     assert res.exit_code == 0, res.output
-    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32626", "-o", str(b), "-q"])
+    res = CliRunner().invoke(cli, ["cog", "--gmml", str(gmml), "--crs", "EPSG:32626", "-o", str(b), "-q",
+                                   "--overwrite"])
     assert res.exit_code == 1 and "EPSG:32626 is not the CRS of" in res.output and "EPSG:32625" in res.output, \
         res.output
 
@@ -422,3 +424,91 @@ def test_every_option_has_help_and_every_command_examples():
             assert words[:2] == ["lsgis", name], line
             flags = [w for w in words if w.startswith("-") and not w.lstrip("-").replace(".", "").isdigit()]
             assert set(flags) <= options, (line, set(flags) - options)
+
+
+OVERWRITTEN = {
+    "footprints": lambda s, out: ["footprints", str(s["navigation"]), "--camera", str(s["camera"]), "--crs",
+                                  "EPSG:32625", "-o", str(out / "f.gpkg"), "--no-coverage-tif"],
+    "select": lambda s, out: ["select", str(s["navigation"]), "--camera", str(s["camera"]), "--max-overlap", "0.5",
+                              "-o", str(out / "f.gpkg")],
+    "gmml": lambda s, out: ["gmml", str(s["navigation"]), "--camera", str(s["camera"]), "--crs", "EPSG:32625",
+                            "-o", str(out / "f.gpkg")],
+    "synth": lambda s, out: ["synth", str(out / "f.gpkg"), "--frames", "2", "--size", "32", "24"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(OVERWRITTEN))
+def test_an_existing_output_is_refused_unless_overwrite(small_survey, tmp_path, command):
+    """Every command that writes refuses an output that exists (exit 1, one line, the file untouched), as rio
+    does; ``--overwrite`` replaces it."""
+    out = tmp_path / "out"
+    out.mkdir()
+    target = out / "f.gpkg"
+    if command == "synth":
+        target.mkdir()
+        (target / "old.txt").write_text("earlier")
+    else:
+        target.write_text("earlier")
+    args = OVERWRITTEN[command](small_survey, out)
+    refused = CliRunner().invoke(cli, [*args, "-q"])
+    assert refused.exit_code == 1, refused.output
+    assert "exists" in refused.stderr and "--overwrite" in refused.stderr and "`" not in refused.stderr
+    assert (target / "old.txt" if command == "synth" else target).read_text() == "earlier"
+    replaced = CliRunner().invoke(cli, [*args, "-q", "--overwrite"])
+    assert replaced.exit_code == 0, replaced.output
+    assert (target / "navigation.txt").is_file() if command == "synth" else target.read_bytes() != b"earlier"
+
+
+def test_co_and_config_reach_gdal(small_survey, tmp_path):
+    """``--co BLOCKSIZE=256`` gives the COG 256-px tiles (lsgis's own default is 512); ``--config`` is passed
+    (a bad NAME=VALUE is a usage error, exit 2, with nothing written)."""
+    import rasterio
+
+    out = tmp_path / "m.tif"
+    args = ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]), "--crs",
+            "EPSG:32625", "-o", str(out), "--blend", "nadir", "--no-correction", "-q"]
+    result = CliRunner().invoke(cli, [*args, "--co", "blocksize=256", "--config", "GDAL_TIFF_OVR_BLOCKSIZE=256"])
+    assert result.exit_code == 0, result.output
+    with rasterio.open(out) as src:
+        assert src.block_shapes[0] == (256, 256) or max(src.width, src.height) < 256
+        assert src.profile["blockxsize"] == 256
+    bad = CliRunner().invoke(cli, [*args, "--overwrite", "--config", "NOEQUALS"])
+    assert bad.exit_code == 2 and "expected NAME=VALUE" in bad.output
+
+
+def test_gdal_options_are_set_where_the_parts_are_composited(small_survey, tmp_path, monkeypatch):
+    """``gdal_options`` (``--config``) are GDAL's configuration while each part is composited (and the COG
+    written), not only in the calling thread: a compositor built by the engine sees them."""
+    import rasterio.env
+
+    import lsgis.mosaic.engine as engine
+    from lsgis.workflows import mosaic_from_files
+
+    seen, real = [], engine.Compositor
+
+    class Recording(real):
+        def __init__(self, *a, **kw):
+            seen.append(rasterio.env.getenv().get("LSGIS_TEST_OPTION"))
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(engine, "Compositor", Recording)
+    mosaic_from_files(small_survey["navigation"], tmp_path / "m.tif", "EPSG:32625",
+                      camera_path=small_survey["camera"], blend="nadir", correction="none",
+                      gdal_options={"lsgis_test_option": "on"})
+    assert seen and set(seen) == {"on"}
+
+
+def test_verbose_says_what_the_run_does_through_logging(small_survey, tmp_path):
+    """``-v`` shows the library's INFO records (``lsgis.workflows``) on stderr as ``lsgis: info: ...``;
+    without it there are none; ``-vv`` adds DEBUG (the COG's creation options)."""
+    def run(*extra, name):
+        args = ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]), "--crs",
+                "EPSG:32625", "-o", str(tmp_path / name / "m.tif"), "--blend", "nadir", "--no-correction", "-q"]
+        result = CliRunner().invoke(cli, [*args, *extra])
+        assert result.exit_code == 0, result.output
+        return result.stderr
+
+    quiet, verbose, debug = run(name="a"), run("-v", name="b"), run("-vv", name="c")
+    assert "lsgis: info:" not in quiet
+    assert "12 frames, 12 usable" in verbose and "frames onto a" in verbose and "lsgis: debug:" not in verbose
+    assert "lsgis: debug: COG creation options:" in debug

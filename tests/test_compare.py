@@ -22,6 +22,9 @@ from lsgis.products.compare import compare_mosaics
 from lsgis.testing.synth import SynthOptions, make_survey
 from lsgis.workflows import mosaic_from_files
 
+# `make test-fast` skips these: two mosaics are built and compared.
+pytestmark = pytest.mark.slow
+
 DX, DY = 0.05, 0.03
 OPTS = dict(frames=50, width=192, height=128, altitude=4.0, spacing=0.8, line_spacing=1.2, frames_per_line=10,
             seed=11, truth=False)
@@ -163,3 +166,28 @@ def test_disjoint_mosaics_are_an_error(tmp_path):
     with pytest.raises(InputError, match="does not overlap"):
         compare_mosaics(tmp_path / "a.tif", tmp_path / "b.tif", tmp_path / "d.tif")
     assert not (tmp_path / "d.tif").exists()
+
+
+def test_a_full_disk_is_an_output_error_from_the_library(pair, tmp_path, monkeypatch):
+    """Writing fails in rasterio (a staging file on a full disk): compare_mosaics raises an OutputError naming
+    the output (what the plugin shows on one line), not rasterio's own error, and leaves nothing behind."""
+    import lsgis.products.compare
+    from lsgis.errors import OutputError
+
+    def full(*args, **kw):
+        raise rasterio.errors.RasterioIOError("TIFFAppendToStrip:Write error at scanline 0")
+
+    monkeypatch.setattr(lsgis.products.compare, "_write_changes", full)
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(OutputError, match=r"d\.tif.*Write error"):
+        compare_mosaics(pair["a"], pair["b"], out / "d.tif", shift=(0.0, 0.0))
+    assert list(out.iterdir()) == []
+
+
+def test_a_shift_that_is_not_two_finite_numbers_is_refused_by_the_library(pair, tmp_path):
+    from lsgis.errors import OptionError
+
+    with pytest.raises(OptionError, match="`shift`: give DX DY") as info:
+        compare_mosaics(pair["a"], pair["b"], tmp_path / "d.tif", shift=(float("nan"), 0.0))
+    assert info.value.parameter == "shift" and not list(tmp_path.iterdir())

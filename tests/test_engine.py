@@ -80,8 +80,8 @@ def test_dask_local_cluster_gives_the_same_pixels(tall_survey, reference, tmp_pa
 
 def test_unreachable_scheduler_is_a_clear_error(tall_survey, tmp_path):
     from lsgis.errors import OptionError
-    with pytest.raises(OptionError, match="--scheduler"):
-        build(tall_survey, tmp_path / "x.tif", scheduler="tcp://127.0.0.1:9")
+    with pytest.raises(OptionError, match="`scheduler`"):
+        build(tall_survey, tmp_path / "x.tif", scheduler="tcp://127.0.0.1:9", scheduler_timeout=1.0)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -186,7 +186,7 @@ def test_cli_export(mosaic, tmp_path):
 
 
 @pytest.mark.parametrize("args, name, words", [
-    (["--bbox", "1", "2", "3", "4"], "area.tif", "--bbox 1 2 3 4: outside the mosaic"),
+    (["--bbox", "1", "2", "3", "4"], "area.tif", "--bbox: 1 2 3 4 is outside the mosaic"),
     (["--window", "0", "0", "9999", "5"], "area.tif", "--window: 0 0 9999 5 is not inside"),
     (["--window", "50", "0", "5", "5"], "area.gif", "unknown extension '.gif'"),
     (["--window", "0", "0", "10", "10"], "area.png", "holds no mosaic pixel"),

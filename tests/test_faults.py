@@ -43,6 +43,9 @@ from .reliability import (
     snapshot,
 )
 
+# `make test-fast` skips these: each fault is injected into a whole run (kills, full disks, read-only folders).
+pytestmark = pytest.mark.slow
+
 #: One 300-frame line rendered at 4 mm: a 624 x 22838 px mosaic in 6 parts, 2-3 s a run.
 LONG = SynthOptions(frames=300, width=64, height=48, altitude=3.0, spacing=0.3, line_spacing=1.2,
                     frames_per_line=300, truth=False, texture_size=512)
@@ -339,7 +342,7 @@ READ_ONLY = [
     ("gmml", lambda w, d: w.gmml_cmd(output=d / "s.gmml")),
     ("export", lambda w, d: w.export("--window", "0", "0", "5", "5", output=d / "a.tif")),
     ("compare", lambda w, d: w.compare(output=d / "d.tif")),
-    ("frames", lambda w, d: w.frames("--index", "0", "--geotiff-dir", str(d / "g"), "--navigation", str(w.nav),
+    ("frames", lambda w, d: w.frames("--index", "0", "--frames-dir", str(d / "g"), "--navigation", str(w.nav),
                                      "--camera", str(w.camera))),
     ("navjoin", lambda w, d: navjoin_args(w, d / "n.txt")),
 ]

@@ -14,6 +14,9 @@ from lsgis.mosaic.framestore import FrameStore
 from lsgis.testing.synth import make_survey, realistic_options
 from lsgis.workflows import build_mosaic
 
+# `make test-fast` skips these: whole mosaics with and without the frame store.
+pytestmark = pytest.mark.slow
+
 
 def test_frames_come_back_as_they_were_put(tmp_path):
     store = FrameStore(tmp_path / "store", budget_bytes=10_000)

@@ -24,6 +24,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -36,6 +37,9 @@ from lsgis.io.images import read_frame
 from lsgis.io.navigation import read_navigation
 
 from .reliability import Workspace
+
+# `make test-fast` skips these: hundreds of generated hostile files, each run through a command.
+pytestmark = pytest.mark.slow
 
 EXAMPLES = int(os.environ.get("LSGIS_FUZZ_EXAMPLES", "300"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))

@@ -299,6 +299,7 @@ def test_coverage_in_windows_matches_brute_force(tmp_path, monkeypatch, window):
     np.testing.assert_array_equal(counts, brute_force_coverage(fp, transform, counts.shape))
 
 
+@pytest.mark.slow
 def test_coverage_saturates_instead_of_wrapping():
     # 70000 copies of one square over a 1-cell window: the count stops at 65535.
     fp = np.repeat(np.array([[[0.2, 0.8], [0.8, 0.8], [0.8, 0.2], [0.2, 0.2]]]), 70000, axis=0)

@@ -22,6 +22,9 @@ from lsgis.io.camera import read_camera
 from lsgis.io.navigation import read_navigation, write_navigation
 from lsgis.testing.synth import Seafloor, SynthOptions, _render, lawnmower, make_survey, make_texture
 
+# `make test-fast` skips these: headings are recovered from rendered frames by registration.
+pytestmark = pytest.mark.slow
+
 #: Small frames are enough for the heading; fewer features keep the test short.
 FAST = HeadingOptions(registration=RegistrationOptions(max_features=500))
 CAMERA = dict(width=192, height=128, fx=240.0, fy=236.0, altitude=4.0)
@@ -132,7 +135,7 @@ def test_unregistered_frame_is_interpolated_and_listed(line_survey):
     assert angle_error_deg(result.heading, true.heading).max() < 3.0
 
     strict = dataclasses.replace(FAST, max_gap=0)
-    with pytest.raises(FrameError, match=r"frame_00005.png.*--keep-unrecovered") as info:
+    with pytest.raises(FrameError, match=r"frame_00005.png.*`keep_unrecovered`") as info:
         recover_heading(garble(nav), cam, window=10, options=strict, consecutive=result.registration)
     assert info.value.field == "heading" and info.value.line == nav.lines[5]
     kept = recover_heading(garble(nav), cam, window=10, options=dataclasses.replace(strict, keep_unrecovered=True),
@@ -226,7 +229,7 @@ def test_threads_and_the_deprecated_workers_give_the_same_headings(tmp_path):
     old = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "b.txt"), "--workers", "2"])
     assert new.exit_code == 0 and old.exit_code == 0, (new.output, old.output)
     assert "deprecated" not in new.stderr
-    assert "--workers is deprecated for this command, use --threads" in old.stderr
+    assert "--workers is deprecated, use --threads" in old.stderr
     assert (tmp_path / "a.txt").read_text() == (tmp_path / "b.txt").read_text()
     bad = CliRunner().invoke(cli, base + ["-o", str(tmp_path / "c.txt"), "--threads", "0"])
     assert bad.exit_code == 2 and "--threads" in bad.output and not (tmp_path / "c.txt").exists()

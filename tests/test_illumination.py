@@ -23,6 +23,9 @@ from lsgis.mosaic.compositor import Compositor
 from lsgis.mosaic.illumination import Illumination, area_average, estimate_gains, plan_illumination
 from lsgis.testing.synth import SynthOptions, load_seafloor, make_survey
 
+# `make test-fast` skips these: lamp models fitted to rendered surveys.
+pytestmark = pytest.mark.slow
+
 W, H = 192, 128
 
 

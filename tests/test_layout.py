@@ -1,6 +1,7 @@
 """The package's layers (docs/design.md): one-way imports, every module in a layer, imports at the top."""
 
 import ast
+import re
 import subprocess
 import sys
 import tomllib
@@ -30,7 +31,7 @@ def test_import_linter_finds_every_contract_kept():
 
 def test_every_module_is_in_a_layer():
     """A module outside the contract's layers would be checked by nothing: each entry of ``lsgis/`` is in one."""
-    names = {part.strip() for layer in _contract()["layers"] for part in layer.split("|")}
+    names = {part.strip() for layer in _contract()["layers"] for part in re.split("[|:]", layer)}
     entries = {p.stem for p in PACKAGE.glob("*.py") if p.stem != "__init__"}
     entries |= {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
     assert entries == names, (f"not in a layer: {sorted(entries - names)}; "
@@ -87,3 +88,69 @@ def test_import_lsgis_alone_loads_no_gdal_or_opencv():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "[]"
+
+
+#: A function body longer than this many lines (its docstring apart) says why in a ``# Long:`` comment.
+MAX_FUNCTION_LINES = 80
+
+
+def _long_functions(source):
+    tree = ast.parse(source)
+    lines = source.splitlines()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            documented = isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+            start = body[0].end_lineno + 1 if documented else body[0].lineno
+            first = body[1].lineno if documented and len(body) > 1 else body[0].lineno
+            if node.end_lineno - start + 1 > MAX_FUNCTION_LINES:
+                # The comment sits between the signature (or docstring) and the first statement.
+                yield node.name, node.lineno, any(line.strip().startswith("# Long:")
+                                                  for line in lines[node.lineno - 1:first])
+
+
+def test_long_functions_say_why():
+    """Every function over 80 lines carries a ``# Long:`` comment at the top of its body saying why it is not
+    split (the rest were split: the layout's review found six of 130-190 lines)."""
+    silent = [f"{path.relative_to(ROOT)}:{line}: {name}" for path in sorted(PACKAGE.rglob("*.py"))
+              for name, line, says in _long_functions(path.read_text(encoding="utf-8")) if not says]
+    assert not silent, "\n".join(silent)
+
+
+def test_the_long_function_check_counts_lines():
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES + 1))
+    assert [(n, says) for n, _, says in _long_functions(f"def f():\n{body}\n")] == [("f", False)]
+    assert [(n, says) for n, _, says in _long_functions(f"def f():\n    # Long: a reason\n{body}\n")] == [("f", True)]
+
+
+def test_the_module_paths_the_readme_documented_still_work_for_a_release():
+    """lsgis 0.1's README showed ``from lsgis.mosaic import mosaic_from_files`` and ``lsgis.navigation``,
+    ``lsgis.camera``, ``lsgis.geometry``, ``lsgis.survey``, ``lsgis.gpkg``: each still gives the same object,
+    with a DeprecationWarning naming the new place; ``ls lsgis/`` has no such file."""
+    code = """
+import warnings
+warnings.simplefilter("error", DeprecationWarning)
+import lsgis.workflows, lsgis.io.navigation, lsgis.io.camera, lsgis.core.geometry, lsgis.core.survey
+import lsgis.products.gpkg
+old = [("lsgis.mosaic", "mosaic_from_files", lsgis.workflows),
+       ("lsgis.navigation", "read_navigation", lsgis.io.navigation),
+       ("lsgis.camera", "read_camera", lsgis.io.camera), ("lsgis.geometry", "frame_homography", lsgis.core.geometry),
+       ("lsgis.survey", "prepare_survey", lsgis.core.survey), ("lsgis.gpkg", "write_gpkg", lsgis.products.gpkg)]
+for module, name, new in old:
+    try:
+        exec(f"from {module} import {name}")
+    except DeprecationWarning as w:
+        assert new.__name__ + "." + name in str(w), w
+    else:
+        raise AssertionError(module + " did not warn")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ns = {}
+        exec(f"from {module} import {name} as got", ns)
+        assert ns["got"] is getattr(new, name), name
+print("ok")
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr[-2000:]
+    assert not [p for p in ("navigation.py", "camera.py", "geometry.py", "survey.py", "gpkg.py", "mosaic.py")
+                if (PACKAGE / p).exists()]

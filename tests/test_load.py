@@ -23,6 +23,9 @@ from lsgis.testing.synth import SynthOptions, make_survey
 
 from .reliability import CRS, run_lsgis
 
+# `make test-fast` skips these: surveys of 20,000 frames and long files.
+pytestmark = pytest.mark.slow
+
 FRAMES = 20_000
 #: Bad frame kinds, 50 of each (1% in all), and the words their listing must hold.
 BAD = {"missing": "not found", "truncated": "damaged or truncated PNG", "size": "16x12 pixels, the camera is 32x24",

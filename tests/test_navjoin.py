@@ -176,7 +176,7 @@ def test_aliases_units_and_overrides(tmp_path):
     assert s.columns["altitude"] == "Alt [m]"
     # Radian values read with --degrees are fine (small), but degrees without it are refused.
     deg = write_series(tmp_path / "deg.csv", t, degrees=True)
-    with pytest.raises(NavigationError, match="pass --degrees"):
+    with pytest.raises(NavigationError, match="pass `degrees`"):
         read_nav_series(deg)
     other = write_series(tmp_path / "o.csv", t, header="time,x,y,dvl_range,heading,pitch,roll")
     assert np.allclose(read_nav_series(other, degrees=True, columns={"altitude": "dvl_range"}).altitude,
@@ -233,3 +233,14 @@ def test_cli_end_to_end_and_clean_failure(tmp_path):
     res = CliRunner().invoke(cli, ["navjoin", str(nav), "--images", str(tmp_path / "images"), "--degrees",
                                    "--column", "nonsense", "-o", str(bad_out), "-q"])
     assert res.exit_code == 1 and "--column" in res.output
+
+
+def test_a_bad_time_regex_is_an_option_error_from_the_library_before_any_file_is_read(tmp_path):
+    """``join_navigation(time_regex="(")`` raises an OptionError naming ``time_regex`` (not a bare re.error),
+    before reading the series (which here does not exist) or writing anything."""
+    from lsgis.errors import OptionError
+
+    with pytest.raises(OptionError, match=r"^`time_regex`: '\(' is not a regular expression") as info:
+        join_navigation(tmp_path / "missing.csv", tmp_path, tmp_path / "nav.txt", time_regex="(")
+    assert info.value.parameter == "time_regex"
+    assert not list(tmp_path.iterdir())

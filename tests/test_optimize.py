@@ -24,6 +24,9 @@ from lsgis.workflows import optimize_from_files
 
 from .test_cli import assert_clean_failure
 
+# `make test-fast` skips these: the optimiser registers and solves whole synthetic surveys.
+pytestmark = pytest.mark.slow
+
 #: 288 x 192 frames at 5 m: 4.1 x 2.8 m footprints, 14 mm pixels; lines 3.2 m
 #: apart, then east-west lines across them; drift reaching 1.5 m.
 DRIFTING = dict(frames=150, width=288, height=192, altitude=5.0, spacing=1.6, line_spacing=3.2,

@@ -41,6 +41,9 @@ from lsgis.io.gmml import read_gmml, write_gmml
 from lsgis.io.images import frame_header
 from lsgis.io.navigation import read_navigation
 
+# `make test-fast` skips these: hypothesis runs hundreds of examples per property.
+pytestmark = pytest.mark.slow
+
 GEOMETRY = settings(max_examples=300, deadline=None)
 FILES = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -90,10 +93,11 @@ def test_image_to_map_to_image_is_the_identity(camera, pose, fu, fv):
 @given(cameras(), poses())
 def test_the_footprint_holds_the_principal_points_ground_position(camera, pose):
     H = homography(camera, pose)
-    footprint = shapely.Polygon(frame_footprints(camera, H)[0])
-    pp = shapely.Point(principal_points_on_seafloor(camera, H)[0])
+    pp = principal_points_on_seafloor(camera, H)[0]
+    # Around the principal point: GEOS buffers a 4 cm footprint at x = 5e5 m to nothing (found by hypothesis).
+    footprint = shapely.Polygon(frame_footprints(camera, H)[0] - pp)
     size = math.sqrt(footprint.area)
-    assert footprint.buffer(1e-9 * size).covers(pp)
+    assert footprint.buffer(1e-9 * size).covers(shapely.Point(0.0, 0.0))
 
 
 @GEOMETRY

@@ -164,7 +164,7 @@ def test_cli_point_json(survey):
 
 def test_cli_geotiff_dir(survey, tmp_path):
     paths, gpkg = survey
-    result = CliRunner().invoke(cli, ["frames", str(gpkg), "--index", "1", "--json", "--geotiff-dir",
+    result = CliRunner().invoke(cli, ["frames", str(gpkg), "--index", "1", "--json", "--frames-dir",
                                       str(tmp_path / "fr"), "--navigation", str(paths["navigation"]),
                                       "--camera", str(paths["camera"]), "-q"])
     assert result.exit_code == 0, result.output
@@ -174,12 +174,29 @@ def test_cli_geotiff_dir(survey, tmp_path):
         assert src.crs.to_epsg() == 32625  # taken from the GeoPackage
 
 
+def test_the_old_geotiff_dir_flag_still_works_for_one_release_with_a_warning(survey, tmp_path):
+    """``--geotiff-dir`` (now ``--frames-dir``, the name lsgis cog uses) writes the same GeoTIFF, warns once on
+    stderr, and is hidden from ``--help``."""
+    paths, gpkg = survey
+    common = ["frames", str(gpkg), "--index", "1", "--json", "--navigation", str(paths["navigation"]),
+              "--camera", str(paths["camera"]), "-q"]
+    new = CliRunner().invoke(cli, [*common, "--frames-dir", str(tmp_path / "new")])
+    old = CliRunner().invoke(cli, [*common, "--geotiff-dir", str(tmp_path / "old")])
+    assert new.exit_code == old.exit_code == 0, old.output
+    assert "--geotiff-dir is deprecated, use --frames-dir" in old.stderr and "deprecated" not in new.stderr
+    name = "frame_00001.tif"
+    with rasterio.open(tmp_path / "new" / name) as a, rasterio.open(tmp_path / "old" / name) as b:
+        assert (a.read() == b.read()).all() and a.transform == b.transform
+    shown = CliRunner().invoke(cli, ["frames", "--help"]).output
+    assert "--frames-dir" in shown and "--geotiff-dir" not in shown
+
+
 @pytest.mark.parametrize("args, message", [
     ([], "give one of --point"),
     (["--point", "0", "0", "--index", "1"], "got --point and --index"),
     (["--bbox", "1", "1", "0", "0"], "--bbox: give XMIN"),
     (["--wkt", "POLYGON ((0 0"], "--wkt: not a geometry"),
-    (["--index", "1", "--geotiff-dir", "d"], "--geotiff-dir needs --navigation"),
+    (["--index", "1", "--frames-dir", "d"], "--frames-dir: needs --navigation"),
 ])
 def test_cli_usage_errors(survey, args, message):
     _, gpkg = survey

@@ -29,6 +29,9 @@ from lsgis.io.images import read_frame
 from lsgis.io.navigation import read_navigation
 from lsgis.testing.synth import SynthOptions, make_survey, ray_cast_image_to_map
 
+# `make test-fast` skips these: features are detected and matched on rendered frames.
+pytestmark = pytest.mark.slow
+
 W, H = 192, 128
 #: Attitude, crab, lever arm and an off-centre principal point, on crossing lines.
 GRID = dict(frames=60, width=W, height=H, fx=240.0, fy=236.0, cx=99.3, cy=61.7, altitude=4.0, attitude_deg=3.0,
@@ -242,7 +245,7 @@ def test_feature_cache_stays_bounded_and_results_do_not_depend_on_it(grid):
     nav, cam = grid["nav"], grid["cam"]
     pairs = np.array([[k, k + 1] for k in range(8)] + [[0, 7], [1, 6]])
     _, big = register_pairs(nav, cam, pairs)
-    _, small = register_pairs(nav, cam, pairs, options=RegistrationOptions(cache_frames=2), workers=2)
+    _, small = register_pairs(nav, cam, pairs, options=RegistrationOptions(cache_frames=2), threads=2)
     assert big.features_computed == 8 + 1
     assert small.features_computed > big.features_computed
     np.testing.assert_array_equal(big.accepted, small.accepted)
@@ -255,6 +258,6 @@ def test_options_are_checked():
         RegistrationOptions(detector="surf").check()
     with pytest.raises(OptionError, match="ratio"):
         RegistrationOptions(ratio=1.5).check()
-    with pytest.raises(OptionError, match="min-inliers"):
+    with pytest.raises(OptionError, match="`min_inliers`"):
         RegistrationOptions(min_inliers=3).check()
     assert set(DETECTORS) == {"sift", "orb", "akaze"}

@@ -25,6 +25,9 @@ from lsgis.products.query import find_frames
 from lsgis.testing.synth import SynthOptions, make_survey, ray_cast_image_to_map
 from lsgis.workflows import footprints_from_files, mosaic_from_files
 
+# `make test-fast` skips these: whole mosaics, their seamlines checked against the truth.
+pytestmark = pytest.mark.slow
+
 PIXEL = 0.002
 TOL = tolerance_m(PIXEL)
 VALIDATE_GPKG = Path("/usr/lib/python3/dist-packages/osgeo_utils/samples/validate_gpkg.py")

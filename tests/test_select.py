@@ -81,7 +81,7 @@ def test_hand_case_and_limits():
 
 @pytest.mark.parametrize("bad", [-0.01, 1.5, float("nan"), True, "0.05"])
 def test_bad_fraction(bad):
-    with pytest.raises(OptionError, match="--max-overlap"):
+    with pytest.raises(OptionError, match="`max_overlap`"):
         select_frames(np.zeros((0, 4, 2)), bad)
 
 

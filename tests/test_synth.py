@@ -236,7 +236,7 @@ def test_relief_too_high_for_the_vehicle_is_refused(tmp_path):
     (dict(jpeg_quality=85, bits=16), "jpeg_quality"), (dict(seabed="granite"), "seabed"),
 ])
 def test_bad_realistic_options_name_the_field(tmp_path, bad, field):
-    with pytest.raises(OptionError, match=f"^{field}:"):
+    with pytest.raises(OptionError, match=f"^`{field}`:"):
         make_survey(tmp_path, SynthOptions(frames=2, width=32, height=24, texture_size=256, **bad))
     assert not list(tmp_path.glob("images/*")), "frames written before the options were checked"
 

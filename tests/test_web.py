@@ -39,6 +39,9 @@ from lsgis.products.web import (
 from lsgis.testing.synth import SynthOptions, make_survey
 from lsgis.workflows import mosaic_from_files
 
+# `make test-fast` skips these: a site is built from a mosaic and served, some views in headless Chromium.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 NODE_MODULES = Path(os.environ.get("LSGIS_WEB_NODE_MODULES", ROOT / ".cache" / "web"))
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

@@ -239,7 +239,7 @@ def motion_constraints(priors: "Priors", sigma_m: float, heading_sigma: float | 
     """
     for name, value in (("sigma_m", sigma_m), ("heading_sigma", heading_sigma), ("break_factor", break_factor)):
         if value is not None and not (math.isfinite(value) and value > 0):
-            raise OptionError(f"{name}: must be a positive number, got {value!r}")
+            raise OptionError(name, f"must be a positive number, got {value!r}")
     pose = priors.pose_array()
     n = len(pose)
     i = np.arange(max(n - 1, 0))
@@ -250,7 +250,7 @@ def motion_constraints(priors: "Priors", sigma_m: float, heading_sigma: float | 
     if time is not None:
         t = np.asarray(time, dtype=float).ravel()
         if len(t) != n:
-            raise OptionError(f"time: {len(t)} values for {n} frames")
+            raise OptionError("time", f"{len(t)} values for {n} frames")
         dt = t[j] - t[i]
         good = np.isfinite(dt) & (dt > 0)
         if good.any():
@@ -265,7 +265,7 @@ def motion_constraints(priors: "Priors", sigma_m: float, heading_sigma: float | 
     if lines is not None:
         lines = np.asarray(lines).ravel()
         if len(lines) != n:
-            raise OptionError(f"lines: {len(lines)} values for {n} frames")
+            raise OptionError("lines", f"{len(lines)} values for {n} frames")
         keep &= lines[j] == lines[i]
     i, j = i[keep], j[keep]
     grow = np.sqrt(np.maximum(np.where(np.isfinite(length[keep]), length[keep], unit) / max(unit, 1e-12), 1e-6))
@@ -961,15 +961,17 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         On inconsistent array lengths, frame indices out of range, a pair of a
         frame with itself, non-finite values, a sigma <= 0 or an unknown loss.
     """
+    # Long: one solver loop (graduated robust loss around sparse Levenberg-Marquardt)
+    # whose state every step reads and writes; split, each piece would take a dozen arrays.
     priors, matches, fixes, fiducials = _validate(priors, matches, fixes, fiducials, match_sigma_px, loss,
                                                   loss_scale, max_iterations, tolerance)
     rho = LOSSES[loss]
     if robust_unit not in ("point", "pair"):
-        raise OptionError(f"robust_unit: must be 'point' or 'pair', got {robust_unit!r}")
+        raise OptionError("robust_unit", f"must be 'point' or 'pair', got {robust_unit!r}")
     motion = _checked_motion(motion, len(priors.x))
     for name, value in (("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
         if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise OptionError(f"{name}: must be a positive number or None, got {value!r}")
+            raise OptionError(name, f"must be a positive number or None, got {value!r}")
     problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit, motion,
                        slope_sigma, slope_step_sigma)
     poses = problem.prior.copy()
@@ -1105,14 +1107,14 @@ def _pair_rms(problem, poses):
 def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scale, max_iterations, tolerance):
     """Checked copies of the inputs (arrays as float / int64, sigmas broadcast)."""
     if loss not in LOSSES:
-        raise OptionError(f"loss: unknown {loss!r} (choose from {', '.join(LOSSES)})")
+        raise OptionError("loss", f"unknown {loss!r} (choose from {', '.join(LOSSES)})")
     for name, value in (("match_sigma_px", match_sigma_px), ("loss_scale", loss_scale), ("tolerance", tolerance)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise OptionError(f"{name}: must be a positive number, got {value!r}")
+            raise OptionError(name, f"must be a positive number, got {value!r}")
     if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 0):
-        raise OptionError(f"max_iterations: must be a whole number >= 0, got {max_iterations!r}")
+        raise OptionError("max_iterations", f"must be a whole number >= 0, got {max_iterations!r}")
     if not isinstance(priors, Priors):
-        raise OptionError("priors: must be a Priors")
+        raise OptionError("priors", "must be a Priors")
     arrays = {}
     for name in PARAMETERS:
         a = np.atleast_1d(np.asarray(getattr(priors, name), dtype=float)).ravel()
@@ -1121,7 +1123,7 @@ def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scal
         arrays[name] = a
     n = len(arrays["x"])
     if n == 0:
-        raise OptionError("priors: no frames")
+        raise OptionError("priors", "no frames")
     for name, a in arrays.items():
         if len(a) != n:
             raise OptionError(f"priors.{name}: {len(a)} values for {n} frames")
@@ -1144,20 +1146,20 @@ def _validate(priors, matches, fixes, fiducials, match_sigma_px, loss, loss_scal
     if matches is None:
         matches = Matches.empty()
     if not isinstance(matches, Matches):
-        raise OptionError("matches: must be a Matches")
+        raise OptionError("matches", "must be a Matches")
     pairs = matches.pairs
     if len(pairs) and (pairs.min() < 0 or pairs.max() >= n):
         bad = int(np.flatnonzero((pairs < 0).any(axis=1) | (pairs >= n).any(axis=1))[0])
-        raise OptionError(f"matches: pair {bad} {tuple(int(v) for v in pairs[bad])} names a frame outside "
+        raise OptionError("matches", f"pair {bad} {tuple(int(v) for v in pairs[bad])} names a frame outside "
                           f"0..{n - 1}")
     if len(pairs) and np.any(pairs[:, 0] == pairs[:, 1]):
         bad = int(np.flatnonzero(pairs[:, 0] == pairs[:, 1])[0])
-        raise OptionError(f"matches: pair {bad} pairs frame {int(pairs[bad, 0])} with itself")
+        raise OptionError("matches", f"pair {bad} pairs frame {int(pairs[bad, 0])} with itself")
     pop = matches.pair_of_point
     if len(pop) and (pop.min() < 0 or pop.max() >= len(pairs)):
-        raise OptionError("matches: pair_of_point names a pair that does not exist")
+        raise OptionError("matches", "pair_of_point names a pair that does not exist")
     if not (np.all(np.isfinite(matches.points_a)) and np.all(np.isfinite(matches.points_b))):
-        raise OptionError("matches: points must be finite")
+        raise OptionError("matches", "points must be finite")
     if fixes is not None:
         fixes = Fixes(*_checked(fixes, "fixes", ("x", "y", "sigma"), n))
     if fiducials is not None:
@@ -1174,7 +1176,7 @@ def _checked_motion(motion, n):
     if motion is None:
         return None
     if not isinstance(motion, Motion):
-        raise OptionError("motion: must be a Motion")
+        raise OptionError("motion", "must be a Motion")
     pairs = np.asarray(motion.pairs, dtype=np.int64).reshape(-1, 2)
     if not len(pairs):
         return None

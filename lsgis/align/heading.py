@@ -396,7 +396,7 @@ def _describe(nav: Navigation, frames, limit=5) -> str:
 
 def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDOW,
                     options: HeadingOptions | None = None,
-                    workers: int = 1, progress=None, consecutive: RegistrationReport | None = None) -> HeadingResult:
+                    threads: int = 1, progress=None, consecutive: RegistrationReport | None = None) -> HeadingResult:
     """Rebuild the heading of every frame from consecutive registrations and the track.
 
     Parameters
@@ -407,7 +407,7 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDO
     window : int
         Frames per set (:data:`DEFAULT_WINDOW`; the seed used 10).
     options : HeadingOptions, optional
-    workers : int
+    threads : int
         Registration threads.
     progress : callable(fraction, message), optional
     consecutive : RegistrationReport, optional
@@ -430,12 +430,12 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDO
     """
     options = options or HeadingOptions()
     if not (isinstance(window, (int, np.integer)) and window >= 2):
-        raise OptionError(f"--window: at least 2 frames, got {window!r}")
+        raise OptionError("window", f"at least 2 frames, got {window!r}")
     step = window if options.step is None else options.step
     if not (isinstance(step, (int, np.integer)) and 1 <= step <= window):
-        raise OptionError(f"--step: from 1 to the window ({window}), got {step!r}")
+        raise OptionError("step", f"from 1 to the window ({window}), got {step!r}")
     if options.fit not in FITS:
-        raise OptionError(f"--fit: {options.fit!r} is not one of {', '.join(FITS)}")
+        raise OptionError("fit", f"{options.fit!r} is not one of {', '.join(FITS)}")
     if options.max_gap < 0 or not options.min_baseline_m >= 0:
         raise OptionError("max_gap and min_baseline_m must be >= 0")
     n = len(nav)
@@ -445,12 +445,12 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDO
 
     pairs = np.column_stack([np.arange(n - 1), np.arange(1, n)])
     if consecutive is None:
-        _, report = register_pairs(nav, camera, pairs, options=options.registration, workers=workers,
+        _, report = register_pairs(nav, camera, pairs, options=options.registration, threads=threads,
                                    progress=stages.stage("register"))
     elif np.array_equal(consecutive.pairs, pairs):
         report = consecutive
     else:
-        raise OptionError(f"consecutive: a registration of the {n - 1} pairs (i, i + 1) of this navigation")
+        raise OptionError("consecutive", f"a registration of the {n - 1} pairs (i, i + 1) of this navigation")
     link = report.accepted
     if not link.any():
         reasons = ", ".join(f"{v} {k}" for k, v in sorted(report.reasons().items(), key=lambda kv: -kv[1]))
@@ -488,8 +488,8 @@ def recover_heading(nav: Navigation, camera: Camera, window: int = DEFAULT_WINDO
         if not options.keep_unrecovered:
             raise FrameError(nav.source, f"no heading for {len(missing)} frame(s), {_describe(nav, missing)}: "
                              "no consecutive registration ties them to a set of frames spanning "
-                             f"{options.min_baseline_m:g} m, nor do recovered frames within --max-gap "
-                             f"{options.max_gap} lie on both sides (--keep-unrecovered keeps their recorded heading)",
+                             f"{options.min_baseline_m:g} m, nor do recovered frames within `max_gap` "
+                             f"{options.max_gap} lie on both sides (`keep_unrecovered` keeps their recorded heading)",
                              line=int(nav.lines[missing[0]]), field="heading")
         heading[missing] = nav.heading[missing] % (2 * np.pi)
     stages.report("fit", 1.0, "heading recovered")

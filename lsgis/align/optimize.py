@@ -165,7 +165,8 @@ class OptimizeResult:
     def frame_links(self) -> dict:
         """Per frame: ``links`` (accepted registrations), ``link_methods`` (how they were made,
         e.g. ``"sift:3,ecc:1"``), ``nav_only`` (True where no registration reaches the frame:
-        its pose follows the navigation, carried by its neighbours' relative motion)."""
+        its pose follows the navigation, carried by its neighbours' relative motion).
+        """
         n = len(self.survey)
         degree = np.zeros(n, np.int64)
         pairs = self.links["pairs"]
@@ -412,7 +413,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                         motion_sigma: float | None = MOTION_SIGMA_M, motion_heading_sigma: float | None = None,
                         slope_sigma: float | None = SLOPE_SIGMA, slope_step_sigma: float | None = SLOPE_STEP_SIGMA,
                         detector: str = "sift", fallback: bool = True, ecc: bool = True, max_rounds: int = 4,
-                        workers: int | None = None, skip_bad_frames: bool = False, force: bool = False,
+                        threads: int | None = None, skip_bad_frames: bool = False, force: bool = False,
                         progress=None) -> OptimizeResult:
     """Register overlapping frames and globally align the survey (seed section 3.2).
 
@@ -452,7 +453,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         Then try it by intensity alignment (ECC) from the predicted poses.
     max_rounds : int
         Rounds of overlap prediction, registration and solving at most.
-    workers : int, optional
+    threads : int, optional
         Registration threads [all cores].
     force : bool
         Return the solution even when its cost is above the navigation's.
@@ -466,14 +467,16 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     OptionError
         A sigma <= 0, an unknown detector.
     """
-    for name, value in (("--nav-sigma", nav_sigma), ("--attitude-sigma", attitude_sigma),
-                        ("--altitude-sigma", altitude_sigma), ("--heading-sigma", heading_sigma),
+    # Long: rounds of prediction, registration and alignment share their state
+    # (poses, pairs tried, matches, constraints); each step is already a call.
+    for name, value in (("nav_sigma", nav_sigma), ("attitude_sigma", attitude_sigma),
+                        ("altitude_sigma", altitude_sigma), ("heading_sigma", heading_sigma),
                         ("motion_sigma", motion_sigma), ("motion_heading_sigma", motion_heading_sigma),
-                        ("--slope-sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
+                        ("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
         if value is not None and not (math.isfinite(value) and value > 0):
-            raise OptionError(f"{name}: must be a positive number, got {value}")
+            raise OptionError(name, f"must be a positive number, got {value}")
     if max_rounds < 1:
-        raise OptionError(f"--rounds: must be at least 1, got {max_rounds}")
+        raise OptionError("max_rounds", f"must be at least 1, got {max_rounds}")
     stages = Stages(progress, {"registering": 8, "aligning": 2})
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma, fallback=fallback, ecc=ecc).check()
@@ -525,7 +528,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
             near = np.sqrt(2.0 * turn ** 2 + steps * motion_sigma ** 2)
             search = np.where(steps <= NEAR_FRAMES, np.minimum(near, search), search)
         matches, report = register_pairs(survey.nav, camera, candidates, predicted=current, sigma_m=search,
-                                         options=options, workers=workers or os.cpu_count() or 1,
+                                         options=options, threads=threads or os.cpu_count() or 1,
                                          progress=report_round)
         seconds += report.seconds
         # Pairs whose fallback waited for a tighter search may be predicted again.
@@ -558,7 +561,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                             f"{common}); do the frames overlap, and do they show texture?")
     if alignment.cost_after > alignment.cost_before and not force:
         raise OptimizeError(f"the optimised poses fit worse than the navigation (cost {alignment.cost_after:.6g} "
-                            f"> {alignment.cost_before:.6g}); nothing written (--force writes them anyway)")
+                            f"> {alignment.cost_before:.6g}); nothing written (`force` writes them anyway)")
     matches = Matches.concatenate(parts)
     pairs = matches.pairs
     links = {"pairs": pairs,

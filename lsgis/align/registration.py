@@ -86,7 +86,8 @@ def _orb(n):
 def _orb_positions(keypoints, shape) -> np.ndarray:
     """ORB reports ``x_level * s`` at pyramid level ``s = 1.2**octave``; the
     level image is the frame resized to ``round(W / s)`` columns, so the
-    frame position is ``(x_level + 0.5) * W / W_level - 0.5``."""
+    frame position is ``(x_level + 0.5) * W / W_level - 0.5``.
+    """
     pts = _keypoint_positions(keypoints, shape)
     s = ORB_SCALE ** np.array([k.octave for k in keypoints], dtype=np.float64)
     rows, cols = shape[:2]
@@ -99,7 +100,7 @@ def _orb_positions(keypoints, shape) -> np.ndarray:
 def _akaze(n):
     make = getattr(cv2, "AKAZE_create", None) or getattr(getattr(cv2, "xfeatures2d", None), "AKAZE_create", None)
     if make is None:
-        raise OptionError(f"--detector akaze: OpenCV {cv2.__version__} has no AKAZE (OpenCV 5 moved it to "
+        raise OptionError("detector", f"akaze: OpenCV {cv2.__version__} has no AKAZE (OpenCV 5 moved it to "
                           "opencv-contrib-python-headless); use sift or orb")
     # The default threshold (1e-3) finds a third of the keypoints on low-contrast seafloor.
     return make(threshold=1e-4)
@@ -268,33 +269,33 @@ class RegistrationOptions:
     def check(self) -> "RegistrationOptions":
         """Raise :class:`~lsgis.errors.OptionError` on a bad value; returns self."""
         if self.detector not in DETECTORS:
-            raise OptionError(f"--detector: {self.detector!r} is not one of {', '.join(DETECTORS)}")
+            raise OptionError("detector", f"{self.detector!r} is not one of {', '.join(DETECTORS)}")
         DETECTORS[self.detector].create(1)  # an unavailable detector fails here, before any work
         for name in ("contrast", "fallback_contrast"):
             if getattr(self, name) not in CONTRAST:
-                raise OptionError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(CONTRAST)}")
+                raise OptionError(name, f"{getattr(self, name)!r} is not one of {', '.join(CONTRAST)}")
         if not 0 < self.ecc_min_correlation <= 1:
-            raise OptionError(f"ecc_min_correlation: must be in (0, 1], got {self.ecc_min_correlation!r}")
+            raise OptionError("ecc_min_correlation", f"must be in (0, 1], got {self.ecc_min_correlation!r}")
         if self.robust not in ROBUST_METHODS:
-            raise OptionError(f"--robust: {self.robust!r} is not one of {', '.join(ROBUST_METHODS)}")
+            raise OptionError("robust", f"{self.robust!r} is not one of {', '.join(ROBUST_METHODS)}")
         if not 0 < self.ratio <= 1:
-            raise OptionError(f"--ratio: must be in (0, 1], got {self.ratio!r}")
+            raise OptionError("ratio", f"must be in (0, 1], got {self.ratio!r}")
         if not 0 <= self.min_overlap <= 1:
-            raise OptionError(f"--min-overlap: must be a fraction in [0, 1], got {self.min_overlap!r}")
+            raise OptionError("min_overlap", f"must be a fraction in [0, 1], got {self.min_overlap!r}")
         if self.min_inliers < 4:
-            raise OptionError(f"--min-inliers: a homography needs at least 4, got {self.min_inliers!r}")
+            raise OptionError("min_inliers", f"a homography needs at least 4, got {self.min_inliers!r}")
         if self.keep_points is not None and self.keep_points < 1:
-            raise OptionError(f"--keep-points: must be at least 1, got {self.keep_points!r}")
+            raise OptionError("keep_points", f"must be at least 1, got {self.keep_points!r}")
         for name in ("max_features", "ransac_iterations", "cache_frames"):
             if getattr(self, name) < 1:
-                raise OptionError(f"{name}: must be at least 1, got {getattr(self, name)!r}")
+                raise OptionError(name, f"must be at least 1, got {getattr(self, name)!r}")
         for name in ("ransac_threshold", "max_scale_change", "max_anisotropy", "search_sigmas"):
             if not getattr(self, name) > 0:
-                raise OptionError(f"{name}: must be positive, got {getattr(self, name)!r}")
+                raise OptionError(name, f"must be positive, got {getattr(self, name)!r}")
         if self.max_scale_change < 1 or self.max_anisotropy < 1:
             raise OptionError("max_scale_change and max_anisotropy must be at least 1")
         if not self.nav_sigma_m >= 0:
-            raise OptionError(f"nav_sigma_m: must be >= 0 metres, got {self.nav_sigma_m!r}")
+            raise OptionError("nav_sigma_m", f"must be >= 0 metres, got {self.nav_sigma_m!r}")
         return self
 
 
@@ -561,7 +562,7 @@ def register_pair(fa: Features, fb: Features, camera: Camera, options: Registrat
     mask = None
     if predicted_H is not None:
         if radius_px is None:
-            raise OptionError("register_pair: a predicted homography needs a search radius")
+            raise OptionError("register_pair", "a predicted homography needs a search radius")
         expected = apply_homography(np.asarray(predicted_H, float)[None], fa.points)[0].astype(np.float32)
         b = fb.points.astype(np.float32)
         # Per axis, in float32: an (na, nb, 2) float64 difference is 64 MB at 2000 keypoints.
@@ -762,7 +763,7 @@ def predicted_homographies(camera: Camera, nav: Navigation, pairs: np.ndarray) -
 
 
 def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None = None, sigma_m=None,
-                   options: RegistrationOptions | None = None, workers: int = 1, progress=None):
+                   options: RegistrationOptions | None = None, threads: int = 1, progress=None):
     """Register frame pairs and keep well-spread inliers of the accepted ones.
 
     Parameters
@@ -782,7 +783,7 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         distance. Fold the heading's uncertainty in here (its effect at the
         frame's edge) when it matters.
     options : RegistrationOptions, optional
-    workers : int
+    threads : int
         Threads (OpenCV releases the GIL in detection, matching and RANSAC).
     progress : callable(fraction, message), optional
 
@@ -799,19 +800,21 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         A frame is missing or unreadable (an input error, not a rejection).
     OptionError
     """
+    # Long: one bounded thread-pool loop over the pairs, with the fallbacks and the
+    # report kept in step; the per-pair work is register_pair / register_pair_ecc.
     options = (options or RegistrationOptions()).check()
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     nav = source if isinstance(source, Navigation) else None
     paths = list(nav.paths if nav is not None else source)
     if len(pairs) and (pairs.min() < 0 or pairs.max() >= len(paths)):
-        raise OptionError(f"pairs: frame positions must be in [0, {len(paths)})")
-    if workers < 1:
-        raise OptionError(f"--workers: must be at least 1, got {workers!r}")
+        raise OptionError("pairs", f"frame positions must be in [0, {len(paths)})")
+    if threads < 1:
+        raise OptionError("threads", f"must be at least 1, got {threads!r}")
     P = len(pairs)
     radius = Hp = None
     if predicted is not None:
         if len(predicted) != len(paths):
-            raise OptionError(f"predicted: {len(predicted)} poses for {len(paths)} frames")
+            raise OptionError("predicted", f"{len(predicted)} poses for {len(paths)} frames")
         Hp = predicted_homographies(camera, predicted, pairs)
         sigma = np.broadcast_to(np.asarray(options.nav_sigma_m if sigma_m is None else sigma_m, float), (P,))
         gsd = ground_sampling_distance(camera, predicted.altitude[pairs[:, 1]])
@@ -882,17 +885,17 @@ def register_pairs(source, camera: Camera, pairs, predicted: Navigation | None =
         if progress is not None and (done % every == 0 or done == P):
             progress(done / P, f"registered {done}/{P} pairs")
 
-    if workers == 1:
+    if threads == 1:
         for done, p in enumerate(order, start=1):
             record(done, p, one(p))
     else:
         # A bounded window of pairs in flight keeps the order (and the cache) local.
-        with ThreadPoolExecutor(workers) as pool:
+        with ThreadPoolExecutor(threads) as pool:
             pending = deque()
             done = 0
             for p in order:
                 pending.append((p, pool.submit(one, p)))
-                if len(pending) >= 4 * workers:
+                if len(pending) >= 4 * threads:
                     q, fut = pending.popleft()
                     done += 1
                     record(done, q, fut.result())
@@ -969,7 +972,7 @@ def candidate_pairs(footprints, sigma_m=0.0, tried=None, consecutive: bool = Tru
     polys = shapely.polygons(fp)
     sigma = np.broadcast_to(np.asarray(sigma_m, dtype=float), (n,))
     if np.any(~np.isfinite(sigma)) or np.any(sigma < 0):
-        raise OptionError("sigma_m: position uncertainties must be finite and >= 0 metres")
+        raise OptionError("sigma_m", "position uncertainties must be finite and >= 0 metres")
     grown = shapely.buffer(polys, sigma, join_style="mitre") if np.any(sigma > 0) else polys
     i, j = shapely.STRtree(grown).query(grown, predicate="intersects")
     keep = i < j

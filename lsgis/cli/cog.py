@@ -6,7 +6,18 @@ import click
 
 from lsgis.errors import OptionError
 
-from .options import coverage_tif_option, json_option, progress_option, quiet_option, report, run, survey_options
+from .options import (
+    co_option,
+    config_option,
+    coverage_tif_option,
+    json_option,
+    overwrite_option,
+    progress_option,
+    quiet_option,
+    report,
+    run,
+    survey_options,
+)
 
 
 @click.command(short_help="Navigation-based mosaic: COG + GeoPackage.")
@@ -41,6 +52,8 @@ from .options import coverage_tif_option, json_option, progress_option, quiet_op
                    "any choice gives the same mosaic.")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Run on this dask.distributed scheduler (workers must see the frames and the output folder).")
+@click.option("--scheduler-timeout", type=click.FloatRange(min=0, min_open=True), default=20.0, show_default=True,
+              metavar="SECONDS", help="How long to wait for --scheduler before saying it cannot be reached.")
 @click.option("--no-correction", is_flag=True,
               help="Raw pixels: no lamp correction (by default each frame is divided by the survey's lamp "
                    "fall-off at its altitude and by one gain per colour channel so overlaps agree).")
@@ -51,12 +64,16 @@ from .options import coverage_tif_option, json_option, progress_option, quiet_op
 @click.option("--vignetting", is_flag=True, help="Divide frames by the survey's smoothed median frame; "
               "replaces the lamp correction.")
 @click.option("--resume", is_flag=True, help="Reuse the finished parts of an interrupted run of the same job.")
+@co_option
+@config_option
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
         max_overlap, output, gpkg, blend, compress, coverage_cell, mask, no_coverage_tif, stac, frames_dir, workers,
-        scheduler, no_correction, clahe, normalise_gain, vignetting, resume, as_json, quiet, progress_mode):
+        scheduler, scheduler_timeout, no_correction, clahe, normalise_gain, vignetting, resume, creation_options,
+        gdal_options, as_json, overwrite, quiet, progress_mode):
     """Build the navigation-based mosaic of NAVIGATION (the seed's Table A1 layout) or of --gmml FILE.
 
     \b
@@ -64,16 +81,19 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 -o mosaic.tif
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --max-overlap 0.05 --pixel-size 0.015 -o mosaic.tif
       lsgis cog --gmml survey.gmml --blend nadir --no-correction -o mosaic.tif --json
+      lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --co BLOCKSIZE=256 --overwrite -o mosaic.tif
     """
     from lsgis.workflows import mosaic_from_files, mosaic_from_gmml  # lazy: lsgis --help loads no library
 
     def task(progress):
         common = dict(gpkg_path=gpkg, pixel_size=pixel_size, blend=blend, compress=compress,
                       coverage_cell=coverage_cell, frames_dir=frames_dir, skip_bad_frames=skip_bad_frames,
-                      workers=workers, scheduler=scheduler, resume=resume, max_overlap=max_overlap,
+                      workers=workers, scheduler=scheduler, scheduler_timeout=scheduler_timeout, resume=resume,
+                      max_overlap=max_overlap,
                       clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting,
                       correction="none" if no_correction else "lamp", mask=mask,
-                      coverage_tif=not no_coverage_tif, stac=stac, progress=progress)
+                      coverage_tif=not no_coverage_tif, stac=stac, progress=progress, overwrite=overwrite,
+                      creation_options=creation_options, gdal_options=gdal_options)
         if (navigation is None) == (gmml_path is None):
             raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
                               "give NAVIGATION or --gmml FILE")

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import math
-import warnings
-
 import click
 
-from lsgis.errors import LsgisError, OptionError
-
-from .options import json_option, progress_option, quiet_option, report, run
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Temporal comparison: co-register two mosaics, difference + change mask.")
@@ -30,9 +25,11 @@ from .options import json_option, progress_option, quiet_option, report, run
               type=click.Choice(["DEFLATE", "LZW", "ZSTD", "NONE"], case_sensitive=False),
               help="Compression of the difference COG.")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
-def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress, as_json, quiet, progress_mode):
+def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress, as_json, overwrite, quiet,
+            progress_mode):
     """Compare mosaic B (later survey) with mosaic A (reference) of the same area.
 
     The shift reported is where a feature sits in B minus where it sits in A, metres (x east, y north).
@@ -42,26 +39,12 @@ def compare(a, b, output, changes, k_sigma, threshold, shift, clean_px, compress
       lsgis compare before.tif after.tif -o diff.tif
       lsgis compare before.tif after.tif -o diff.tif --changes changes.gpkg --json
     """
-
-    from rasterio.errors import NotGeoreferencedWarning, RasterioError  # lazy: lsgis --help loads no library
-
-    from lsgis.io.output import write_error  # lazy: lsgis --help loads no library
     from lsgis.products.compare import compare_mosaics  # lazy: lsgis --help loads no library
 
     def task(progress):
-        if shift and not all(math.isfinite(v) for v in shift):
-            raise OptionError(f"--shift: give DX DY as finite numbers of metres, got {shift[0]:g} {shift[1]:g}")
-        try:
-            with warnings.catch_warnings():
-                # A raster without a geotransform is reported as an error ("has no CRS"), once.
-                warnings.simplefilter("ignore", NotGeoreferencedWarning)
-                return compare_mosaics(a, b, output, changes_path=changes, k_sigma=k_sigma, threshold=threshold,
-                                       shift=shift or None, clean_px=clean_px, compress=compress,
-                                       progress=progress)
-        except LsgisError:
-            raise
-        except (OSError, RasterioError) as exc:  # the inputs were opened and checked: writing failed (disk full)
-            raise write_error(output, exc) from None
+        return compare_mosaics(a, b, output, changes_path=changes, k_sigma=k_sigma, threshold=threshold,
+                               shift=shift or None, clean_px=clean_px, compress=compress, progress=progress,
+                               overwrite=overwrite)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Export an area of a mosaic: GeoTIFF/PNG/JPEG + world file.")
@@ -18,9 +18,10 @@ from .options import json_option, progress_option, quiet_option, report, run
               help=".tif (+ .tfw, .prj), .png (+ .pgw, .aux.xml) or .jpg (+ .jgw, .aux.xml).")
 @click.option("--quality", default=90, show_default=True, type=int, help="JPEG quality.")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
-def export(mosaic, bbox, polygon, window, output, quality, as_json, quiet, progress_mode):
+def export(mosaic, bbox, polygon, window, output, quality, as_json, overwrite, quiet, progress_mode):
     """Write an area of MOSAIC (a mosaic COG) with its georeferencing, for other GIS software.
 
     \b
@@ -31,7 +32,8 @@ def export(mosaic, bbox, polygon, window, output, quality, as_json, quiet, progr
     from lsgis.products.export import export_area  # lazy: lsgis --help loads no library
 
     result = run(lambda progress: export_area(mosaic, output, bbox=bbox or None, polygon=polygon,
-                                              window=window or None, quality=quality, progress=progress),
+                                              window=window or None, quality=quality, progress=progress,
+                                              overwrite=overwrite),
                  quiet, progress_mode, as_json)
     report(result, as_json, _human)
 

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import click
 
-from .options import coverage_tif_option, json_option, progress_option, quiet_option, report, run, survey_options
+from .options import (
+    coverage_tif_option,
+    json_option,
+    overwrite_option,
+    progress_option,
+    quiet_option,
+    report,
+    run,
+    survey_options,
+)
 
 
 @click.command(short_help="Footprints, track and coverage of a survey (no mosaic).")
@@ -14,10 +23,11 @@ from .options import coverage_tif_option, json_option, progress_option, quiet_op
 @click.option("--coverage-cell", default=0.1, show_default=True, type=float, help="Coverage raster cell, m.")
 @coverage_tif_option
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output,
-               coverage_cell, no_coverage_tif, as_json, quiet, progress_mode):
+               coverage_cell, no_coverage_tif, as_json, overwrite, quiet, progress_mode):
     """Write the footprints, track and coverage of NAVIGATION to a GeoPackage.
 
     \b
@@ -30,7 +40,7 @@ def footprints(navigation, camera_path, fov, resolution_at_1m, crs, degrees, ski
     result = run(lambda progress: footprints_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
         degrees=degrees, skip_bad_frames=skip_bad_frames, coverage_cell=coverage_cell,
-        coverage_tif=not no_coverage_tif, progress=progress),
+        coverage_tif=not no_coverage_tif, progress=progress, overwrite=overwrite),
         quiet, progress_mode, as_json)
     report(result, as_json, lambda r: click.echo(f"gpkg: {output} ({len(r.survey)} footprints; "
                                                  "layers footprints, track, coverage)"))

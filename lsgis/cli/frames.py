@@ -6,7 +6,7 @@ import click
 
 from lsgis.errors import OptionError
 
-from .options import progress_option, quiet_option, report, run
+from .options import chosen, progress_option, quiet_option, renamed_option, report, run
 
 
 @click.command(short_help="Frames whose footprint sees a point or area, nearest nadir first.")
@@ -26,8 +26,11 @@ from .options import progress_option, quiet_option, report, run
 @click.option("--limit", type=int, help="At most this many frames.")
 @click.option("--json", "as_json", is_flag=True,
               help='Print one JSON object, {"gpkg", "count", "frames": [...]}, instead of a table (docs/json.md).')
-@click.option("--geotiff-dir", type=click.Path(file_okay=False),
-              help="Also write the frames found as GeoTIFFs here (needs --navigation and the camera).")
+@click.option("--frames-dir", type=click.Path(file_okay=False),
+              help="Also write the frames found as GeoTIFFs here, on the mosaic's grid, as lsgis cog --frames-dir "
+                   "does (needs --navigation and the camera).")
+@renamed_option("--geotiff-dir", "frames_dir", "--frames-dir")
+@click.option("--overwrite", is_flag=True, help="Rebuild frame GeoTIFFs already in --frames-dir (default: reuse them).")
 @click.option("--navigation", type=click.Path(dir_okay=False), help="The survey's navigation file.")
 @click.option("--camera", "camera_path", type=click.Path(dir_okay=False), help="Camera JSON file.")
 @click.option("--fov", nargs=2, type=float, metavar="H V", help="Instead of --camera: field of view, degrees.")
@@ -37,8 +40,10 @@ from .options import progress_option, quiet_option, report, run
 @click.option("--pixel-size", type=float, help="GeoTIFF pixel size, m [default: as lsgis cog's].")
 @quiet_option
 @progress_option
-def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, as_json, geotiff_dir, navigation,
-           camera_path, fov, resolution_at_1m, crs, degrees, pixel_size, quiet, progress_mode):
+def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, as_json, frames_dir,
+           deprecated_frames_dir, overwrite, navigation, camera_path, fov, resolution_at_1m, crs, degrees, pixel_size,
+           quiet,
+           progress_mode):
     """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first.
 
     With a mosaic's GeoPackage (it has the seamlines layer), "<- mosaic" marks
@@ -52,6 +57,8 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
     """
     from lsgis.workflows import query_frames  # lazy: lsgis --help loads no library
 
+    frames_dir = chosen(frames_dir, deprecated_frames_dir, "--geotiff-dir", "--frames-dir")
+
     def task(progress):
         given = [name for name, v in (("--point", point), ("--bbox", bbox), ("--wkt", wkt),
                                       ("--polygon", polygon), ("--index", indices)) if v]
@@ -61,9 +68,9 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
                               + (f" (got {' and '.join(given)})" if given else ""))
         return query_frames(gpkg, _geometry(point, bbox, wkt) if point or bbox or wkt else None,
                             indices=indices or None, polygon=polygon, layer=layer, base_dir=images_dir,
-                            limit=limit, geotiff_dir=geotiff_dir, navigation=navigation, crs=crs,
+                            limit=limit, frames_dir=frames_dir, navigation=navigation, crs=crs,
                             camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-                            degrees=degrees, pixel_size=pixel_size, progress=progress)
+                            degrees=degrees, pixel_size=pixel_size, progress=progress, overwrite=overwrite)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

@@ -7,6 +7,7 @@ import click
 from .options import (
     chosen_threads,
     json_option,
+    overwrite_option,
     progress_option,
     quiet_option,
     report,
@@ -39,10 +40,12 @@ LIST_LIMIT = 20
                    "instead of failing.")
 @threads_option("1")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, window, step,
-            fit, detector, max_gap, keep_unrecovered, threads, deprecated_workers, as_json, quiet, progress_mode):
+            fit, detector, max_gap, keep_unrecovered, threads, deprecated_workers, as_json, overwrite, quiet,
+            progress_mode):
     """Write NAVIGATION with each frame's heading rebuilt from consecutive-frame registrations.
 
     Sets of WINDOW consecutive frames are chained from their homographies and rotated onto the
@@ -64,7 +67,7 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
     result = run(lambda progress: heading_from_files(
         navigation, output, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
         degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs, window=window, options=options,
-        workers=threads, progress=progress), quiet, progress_mode, as_json)
+        threads=threads, progress=progress, overwrite=overwrite), quiet, progress_mode, as_json)
     report(result, as_json, _human)
 
 

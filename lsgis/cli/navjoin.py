@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import re
-from pathlib import Path
-
 import click
 
 from lsgis.errors import OptionError
 
-from .options import json_option, progress_option, quiet_option, report, run
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Interpolate a navigation time series at the images' times (Table A1 out).")
@@ -34,10 +31,11 @@ from .options import json_option, progress_option, quiet_option, report, run
               help="Images with no pose (outside the series, in a gap) are listed and left out instead of failing.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Navigation file to write.")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_gap, degrees, column_specs,
-            skip_bad_frames, output, as_json, quiet, progress_mode):
+            skip_bad_frames, output, as_json, overwrite, quiet, progress_mode):
     """Give every image in --images the pose of NAVCSV at its time, written in the seed's Table A1 layout.
 
     \b
@@ -45,21 +43,9 @@ def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_g
       lsgis navjoin NAV.csv --images images/ --crs auto -o NAV.txt
       lsgis navjoin NAV.csv --images images/ --crs EPSG:32625 --max-gap 2 -o NAV.txt
     """
-
-    from lsgis.io.navjoin import join_navigation, time_regex_for  # lazy: lsgis --help loads no library
-    from lsgis.io.output import check_writable  # lazy: lsgis --help loads no library
+    from lsgis.io.navjoin import join_navigation  # lazy: lsgis --help loads no library
 
     def task(progress):
-        # Checked here, before any file is read: inside the join they would surface per image.
-        if time_regex is not None:
-            try:
-                re.compile(time_regex)
-            except re.error as exc:
-                raise OptionError(f"--time-regex: {time_regex!r} is not a regular expression: {exc}") from None
-        else:
-            time_regex_for(time_format)
-        if Path(images).is_file():
-            check_writable(output, inputs=[navcsv, images])
         columns = {}
         for spec in column_specs:
             quantity, sep, name = spec.partition("=")
@@ -68,7 +54,8 @@ def navjoin(navcsv, images, time_format, time_regex, nav_time_format, crs, max_g
             columns[quantity.strip().lower()] = name.strip()
         return join_navigation(navcsv, images, output, crs=crs, max_gap=max_gap, degrees=degrees,
                                time_format=time_format, time_regex=time_regex, nav_time_format=nav_time_format,
-                               columns=columns or None, skip_bad_frames=skip_bad_frames, progress=progress)
+                               columns=columns or None, skip_bad_frames=skip_bad_frames, progress=progress,
+                               overwrite=overwrite)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import click
 
-from .options import chosen_threads, progress_option, quiet_option, report, run, survey_options, threads_option
+from .options import (
+    chosen_threads,
+    overwrite_option,
+    progress_option,
+    quiet_option,
+    report,
+    run,
+    survey_options,
+    threads_option,
+)
 
 
 @click.command(short_help="Globally aligned navigation from frame registration (seed section 3.2).")
@@ -42,12 +51,13 @@ from .options import chosen_threads, progress_option, quiet_option, report, run,
 @click.option("--force", is_flag=True, help="Write the result even if it fits worse than the navigation.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object (the summary's numbers, warnings and lines, the outputs) instead of text.")
+@overwrite_option
 @quiet_option
 @progress_option
 def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
              fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
              altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector,
-             no_fallback, no_ecc, rounds, threads, deprecated_workers, force, as_json, quiet, progress_mode):
+             no_fallback, no_ecc, rounds, threads, deprecated_workers, force, as_json, overwrite, quiet, progress_mode):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
@@ -70,7 +80,7 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
             altitude_sigma=altitude_sigma, motion_sigma=None if no_motion else motion_sigma,
             motion_heading_sigma=motion_heading_sigma, slope_sigma=None if flat_seafloor else slope_sigma,
             detector=detector, fallback=not no_fallback, ecc=not no_ecc,
-            max_rounds=rounds, workers=threads, force=force, progress=progress)
+            max_rounds=rounds, threads=threads, force=force, progress=progress, overwrite=overwrite)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

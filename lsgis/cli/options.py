@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import logging
 import os
 import re
 import sys
@@ -23,7 +24,34 @@ _ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, er
 #: Exit code of an internal error (a bug): sysexits.h's EX_SOFTWARE, apart from click's usage errors (2).
 EXIT_INTERNAL = 70
 
-quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+#: The handler ``-v`` adds to the ``lsgis`` logger (one, however many commands run in this process).
+class _Formatter(logging.Formatter):
+    def format(self, record):  # "lsgis: info: ...", as the CLI's own "lsgis: error: ..." lines
+        return f"lsgis: {record.levelname.lower()}: {record.getMessage()}"
+
+
+_LOG_HANDLER = logging.StreamHandler(sys.stderr)
+_LOG_HANDLER.setFormatter(_Formatter())
+
+
+def _set_verbosity(ctx, param, count):
+    """``-v``: the library's log records (``logging.getLogger("lsgis")``) on stderr, INFO; ``-vv`` DEBUG."""
+    logger = logging.getLogger("lsgis")
+    if count:
+        _LOG_HANDLER.setStream(sys.stderr)  # the stderr of this invocation (click's test runner swaps it)
+        if _LOG_HANDLER not in logger.handlers:
+            logger.addHandler(_LOG_HANDLER)
+        logger.setLevel(logging.INFO if count == 1 else logging.DEBUG)
+    else:
+        logger.removeHandler(_LOG_HANDLER)
+        logger.setLevel(logging.NOTSET)
+
+
+def quiet_option(f):
+    """``-q/--quiet`` (no progress bar) and ``-v/--verbose`` (what the run does, through logging)."""
+    f = click.option("--verbose", "-v", count=True, expose_value=False, callback=_set_verbosity,
+                     help="Say what the run does on stderr (Python logging): -v the steps, -vv details too.")(f)
+    return click.option("--quiet", "-q", is_flag=True, help="No progress bar.")(f)
 progress_option = click.option("--progress", "progress_mode", type=click.Choice(["bar", "json", "none"]),
                                default="bar", show_default=True,
                                help="Progress on stderr: a bar, JSON lines (for programs), or none.")
@@ -31,6 +59,30 @@ json_option = click.option("--json", "as_json", is_flag=True,
                            help="Print one JSON object on stdout instead of text; on failure "
                                 '{"error": {...}} (docs/json.md).')
 
+
+def _name_values(ctx, param, values) -> dict:
+    """``NAME=VALUE`` items as ``{NAME: VALUE}`` (names upper-cased, as GDAL spells them)."""
+    out = {}
+    for item in values:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise click.BadParameter(f"expected NAME=VALUE, got {item!r}", ctx, param)
+        out[name.strip().upper()] = value.strip()
+    return out
+
+
+co_option = click.option(
+    "--co", "creation_options", multiple=True, metavar="NAME=VALUE", callback=_name_values,
+    help="A GDAL creation option of the COG over --compress's profile (repeatable), e.g. --co BLOCKSIZE=256 "
+         "--co LEVEL=6.")
+config_option = click.option(
+    "--config", "gdal_options", multiple=True, metavar="NAME=VALUE", callback=_name_values,
+    help="A GDAL configuration option for the run, worker processes included (repeatable), e.g. "
+         "--config GDAL_TIFF_OVR_BLOCKSIZE=256.")
+
+overwrite_option = click.option(
+    "--overwrite", is_flag=True,
+    help="Replace outputs that exist (without it an existing output is refused, exit 1, before any work).")
 
 coverage_tif_option = click.option(
     "--no-coverage-tif", is_flag=True,
@@ -83,6 +135,20 @@ class ProgressDisplay:
             self.bar = None
 
 
+def renamed_option(old: str, param: str, new: str):
+    """Accept the flag ``old`` for one release, hidden, as ``deprecated_<param>``: see :func:`chosen`."""
+    return click.option(old, f"deprecated_{param}", hidden=True, help=f"Deprecated: {new}.")
+
+
+def chosen(value, deprecated, old: str, new: str, note: str = ""):
+    """The value of an option and of its :func:`renamed_option`; the old flag given warns on stderr."""
+    if deprecated is not None:
+        click.echo(f"lsgis: warning: {old} is deprecated, use {new}{note}", err=True)
+        if value is None:
+            value = deprecated
+    return value
+
+
 def threads_option(default: str):
     """``--threads N``: threads of a command that runs in one process (``optimize``, ``heading``).
 
@@ -99,12 +165,36 @@ def threads_option(default: str):
 
 def chosen_threads(threads, deprecated_workers, default=None):
     """The value of :func:`threads_option`'s options; a ``--workers`` given warns on stderr."""
-    if deprecated_workers is not None:
-        click.echo("lsgis: warning: --workers is deprecated for this command, use --threads "
-                   "(in lsgis cog, --workers counts processes)", err=True)
-        if threads is None:
-            threads = deprecated_workers
+    threads = chosen(threads, deprecated_workers, "--workers", "--threads",
+                     " (in lsgis cog, --workers counts processes)")
     return default if threads is None else threads
+
+
+#: Library parameters whose command-line flag is not their name with dashes (nor the name of the click
+#: parameter that takes it): a value the CLI converts before the call.
+FLAG_NAMES = {"columns": "--column", "max_rounds": "--rounds"}
+
+
+def flag_spelling(command=None):
+    """``spell(name)``: a library parameter named as the running command's flag (``camera_path`` -> ``--camera``).
+
+    The library's messages name parameters (:meth:`lsgis.errors.LsgisError.spelled`);
+    a click parameter of the same name, or of the name without ``_path``,
+    gives its long flag, else :data:`FLAG_NAMES`, else the name stays.
+    """
+    if command is None:
+        ctx = click.get_current_context(silent=True)
+        command = ctx.command if ctx is not None else None
+    flags = dict(FLAG_NAMES)
+    for param in getattr(command, "params", ()):
+        long = [o for o in getattr(param, "opts", ()) if o.startswith("--")]
+        if long:
+            flags[param.name] = long[0]
+
+    def spell(name):
+        return flags.get(name) or flags.get(name.removesuffix("_path")) or name
+
+    return spell
 
 
 def run(task, quiet=False, progress_mode="bar", as_json=False):
@@ -126,7 +216,7 @@ def run(task, quiet=False, progress_mode="bar", as_json=False):
         except LsgisError as exc:
             display.close()
             _emit_warnings(caught)
-            _fail("error", one_line(exc), 1, as_json, exc)
+            _fail("error", one_line(exc.spelled(flag_spelling())), 1, as_json, exc)
         except KeyboardInterrupt as exc:
             display.close()
             click.echo("lsgis: interrupted", err=True)
@@ -160,12 +250,13 @@ def error_dict(message, code, exc=None) -> dict:
     """The ``"error"`` object of ``--json`` (docs/json.md): what went wrong and where.
 
     ``file``, ``line`` (1-based) and ``field`` are those of an
-    :class:`~lsgis.errors.InputError` (or an OS error's file name), else None.
+    :class:`~lsgis.errors.InputError` (or an OS error's file name), else None;
+    ``parameter`` the library parameter of an :class:`~lsgis.errors.OptionError`.
     """
     file = getattr(exc, "path", None) or getattr(exc, "filename", None)
     return {"message": message, "type": type(exc).__name__ if exc is not None else None, "exit_code": code,
             "file": None if file is None else os.fsdecode(file), "line": getattr(exc, "line", None),
-            "field": getattr(exc, "field", None)}
+            "field": getattr(exc, "field", None), "parameter": getattr(exc, "parameter", None)}
 
 
 def report(result, as_json, human):

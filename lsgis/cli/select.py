@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run, survey_options
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run, survey_options
 
 
 @click.command(short_help="Subset of frames with at most F overlap with earlier kept frames.")
@@ -15,10 +15,11 @@ from .options import json_option, progress_option, quiet_option, report, run, su
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Navigation file of the kept frames (Table A1 layout, the input's angle unit).")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, max_overlap, output,
-           as_json, quiet, progress_mode):
+           as_json, overwrite, quiet, progress_mode):
     """Write the rows of NAVIGATION kept by the seed's overlap rule, in navigation order.
 
     Frame i is kept when area(footprint i ∩ kept earlier footprints) / area(footprint i) <= F.
@@ -31,7 +32,8 @@ def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_ba
 
     result = run(lambda progress: select_from_files(
         navigation, output, max_overlap, camera_path=camera_path, fov=fov or None,
-        resolution_at_1m=resolution_at_1m, degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs),
+        resolution_at_1m=resolution_at_1m, degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs,
+        overwrite=overwrite),
         quiet, progress_mode, as_json)
     report(result, as_json, lambda r: click.echo(
         f"selected {len(r.kept)} of {len(r.survey)} frames (max overlap {max_overlap:g}) -> {output}"))

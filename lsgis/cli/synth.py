@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import json_option, progress_option, quiet_option, report, run
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="Render a synthetic survey (frames, navigation, camera, ground truth).")
@@ -76,6 +76,7 @@ from .options import json_option, progress_option, quiet_option, report, run
 @click.option("--texture-size", type=int, help="Side of the periodic seafloor texture, texels (smaller: faster, "
                                                "repeats sooner).  [default: 2048]")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
 def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitude_deg, crab_deg, spacing,
@@ -83,7 +84,7 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
           auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
-          texture_size, as_json, quiet, progress_mode):
+          texture_size, as_json, overwrite, quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
     Realistic frames (lamps, water, camera effects, seabed, relief): see
@@ -138,8 +139,8 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
     opts = realistic_options(**chosen) if realistic else SynthOptions(**chosen)
     if k:
         opts.fx, opts.fy, opts.cx, opts.cy = k
-    report(run(lambda progress: make_survey(out_dir, opts, progress), quiet, progress_mode, as_json), as_json,
-           _human)
+    report(run(lambda progress: make_survey(out_dir, opts, progress, overwrite=overwrite), quiet, progress_mode,
+               as_json), as_json, _human)
 
 
 def _human(paths):

@@ -6,7 +6,7 @@ import click
 
 from lsgis.errors import OptionError
 
-from .options import json_option, progress_option, quiet_option, report, run
+from .options import json_option, overwrite_option, progress_option, quiet_option, report, run
 
 
 @click.command(short_help="A static web viewer: OpenLayers page + COG + footprints, shared by link.")
@@ -25,9 +25,10 @@ from .options import json_option, progress_option, quiet_option, report, run
                    "without MOSAIC GPKG, serve an existing site.")
 @click.option("--port", default=8000, show_default=True, type=int, help="--serve: port (0: any free one).")
 @json_option
+@overwrite_option
 @quiet_option
 @progress_option
-def web(mosaic, gpkg, output, images, no_thumbnails, title, hide_footprints, serve, port, as_json, quiet,
+def web(mosaic, gpkg, output, images, no_thumbnails, title, hide_footprints, serve, port, as_json, overwrite, quiet,
         progress_mode):
     """Write a web viewer of MOSAIC (a COG) and GPKG (its footprints and track) into a folder.
 
@@ -49,7 +50,7 @@ def web(mosaic, gpkg, output, images, no_thumbnails, title, hide_footprints, ser
         if mosaic is None:
             return None
         return write_site(mosaic, gpkg, output, images=images, thumbnails=not no_thumbnails, title=title,
-                          show_footprints=not hide_footprints, progress=progress)
+                          show_footprints=not hide_footprints, progress=progress, overwrite=overwrite)
 
     result = run(task, quiet, progress_mode, as_json)
     if result is not None:

@@ -127,20 +127,20 @@ def camera_from_fov(width, height, hfov_deg, vfov_deg, **kw) -> Camera:
     """Camera from its field of view: ``fx = (W/2) / tan(hfov/2)``."""
     for name, value in (("hfov_deg", hfov_deg), ("vfov_deg", vfov_deg)):
         if not (is_finite_number(value) and 0 < value < 180):
-            raise CameraError(kw.get("source") or "--fov", f"must be in (0, 180) degrees, got {value!r}",
+            raise CameraError(kw.get("source") or "`fov`", f"must be in (0, 180) degrees, got {value!r}",
                               field=name)
     fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     fy = (height / 2.0) / math.tan(math.radians(vfov_deg) / 2.0)
-    return _shortcut_camera("--fov", width, height, fx, fy, kw)
+    return _shortcut_camera("`fov`", width, height, fx, fy, kw)
 
 
 def camera_from_resolution(width, height, resolution_at_1m, **kw) -> Camera:
     """Camera from the seed's resolution at 1 m altitude: ``fx = fy = 1/r``."""
     if not (is_finite_number(resolution_at_1m) and resolution_at_1m > 0):
-        raise CameraError(kw.get("source") or "--resolution-at-1m",
+        raise CameraError(kw.get("source") or "`resolution_at_1m`",
                           f"must be a positive number, got {resolution_at_1m!r}", field="resolution_at_1m")
     f = 1.0 / resolution_at_1m
-    return _shortcut_camera("--resolution-at-1m", width, height, f, f, kw)
+    return _shortcut_camera("`resolution_at_1m`", width, height, f, f, kw)
 
 
 def _shortcut_camera(option, width, height, fx, fy, kw) -> Camera:
@@ -154,6 +154,7 @@ def _shortcut_camera(option, width, height, fx, fy, kw) -> Camera:
 
 
 def is_finite_number(value) -> bool:
+    """Whether ``value`` is an int or float (not a bool), finite."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 

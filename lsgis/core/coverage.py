@@ -76,10 +76,10 @@ def check_coverage_cell(survey: Survey, coverage_cell) -> float:
     """
     if not (isinstance(coverage_cell, (int, float)) and not isinstance(coverage_cell, bool)
             and math.isfinite(coverage_cell) and coverage_cell > 0):
-        raise OptionError(f"--coverage-cell: must be a positive number of metres, got {coverage_cell!r}")
+        raise OptionError("coverage_cell", f"must be a positive number of metres, got {coverage_cell!r}")
     _, width, height = coverage_grid(survey.footprints, coverage_cell)
     if width > MAX_COVERAGE_WIDTH or width * height > MAX_GRID_PIXELS:
-        raise OptionError(f"--coverage-cell: {coverage_cell:g} m gives a {width} x {height} cell coverage "
+        raise OptionError("coverage_cell", f"{coverage_cell:g} m gives a {width} x {height} cell coverage "
                           f"raster (at most {MAX_COVERAGE_WIDTH} cells wide){farthest_frame(survey)}")
     return float(coverage_cell)
 

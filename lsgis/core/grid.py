@@ -63,7 +63,8 @@ class MosaicGrid:
     def pixel_window(self, xmin, ymin, xmax, ymax) -> tuple:
         """Pixel index ranges (c0, r0, c1, r1), end-exclusive, of pixels whose
         centres may fall inside the given map bounds, clipped to the grid.
-        Works on arrays of bounds too."""
+        Works on arrays of bounds too.
+        """
         s = self.pixel_size
         c0 = np.clip(np.floor((np.asarray(xmin) - self.x0) / s - 0.5), 0, self.width).astype(np.int64)
         c1 = np.clip(np.ceil((np.asarray(xmax) - self.x0) / s - 0.5), 0, self.width).astype(np.int64)
@@ -86,7 +87,7 @@ def plan_grid(bounds, pixel_size: float, tile_size: int = 512) -> MosaicGrid:
         On a non-positive pixel size, or a grid too large to be meant.
     """
     if not (isinstance(pixel_size, (int, float)) and math.isfinite(pixel_size) and pixel_size > 0):
-        raise OptionError(f"--pixel-size: must be a positive number of metres, got {pixel_size!r}")
+        raise OptionError("pixel_size", f"must be a positive number of metres, got {pixel_size!r}")
     xmin, ymin, xmax, ymax = (float(v) for v in bounds)
     s = float(pixel_size)
     # Round before floor/ceil so that bounds already on the grid do not grow a pixel.
@@ -95,7 +96,7 @@ def plan_grid(bounds, pixel_size: float, tile_size: int = 512) -> MosaicGrid:
     width = max(1, math.ceil(round((xmax - x0) / s, 6)))
     height = max(1, math.ceil(round((y0 - ymin) / s, 6)))
     if width * height > MAX_GRID_PIXELS:
-        raise OptionError(f"--pixel-size: {s:g} m gives a {width} x {height} pixel mosaic; "
+        raise OptionError("pixel_size", f"{s:g} m gives a {width} x {height} pixel mosaic; "
                           "is the pixel size in metres?")
     return MosaicGrid(x0, y0, s, width, height, tile_size)
 

@@ -24,9 +24,10 @@ from lsgis.errors import OptionError
 
 
 def check_fraction(max_overlap) -> float:
+    """``max_overlap`` as a float in [0, 1]; :class:`~lsgis.errors.OptionError` naming it otherwise."""
     if not (isinstance(max_overlap, (int, float)) and not isinstance(max_overlap, bool)
             and math.isfinite(max_overlap) and 0.0 <= max_overlap <= 1.0):
-        raise OptionError(f"--max-overlap: must be a fraction in [0, 1] (0.05 is 5%), got {max_overlap!r}")
+        raise OptionError("max_overlap", f"must be a fraction in [0, 1] (0.05 is 5%), got {max_overlap!r}")
     return float(max_overlap)
 
 

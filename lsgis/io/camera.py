@@ -168,10 +168,10 @@ def survey_camera(nav: Navigation, camera_path=None, fov=None, resolution_at_1m=
     ------
     OptionError, CameraError, ImageError
     """
-    given = [name for name, v in (("--camera", camera_path), ("--fov", fov),
-                                  ("--resolution-at-1m", resolution_at_1m)) if v is not None]
+    given = [f"`{name}`" for name, v in (("camera_path", camera_path), ("fov", fov),
+                                         ("resolution_at_1m", resolution_at_1m)) if v is not None]
     if len(given) != 1:
-        raise OptionError("give one of --camera FILE, --fov H V or --resolution-at-1m R"
+        raise OptionError("give one of `camera_path` FILE, `fov` H V or `resolution_at_1m` R"
                           + (f" (got {' and '.join(given)})" if given else ""))
     if camera_path is not None:
         return read_camera(camera_path)

@@ -146,7 +146,6 @@ def read_fiducials(path, images) -> dict:
 
 def write_fixes(path, images, x, y, sigma) -> None:
     """Write a fixes file (atomically), one row per image."""
-
     rows = ["# image x y sigma_m"]
     rows += [f"{im} {a:.4f} {b:.4f} {s:g}" for im, a, b, s in zip(images, x, y, np.broadcast_to(sigma, len(x)))]
     with atomic_path(path) as tmp:

@@ -381,7 +381,7 @@ def read_gmml(path) -> GmmlDocument:
     try:
         crs = resolve_crs(crs_el.text.strip())
     except OptionError as exc:
-        raise GmmlError(path, str(exc).replace("--crs: ", ""), line=crs_el.sourceline, field="CRS") from None
+        raise GmmlError(path, exc.reason, line=crs_el.sourceline, field="CRS") from None
     cam_el = init.find("CAMERA")
     arm = init.find("CAMERA/LEVER_ARM")
     dist = init.find("CAMERA/DISTORTION")

@@ -147,7 +147,7 @@ def _check_row(path, lineno, tokens, limits, degrees) -> list:
         value = parse_number(token, path, lineno, name)
         if name in limits and abs(value) > limits[name]:
             unit = "degrees" if degrees else "radians"
-            hint = "" if degrees else " (are the angles in degrees? pass --degrees)"
+            hint = "" if degrees else " (are the angles in degrees? pass `degrees`)"
             raise NavigationError(path, f"{value:g} is out of range for {unit}{hint}", line=lineno, field=name)
         if name in ("x", "y") and abs(value) > MAX_COORDINATE:
             raise NavigationError(path, f"{value:g} m is not a position in a projected CRS (|{name}| <= "

@@ -182,6 +182,8 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
         is line 1 or the first non-comment line), a bad number or time, times
         not strictly increasing, altitude <= 0, an angle out of range.
     """
+    # Long: one streaming pass over the file: header, column aliases, units and
+    # every row's checks, so that an error names its line without a second read.
     path = Path(path)
     rows = _split_rows(path)
     if not rows:
@@ -200,7 +202,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
     explicit = {k: _normalise_name(v) for k, v in (columns or {}).items()}
     bad_keys = sorted(set(explicit) - set(COLUMN_ALIASES))
     if bad_keys:
-        raise OptionError(f"--column: unknown quantity {bad_keys[0]!r} (one of {', '.join(COLUMN_ALIASES)})")
+        raise OptionError("columns", f"unknown quantity {bad_keys[0]!r} (one of {', '.join(COLUMN_ALIASES)})")
     for quantity, aliases in COLUMN_ALIASES.items():
         wanted = (explicit[quantity],) if quantity in explicit else aliases
         for alias in wanted:
@@ -209,7 +211,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
                 break
         else:
             if quantity in explicit:
-                raise NavigationError(path, f"no column named {columns[quantity]!r} (from --column "
+                raise NavigationError(path, f"no column named {columns[quantity]!r} (from `columns` "
                                       f"{quantity}={columns[quantity]}); the header has: {', '.join(header_names)}",
                                       line=header_line, field=quantity)
 
@@ -233,7 +235,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
     if "altitude" not in index:
         why = (" -- the file has a depth column, but depth (below the sea surface) cannot give the "
                "altitude above the seafloor; add the altimeter/DVL altitude column or name it with "
-               "--column altitude=NAME") if "depth" in index else ""
+               "`columns` altitude=NAME") if "depth" in index else ""
         raise missing("altitude", why)
     for q in ("heading", "pitch", "roll"):
         if q not in index:
@@ -311,7 +313,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
         if np.any(over):
             k = int(np.flatnonzero(over)[0])
             unit = "degrees" if degrees else "radians"
-            hint = "" if degrees else " (are the angles in degrees? pass --degrees)"
+            hint = "" if degrees else " (are the angles in degrees? pass `degrees`)"
             raise NavigationError(path, f"{values[q][k]:g} is out of range for {unit}{hint}", line=int(lines[k]),
                                   field=column_name(q))
         if degrees:
@@ -343,8 +345,8 @@ def time_regex_for(time_format: str) -> str:
         if ch == "%" and k + 1 < len(time_format):
             d = time_format[k + 1]
             if d not in _DIRECTIVES:
-                raise OptionError(f"--time-pattern: directive %{d} not supported in file names "
-                                  f"(use %{', %'.join(k for k in _DIRECTIVES if k != '%')}, or give --time-regex)")
+                raise OptionError("time_format", f"directive %{d} not supported in file names "
+                                  f"(use %{', %'.join(k for k in _DIRECTIVES if k != '%')}, or give `time_regex`)")
             out.append(_DIRECTIVES[d] if d != "%" else "%")
             k += 2
         else:
@@ -471,7 +473,6 @@ def project_series(series: NavSeries, crs="auto"):
     OptionError
         ``auto`` on an x/y series is fine; an unknown or geographic ``crs`` is not.
     """
-
     auto = crs is None or str(crs).lower() == "auto"
     if series.x is not None:
         return (None if auto else resolve_crs(crs)), series.x, series.y
@@ -528,7 +529,7 @@ def interpolate_poses(series: NavSeries, times, x=None, y=None, max_gap: float =
     gap = (dt > max_gap) & ~(before | after) & (times != t[i]) & (times != t[j])
     for k in np.flatnonzero(gap):
         problem[k] = (f"time {_fmt_time(times[k])} falls in a {dt[k]:g} s gap in the navigation "
-                      f"(lines {series.lines[i[k]]}-{series.lines[j[k]]}; --max-gap is {max_gap:g} s)")
+                      f"(lines {series.lines[i[k]]}-{series.lines[j[k]]}; `max_gap` is {max_gap:g} s)")
     if len(t) == 1:
         exact = times == t[0]
         problem[~exact] = np.where(problem[~exact] == "", "the navigation has one sample only", problem[~exact])
@@ -554,7 +555,7 @@ def _fmt_time(t: float) -> str:
 def join_navigation(nav_path, images, output, crs="auto", max_gap: float = DEFAULT_MAX_GAP, degrees: bool = False,
                     time_format: str = DEFAULT_TIME_FORMAT, time_regex: str | None = None,
                     nav_time_format: str | None = None, columns: dict | None = None,
-                    skip_bad_frames: bool = False, progress=None) -> JoinResult:
+                    skip_bad_frames: bool = False, progress=None, overwrite=True) -> JoinResult:
     """Join a navigation time series and a set of images into a Table A1 navigation file.
 
     Parameters
@@ -592,8 +593,17 @@ def join_navigation(nav_path, images, output, crs="auto", max_gap: float = DEFAU
     NavigationError, FrameError, OptionError, OutputError
     """
     if not (isinstance(max_gap, (int, float)) and max_gap > 0 and math.isfinite(max_gap)):
-        raise OptionError(f"--max-gap: must be a positive number of seconds, got {max_gap!r}")
-    output = check_writable(output, inputs=[nav_path])
+        raise OptionError("max_gap", f"must be a positive number of seconds, got {max_gap!r}")
+    # Checked before any file is read: inside the join they would surface per image.
+    if time_regex is not None:
+        try:
+            re.compile(time_regex)
+        except (re.error, TypeError) as exc:
+            raise OptionError("time_regex", f"{time_regex!r} is not a regular expression: {exc}") from None
+    else:
+        time_regex_for(time_format)
+    output = check_writable(output, inputs=[nav_path] + ([images] if Path(images).is_file() else []),
+                            overwrite=overwrite)
     series = read_nav_series(nav_path, degrees=degrees, columns=columns, time_format=nav_time_format)
     found = list_images(images, time_format, time_regex)
     target, x, y = project_series(series, crs)

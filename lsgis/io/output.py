@@ -63,10 +63,12 @@ def remove_stale_temporaries(folder) -> list:
 _SWEPT = set()
 
 
-def check_writable(path, inputs=()) -> Path:
+def check_writable(path, inputs=(), overwrite: bool = True) -> Path:
     """Fail early when ``path`` cannot be written or would overwrite an input.
 
     A missing output folder is created, as a user giving ``-o out/m.tif`` expects.
+    With ``overwrite`` False an existing ``path`` is refused too (the CLI's
+    default, as ``rio``'s: ``--overwrite`` replaces it).
 
     Raises
     ------
@@ -89,7 +91,19 @@ def check_writable(path, inputs=()) -> Path:
     for item in inputs:
         if item is not None and Path(item).resolve() == resolved:
             raise OutputError(f"{path}: output would overwrite the input {item}")
+    refuse_existing(path, overwrite)
     return path
+
+
+def refuse_existing(path, overwrite: bool = False) -> None:
+    """Fail when ``path`` exists and ``overwrite`` is False (after the checks that say more: an input, a frame).
+
+    Raises
+    ------
+    OutputError
+    """
+    if not overwrite and Path(path).exists():
+        raise OutputError(f"{path}: exists (`overwrite` replaces it)")
 
 
 def refuse_inputs(path, inputs, what="input") -> None:
@@ -187,7 +201,8 @@ class OutputSet:
 
     def obsolete(self, path) -> None:
         """Register a file an earlier run left that this set replaces with nothing (an output not asked
-        for again, e.g. ``--no-coverage-tif``): removed, with its sidecars, only when the set commits."""
+        for again, e.g. ``--no-coverage-tif``): removed, with its sidecars, only when the set commits.
+        """
         self._obsolete.append(Path(path))
 
     def __enter__(self):

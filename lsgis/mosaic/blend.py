@@ -158,7 +158,8 @@ class Level:
 
     def slices(self, bbox, pad: int):
         """The (row, col) slices of this level's arrays within ``pad`` coarse pixels of a
-        full-resolution pixel window ``bbox`` = (c0, r0, c1, r1), end-exclusive; None if empty."""
+        full-resolution pixel window ``bbox`` = (c0, r0, c1, r1), end-exclusive; None if empty.
+        """
         f = self.factor
         c0, r0, c1, r1 = bbox
         rows, cols = self.den.shape
@@ -192,7 +193,8 @@ def upsample(coarse: np.ndarray, row0: int, col0: int, q: int, row: int, col: in
 
 def cover(start: int, count: int, q: int) -> tuple:
     """The pixels ``(first, stop)`` of a grid ``q`` times coarser that :func:`upsample` reads for
-    ``count`` fine pixels from ``start``."""
+    ``count`` fine pixels from ``start``.
+    """
     return (2 * start + 1 - q) // (2 * q), (2 * (start + count - 1) + 1 - q) // (2 * q) + 2
 
 
@@ -339,7 +341,8 @@ def _spread(n: int, most: int) -> np.ndarray:
 def _kth_distance(queries: np.ndarray, points: np.ndarray, k: int, chunk: int = 64) -> np.ndarray:
     """Distance from each query to its ``k``-th nearest point, the query itself (when among
     ``points``) counting as the 0th. Exact, by brute force in chunks: a KD-tree's library
-    (``scipy.spatial``) takes longer to import than this takes on 20,000 frames."""
+    (``scipy.spatial``) takes longer to import than this takes on 20,000 frames.
+    """
     out = np.empty(len(queries))
     for s in range(0, len(queries), chunk):
         q = queries[s:s + chunk]

@@ -47,10 +47,10 @@ MASK_MODES = {"internal": None, "alpha": "mask,1", "nodata": 0}
 def check_mask(mask: str, compress: str) -> None:
     """Raise :class:`OptionError` for a ``--mask`` lsgis does not offer, or one a lossy codec would spoil."""
     if mask not in MASK_MODES:
-        raise OptionError(f"--mask: {mask!r} is not one of {', '.join(MASK_MODES)}")
+        raise OptionError("mask", f"{mask!r} is not one of {', '.join(MASK_MODES)}")
     if mask != "internal" and compress.upper() in LOSSY:
-        raise OptionError(f"--mask {mask}: {compress.upper()} is lossy (an alpha band becomes a mask, nodata "
-                          "edges move); use --mask internal, or --compress DEFLATE, LZW or ZSTD")
+        raise OptionError("mask", f"{mask} with {compress.upper()}, which is lossy (an alpha band becomes a mask, "
+                          "nodata edges move); use `mask` internal, or `compress` DEFLATE, LZW or ZSTD")
 
 
 #: Codecs that only take colour: GDAL's WEBP encoder fails tile by tile on one
@@ -68,10 +68,11 @@ def cog_profile(name: str = "DEFLATE", **overrides) -> dict:
     """
     key = name.upper()
     if key not in COG_PROFILES:
-        raise OptionError(f"--compress: {name!r} is not one of {', '.join(COG_PROFILES)}")
+        raise OptionError("compress", f"{name!r} is not one of {', '.join(COG_PROFILES)}")
     profile = dict(_COMMON)
     profile.update(COG_PROFILES[key])
-    profile.update(overrides)
+    # GDAL's option names are case-insensitive: one key each, or rasterio would pass both spellings.
+    profile.update({str(k).lower(): v for k, v in overrides.items()})
     return profile
 
 
@@ -98,9 +99,9 @@ def write_cog(src_path, dst_path, profile: dict, threads=None) -> None:
         if src.overviews(1):
             profile = dict(profile, overviews="FORCE_USE_EXISTING")
     if profile.get("compress", "").upper() in BYTE_ONLY and dtype != "uint8":
-        raise OptionError(f"--compress: {profile['compress']} takes 8-bit frames only, these are {dtype}")
+        raise OptionError("compress", f"{profile['compress']} takes 8-bit frames only, these are {dtype}")
     if profile.get("compress", "").upper() in COLOUR_ONLY and bands != 3:
-        raise OptionError(f"--compress: {profile['compress']} takes colour (RGB) frames only, these have "
+        raise OptionError("compress", f"{profile['compress']} takes colour (RGB) frames only, these have "
                           f"{bands} band; use DEFLATE, LZW, ZSTD or JPEG")
     threads = gdal_threads() if threads is None else max(1, int(threads))
     profile = {"num_threads": threads, **profile}

@@ -96,7 +96,7 @@ class Compositor:
                  skip_bad_frames: bool = False, workers: int | None = None, index: dict | None = None,
                  illumination=None, store=None):
         if blend not in BLEND_METHODS:
-            raise OptionError(f"--blend: {blend!r} is not one of {', '.join(BLEND_METHODS)}")
+            raise OptionError("blend", f"{blend!r} is not one of {', '.join(BLEND_METHODS)}")
         self.survey, self.grid = survey, grid
         self.method = BLEND_METHODS[blend]
         self.split = getattr(self.method, "split", None)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from lsgis import __version__
-from lsgis._env import limit_blas_threads, limit_opencv_threads
+from lsgis._env import gdal_options, limit_blas_threads, limit_opencv_threads
 from lsgis.core.grid import MosaicGrid
 from lsgis.errors import BadFrameWarning, ImageError, OptionError
 from lsgis.mosaic.blend import BLEND_METHODS
@@ -66,6 +66,8 @@ class Job:
     statistics: bool = True
     #: Frames the planning pass decoded, read instead of decoding them again (lsgis.mosaic.framestore).
     store: object = None
+    #: The caller's GDAL configuration options (lsgis._env.gdal_options), in every worker too.
+    gdal_options: dict | None = None
 
 
 def plan_parts(index: dict, grid: MosaicGrid, rows_per_part: int = ROWS_PER_PART) -> list:
@@ -106,7 +108,7 @@ def run_part_sequence(job: Job, parts: list, on_done=None) -> list:
     row_part = {r: p for p in parts for r in range(*p)}
     summaries, writer, current = [], None, None
     seams = PartSeamlines() if job.seamlines else None
-    with _PART_LOCK:
+    with _PART_LOCK, gdal_options(job.gdal_options):
         compositor = Compositor(job.survey, job.grid, job.blend, job.skip_bad_frames, job.threads, job.index,
                                 job.illumination, job.store)
 
@@ -222,8 +224,8 @@ def prepare_folder(folder, fingerprint: str, resume: bool) -> set:
     manifest = folder / "job.json"
     if resume and manifest.exists():
         if json.loads(manifest.read_text()).get("fingerprint") != fingerprint:
-            raise OptionError(f"--resume: {folder} holds parts of a different run (other inputs or "
-                              "options); run without --resume to start again")
+            raise OptionError("resume", f"{folder} holds parts of a different run (other inputs or "
+                              "options); run without `resume` to start again")
         done = set()
         for marker in folder.glob("part*" + MARKER):
             done.add(tuple(json.loads(marker.read_text())["rows"]))
@@ -236,12 +238,17 @@ def prepare_folder(folder, fingerprint: str, resume: bool) -> set:
 
 
 def load_summary(folder, rows) -> dict:
+    """The summary a finished part wrote beside its GeoTIFF (its marker)."""
     stem = part_stem(folder, rows)
     return json.loads(stem.with_name(stem.name + MARKER).read_text())
 
 
+#: Seconds to wait for a dask scheduler before saying it cannot be reached.
+SCHEDULER_TIMEOUT = 20.0
+
+
 def run_parts(job: Job, parts: list, done: set, workers: int | None = None, scheduler: str | None = None,
-              progress=None) -> list:
+              progress=None, scheduler_timeout: float = SCHEDULER_TIMEOUT) -> list:
     """Run the parts not in ``done``; returns every part's summary, in part order.
 
     By default the parts run here, with one thread per core; ``workers``
@@ -263,7 +270,7 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
 
     report()
     if scheduler is not None:
-        for _ in _run_dask(job, todo, scheduler):
+        for _ in _run_dask(job, todo, scheduler, scheduler_timeout):
             finished += 1
             report()
     elif workers is None or workers == 1 or len(todo) <= 1:
@@ -295,16 +302,16 @@ def run_parts(job: Job, parts: list, done: set, workers: int | None = None, sche
     return [load_summary(job.folder, rows) for rows in parts]
 
 
-def _run_dask(job, todo, scheduler):
+def _run_dask(job, todo, scheduler, timeout=SCHEDULER_TIMEOUT):
     try:
         from distributed import Client, as_completed  # optional: lsgis[dask], only for a scheduler
         from distributed import wait as distributed_wait  # optional, as above
     except ImportError:
-        raise OptionError("--scheduler: dask.distributed is not installed (pip install 'lsgis[dask]')") from None
+        raise OptionError("scheduler", "dask.distributed is not installed (pip install 'lsgis[dask]')") from None
     try:
-        client = Client(scheduler, timeout="20s")
+        client = Client(scheduler, timeout=f"{float(timeout):g}s")
     except (OSError, TimeoutError) as exc:
-        raise OptionError(f"--scheduler: cannot reach {scheduler}: {exc}") from None
+        raise OptionError("scheduler", f"cannot reach {scheduler}: {exc}") from None
     with client:
         remote_job = client.scatter(job, broadcast=True)
         futures = client.map(run_part, [remote_job] * len(todo), todo, pure=False)

@@ -199,7 +199,8 @@ class LampModel:
     def _affine_applies(self, shape) -> bool:
         """Whether :meth:`correct` is ``frame * scale - offset`` for frames of this shape: it is not without
         gains, with luma-guided chroma on colour, or on a frame of other bands than the model's (the
-        compositor rejects that one, named)."""
+        compositor rejects that one, named).
+        """
         colour = len(shape) == 3 and shape[2] == 3
         if self.gains is None or (self.chroma > 0 and colour):
             return False
@@ -208,7 +209,8 @@ class LampModel:
     def uniform_scale(self, position: int, shape):
         """The factor per band (float32) that :meth:`correct` multiplies a frame by when the flat field
         has no shape and there is no veil (evenly lit surveys); None otherwise, or where
-        :meth:`affine` is None."""
+        :meth:`affine` is None.
+        """
         factors = self._uniform_factors if self._affine_applies(shape) else None
         if factors is None:
             return None
@@ -217,7 +219,8 @@ class LampModel:
     @functools.cached_property
     def _uniform_factors(self):
         """:meth:`uniform_scale` of every frame at once, ``(per band (frames, bands), grey (frames,))``, or
-        None: made once per model (per frame it was 1.5 % of a LUSTRE-scale mosaic's compositing)."""
+        None: made once per model (per frame it was 1.5 % of a LUSTRE-scale mosaic's compositing).
+        """
         if self.gains is None or np.any(self.coefs[:, 1:, :]) or (self.veils is not None and np.any(self.veils)):
             return None
         # the constant term of each bin's surface (_poly_terms' first is 1), interpolated at each altitude
@@ -723,7 +726,8 @@ def _start_gains(overlaps, o, F, V, e, counts) -> np.ndarray:
     brightness ratios (:meth:`_Overlaps.gains`) once the veil ``V`` (None: none) and flat field ``F`` are taken
     out, at the subset's scale. The sweeps move a gain only slowly along a line of frames: a
     group of three frames that the subset missed started at 1 against their neighbours' 130
-    and came out white (3,000 evenly lit frames along lines that no other line overlaps)."""
+    and came out white (3,000 evenly lit frames along lines that no other line overlaps).
+    """
     good = counts >= START_SAMPLES
     if good.all():
         return e
@@ -783,7 +787,8 @@ class _LampFit:
 
     def _albedo(self, o, e, F, V, w=None):
         """Each cell's albedo given gains ``e``, surfaces ``F``, ``V`` and sample weights ``w`` (None: all 1,
-        without an array of ones: over all samples, each temporary is 88 MB per 11 million)."""
+        without an array of ones: over all samples, each temporary is 88 MB per 11 million).
+        """
         g = e[self.frame] * F
         r = o if V is None else o - e[self.frame] * V  # V None: no veil
         wg = g if w is None else w * g
@@ -1038,7 +1043,8 @@ class _GainGrid:
 
 def _gather(survey, results, per_channel, skip_bad_frames, progress, verb: str):
     """Concatenated samples of the frames, from ``results``: per frame in order, ``(samples, dtype)``
-    (``dtype`` None: not checked), or None for a frame that could not be read and is skipped."""
+    (``dtype`` None: not checked), or None for a frame that could not be read and is skipped.
+    """
     out, n = [], len(survey)
     kinds = _Kinds(survey, skip_bad_frames)
     for done, r in enumerate(results, start=1):
@@ -1243,7 +1249,7 @@ def plan_illumination(survey, clahe: bool = False, gain: bool = False, vignettin
     ImageError, OptionError
     """
     if not (isinstance(clip_limit, (int, float)) and clip_limit > 0):
-        raise OptionError(f"--clahe-clip: must be a positive number, got {clip_limit!r}")
+        raise OptionError("clip_limit", f"must be a positive number, got {clip_limit!r}")
     if int(sample) < 1:
         raise OptionError(f"vignetting sample: must be at least 1 frame, got {sample!r}")
     illum = Illumination(clahe=bool(clahe), clip_limit=float(clip_limit), tile_grid=tuple(tile_grid))
@@ -1307,7 +1313,7 @@ def plan_correction(survey, correction: str = "lamp", clahe: bool = False, norma
     ImageError
     """
     if correction not in CORRECTIONS:
-        raise OptionError(f"correction: {correction!r} is not one of {', '.join(CORRECTIONS)}")
+        raise OptionError("correction", f"{correction!r} is not one of {', '.join(CORRECTIONS)}")
     if clahe or normalise_gain or vignetting:
         return plan_illumination(survey, clahe=clahe, gain=normalise_gain, vignetting=vignetting, workers=workers,
                                  skip_bad_frames=skip_bad_frames, progress=progress)

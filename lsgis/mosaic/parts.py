@@ -9,6 +9,7 @@ PART_SUFFIX = ".seams.wkb"
 
 
 def part_stem(folder, rows) -> Path:
+    """A part's GeoTIFF in the work folder: ``partRRRRR-RRRRR.tif`` of its first and end tile rows."""
     return Path(folder) / f"part{rows[0]:05d}-{rows[1]:05d}.tif"
 
 

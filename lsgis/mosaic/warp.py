@@ -92,7 +92,7 @@ class FrameWarper:
                                    borderValue=float("inf"))
 
     def for_grid(self, grid: MosaicGrid) -> "FrameWarper":
-        """This warper onto another grid (a coarser one for the multiband bands), sharing its maps."""
+        """A copy of this warper onto another grid (a coarser one for the multiband bands), sharing its maps."""
         other = copy.copy(self)
         other.grid = grid
         return other
@@ -158,7 +158,8 @@ class BandWarp:
 
     def want(self, k, factor, row, col, rows, cols, fine=None):
         """Say that :meth:`low` (``fine`` None) or :meth:`upsampled` onto the grid coarsened by ``fine``
-        will ask for ``L_k`` on this window: the first :meth:`low` of ``k`` warps the union at once."""
+        will ask for ``L_k`` on this window: the first :meth:`low` of ``k`` warps the union at once.
+        """
         if fine is not None and fine != factor:
             q = factor // fine
             (row, r1), (col, c1) = cover(row, rows, q), cover(col, cols, q)
@@ -176,7 +177,8 @@ class BandWarp:
 
     def score(self, factor, row, col, rows, cols):
         """The nadir score on the grid coarsened by ``factor`` > 1, extended beyond the frame's edge
-        (:func:`lsgis.mosaic.blend._extend`; ``inf`` further out)."""
+        (:func:`lsgis.mosaic.blend._extend`; ``inf`` further out).
+        """
         got = None if self.coarse is None else _inside(self.coarse.scores.get(factor), row, col, rows, cols)
         if got is not None:
             return got
@@ -200,7 +202,8 @@ class BandWarp:
 
     def upsampled(self, k, level, factor, row, col, rows, cols):
         """``L_k`` on ``level``'s grid, upsampled onto the grid coarsened by ``factor``: the values
-        the band sum gives ``L_k`` there (:func:`lsgis.mosaic.blend.upsample`)."""
+        the band sum gives ``L_k`` there (:func:`lsgis.mosaic.blend.upsample`).
+        """
         q = level.factor // factor
         if q == 1:
             return self.low(k, factor, row, col, rows, cols)

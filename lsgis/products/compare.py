@@ -22,6 +22,7 @@ navigation reads 5 cm too far east gives ``dx = +0.05``.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,12 +31,13 @@ import numpy as np
 import rasterio
 from affine import Affine
 from rasterio.enums import Resampling
+from rasterio.errors import NotGeoreferencedWarning, RasterioError
 from rasterio.warp import reproject, transform_bounds
 from rasterio.windows import Window, from_bounds
 
 from lsgis.core.grid import window_transform
-from lsgis.errors import InputError, OptionError
-from lsgis.io.output import OutputSet, check_writable
+from lsgis.errors import InputError, LsgisError, OptionError
+from lsgis.io.output import OutputSet, check_writable, write_error
 from lsgis.mosaic.cog import cog_profile, write_cog
 from lsgis.results import plain
 
@@ -188,6 +190,8 @@ def estimate_shift(a, b, block: int | None = None, max_blocks: int = 49, iterati
     InputError
         The mosaics do not overlap or the overlap is too small or textureless.
     """
+    # Long: the blocks' phase correlation, refinement and robust combination share
+    # their arrays; each block's work is _phase_shift / _lk_residual.
     s = abs(a.transform.a)
     bb = transform_bounds(b.crs, a.crs, *b.bounds) if b.crs != a.crs else tuple(b.bounds)
     left, bottom = max(a.bounds.left, bb[0]), max(a.bounds.bottom, bb[1])
@@ -277,7 +281,8 @@ def estimate_shift(a, b, block: int | None = None, max_blocks: int = 49, iterati
 
 
 def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 4.0, threshold: float | None = None,
-                    shift=None, clean_px: int = 1, compress: str = "DEFLATE", progress=None) -> CompareResult:
+                    shift=None, clean_px: int = 1, compress: str = "DEFLATE", progress=None,
+                    overwrite=True) -> CompareResult:
     """Co-register mosaic ``b`` onto mosaic ``a``, write their difference and a change mask.
 
     Parameters
@@ -314,17 +319,36 @@ def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 
     output = Path(output)
     changes_path = Path(changes_path) if changes_path is not None else output.with_name(output.stem + ".changes.tif")
     if not (k_sigma > 0 and math.isfinite(k_sigma)):
-        raise OptionError(f"--k-sigma: must be a positive number, got {k_sigma!r}")
+        raise OptionError("k_sigma", f"must be a positive number, got {k_sigma!r}")
     if threshold is not None and not (threshold > 0 and math.isfinite(threshold)):
-        raise OptionError(f"--threshold: must be a positive number, got {threshold!r}")
+        raise OptionError("threshold", f"must be a positive number, got {threshold!r}")
     if clean_px < 0:
-        raise OptionError(f"--clean: must be >= 0 pixels, got {clean_px!r}")
-    check_writable(output, inputs=[a_path, b_path])
-    check_writable(changes_path, inputs=[a_path, b_path, output])
+        raise OptionError("clean_px", f"must be >= 0 pixels, got {clean_px!r}")
+    if shift is not None and not (len(shift) == 2 and all(math.isfinite(float(v)) for v in shift)):
+        raise OptionError("shift", f"give DX DY as finite numbers of metres, got {tuple(shift)!r}")
+    check_writable(output, inputs=[a_path, b_path], overwrite=overwrite)
+    check_writable(changes_path, inputs=[a_path, b_path, output], overwrite=overwrite)
     if changes_path.resolve() == output.resolve():
-        raise OptionError(f"--changes: {changes_path} is the difference's own path")
+        raise OptionError("changes_path", f"{changes_path} is the difference's own path")
     profile = cog_profile(compress)
+    try:
+        with warnings.catch_warnings():
+            # A raster without a geotransform is reported once, as an error ("has no CRS").
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            result = _compare(a_path, b_path, output, changes_path, k_sigma, threshold, shift, clean_px, profile,
+                              progress)
+    except LsgisError:
+        raise
+    except (OSError, RasterioError) as exc:  # the inputs were opened and checked: writing failed (disk full)
+        raise write_error(output, exc) from None
+    if progress is not None:
+        progress(1.0, "done")
+    return result
 
+
+def _compare(a_path, b_path, output, changes_path, k_sigma, threshold, shift, clean_px, profile,
+             progress) -> CompareResult:
+    """:func:`compare_mosaics` once its parameters are checked: co-register, then the two passes, then the COGs."""
     with _open(a_path, "a") as a, _open(b_path, "b") as b:
         if not a.crs.is_projected:
             raise InputError(a_path, "is not in a projected CRS (metres)", field="a")
@@ -341,57 +365,14 @@ def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 
                         transform=a.transform, tiled=True, blockxsize=512, blockysize=512, compress="NONE",
                         sparse_ok=True)
             try:
-                # Pass 1: the difference, strip by strip; a sample of it for the robust sigma.
-                samples, valid_count = [], 0
-                rng = np.random.default_rng(0)
-                with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), \
-                        rasterio.open(stage_diff, "w", dtype="float32", nodata=float("nan"), **base) as dst:
-                    for r in range(0, a.height, STRIP):
-                        win = Window(0, r, a.width, min(STRIP, a.height - r))
-                        da, ma = _luminance(a, win)
-                        db = resample_onto(b, window_transform(a.transform, win.col_off, win.row_off), da.shape,
-                                           a.crs, shift)
-                        valid = ma & np.isfinite(db)
-                        if valid.any():
-                            # The outermost valid pixel mixes b's data with its empty border.
-                            valid &= cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-                        diff = np.where(valid, db - da, np.nan).astype(np.float32)
-                        dst.write(diff, 1, window=win)
-                        dst.write_mask(valid.astype(np.uint8) * 255, window=win)
-                        vals = diff[valid]
-                        valid_count += len(vals)
-                        if len(vals) > 200_000:
-                            vals = rng.choice(vals, 200_000, replace=False)
-                        samples.append(vals)
-                        if progress is not None:
-                            progress(0.5 + 0.25 * (r + win.height) / a.height, "difference")
-                sample = np.concatenate(samples) if samples else np.empty(0)
+                sample, valid_count = _write_difference(a, b, stage_diff, base, shift, progress)
                 if not len(sample):
                     raise InputError(b_path, f"has no valid pixel in common with {a_path} after co-registration",
                                      field="b")
                 med = float(np.median(sample))
                 sigma = float(1.4826 * np.median(np.abs(sample - med)))
                 thr = float(threshold) if threshold is not None else k_sigma * max(sigma, 1e-6)
-
-                # Pass 2: the change mask from the staged difference.
-                changed_count = 0
-                kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clean_px + 1,) * 2) if clean_px else None
-                with rasterio.open(stage_diff) as sd, rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), \
-                        rasterio.open(stage_changes, "w", dtype="uint8", nodata=255, **base) as dst:
-                    for r in range(0, a.height, STRIP):
-                        # Overlap the strips by the kernel radius so the opening is seamless.
-                        r0, r1 = max(0, r - clean_px), min(a.height, r + STRIP + clean_px)
-                        diff = sd.read(1, window=Window(0, r0, a.width, r1 - r0))
-                        valid = np.isfinite(diff)
-                        change = (np.abs(np.where(valid, diff - med, 0)) > thr).astype(np.uint8)
-                        if kernel is not None:
-                            change = cv2.morphologyEx(change, cv2.MORPH_OPEN, kernel)
-                        keep = slice(r - r0, r - r0 + min(STRIP, a.height - r))
-                        change, valid = change[keep], valid[keep]
-                        changed_count += int(change[valid].sum())
-                        win = Window(0, r, a.width, change.shape[0])
-                        dst.write(np.where(valid, change, 255).astype(np.uint8), 1, window=win)
-                        dst.write_mask(valid.astype(np.uint8) * 255, window=win)
+                changed_count = _write_changes(stage_diff, stage_changes, base, med, thr, clean_px)
                 if progress is not None:
                     progress(0.85, "writing COGs")
                 write_cog(stage_diff, tmp_diff, dict(profile))
@@ -403,7 +384,59 @@ def compare_mosaics(a_path, b_path, output, changes_path=None, k_sigma: float = 
                 for p in (stage_diff, stage_changes):
                     if p.exists():
                         p.unlink()
-    if progress is not None:
-        progress(1.0, "done")
     return CompareResult(output, changes_path, shift, (shift[0] / s, -shift[1] / s), nblocks, spread, sigma, thr,
                          changed_count / max(valid_count, 1), changed_count * s * s, valid_count * s * s)
+
+
+def _write_difference(a, b, path, base, shift, progress):
+    """Pass 1: ``b`` shifted onto ``a``'s grid minus ``a``, strip by strip, to ``path``.
+
+    Returns a sample of the valid differences (for the robust sigma) and the valid pixel count.
+    """
+    samples, valid_count = [], 0
+    rng = np.random.default_rng(0)
+    with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), \
+            rasterio.open(path, "w", dtype="float32", nodata=float("nan"), **base) as dst:
+        for r in range(0, a.height, STRIP):
+            win = Window(0, r, a.width, min(STRIP, a.height - r))
+            da, ma = _luminance(a, win)
+            db = resample_onto(b, window_transform(a.transform, win.col_off, win.row_off), da.shape, a.crs, shift)
+            valid = ma & np.isfinite(db)
+            if valid.any():
+                # The outermost valid pixel mixes b's data with its empty border.
+                valid &= cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+            diff = np.where(valid, db - da, np.nan).astype(np.float32)
+            dst.write(diff, 1, window=win)
+            dst.write_mask(valid.astype(np.uint8) * 255, window=win)
+            vals = diff[valid]
+            valid_count += len(vals)
+            if len(vals) > 200_000:
+                vals = rng.choice(vals, 200_000, replace=False)
+            samples.append(vals)
+            if progress is not None:
+                progress(0.5 + 0.25 * (r + win.height) / a.height, "difference")
+    return (np.concatenate(samples) if samples else np.empty(0)), valid_count
+
+
+def _write_changes(diff_path, path, base, med, thr, clean_px) -> int:
+    """Pass 2: the change mask from the staged difference, to ``path``; returns the changed pixel count."""
+    width, height = base["width"], base["height"]
+    changed_count = 0
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * clean_px + 1,) * 2) if clean_px else None
+    with rasterio.open(diff_path) as sd, rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), \
+            rasterio.open(path, "w", dtype="uint8", nodata=255, **base) as dst:
+        for r in range(0, height, STRIP):
+            # Overlap the strips by the kernel radius so the opening is seamless.
+            r0, r1 = max(0, r - clean_px), min(height, r + STRIP + clean_px)
+            diff = sd.read(1, window=Window(0, r0, width, r1 - r0))
+            valid = np.isfinite(diff)
+            change = (np.abs(np.where(valid, diff - med, 0)) > thr).astype(np.uint8)
+            if kernel is not None:
+                change = cv2.morphologyEx(change, cv2.MORPH_OPEN, kernel)
+            keep = slice(r - r0, r - r0 + min(STRIP, height - r))
+            change, valid = change[keep], valid[keep]
+            changed_count += int(change[valid].sum())
+            win = Window(0, r, width, change.shape[0])
+            dst.write(np.where(valid, change, 255).astype(np.uint8), 1, window=win)
+            dst.write_mask(valid.astype(np.uint8) * 255, window=win)
+    return changed_count

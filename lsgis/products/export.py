@@ -140,7 +140,6 @@ def read_polygons(spec, dst_crs):
         Missing file or layer, several layers and none named, no polygon, or
         a geometry other than (multi)polygons.
     """
-
     path, layer = _parse_polygon_spec(spec)
     layer = resolve_layer(path, layer)
     try:
@@ -155,7 +154,7 @@ def read_polygons(spec, dst_crs):
     bad = ~np.isin(types, [shapely.GeometryType.POLYGON, shapely.GeometryType.MULTIPOLYGON])
     if bad.any():
         raise InputError(path, f"layer '{layer}': a {geoms[bad][0].geom_type} "
-                         "geometry; --polygon takes polygons")
+                         "geometry; `polygon` takes polygons")
     src_crs = meta.get("crs")
     if src_crs:
         src = pyproj.CRS.from_user_input(src_crs)
@@ -170,13 +169,13 @@ def _check_window(window, width, height) -> tuple:
     try:
         col, row, w, h = (int(v) for v in window)
     except (TypeError, ValueError):
-        raise OptionError("--window: give COL ROW WIDTH HEIGHT, whole pixels") from None
+        raise OptionError("window", "give COL ROW WIDTH HEIGHT, whole pixels") from None
     if any(int(v) != v for v in window):
-        raise OptionError("--window: give COL ROW WIDTH HEIGHT, whole pixels")
+        raise OptionError("window", "give COL ROW WIDTH HEIGHT, whole pixels")
     if w <= 0 or h <= 0:
-        raise OptionError(f"--window: width and height must be positive, got {w} x {h}")
+        raise OptionError("window", f"width and height must be positive, got {w} x {h}")
     if col < 0 or row < 0 or col + w > width or row + h > height:
-        raise OptionError(f"--window: {col} {row} {w} {h} is not inside the mosaic's {width} x {height} pixels")
+        raise OptionError("window", f"{col} {row} {w} {h} is not inside the mosaic's {width} x {height} pixels")
     return (col, row, w, h)
 
 
@@ -185,7 +184,7 @@ def _esri_wkt(crs) -> str:
 
 
 def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, quality=90,
-                progress=None) -> ExportResult:
+                progress=None, overwrite=True) -> ExportResult:
     """Write part of a mosaic, georeferenced, for other GIS software.
 
     Give exactly one of ``bbox``, ``polygon`` and ``window``.
@@ -227,22 +226,25 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
         An output cannot be written. On any error nothing is left at the
         output path or its sidecars.
     """
-    given = [name for name, v in (("--bbox", bbox), ("--polygon", polygon), ("--window", window)) if v]
+    # Long: checks, the window (from a box, a polygon or pixels) and the strip-wise
+    # writing with its sidecars run under one OutputSet, which must cover them all.
+    given = [f"`{name}`" for name, v in (("bbox", bbox), ("polygon", polygon), ("window", window)) if v]
     if len(given) != 1:
-        raise OptionError("give one of --bbox XMIN YMIN XMAX YMAX, --polygon FILE[:LAYER] or "
-                          "--window COL ROW WIDTH HEIGHT" + (f" (got {' and '.join(given)})" if given else ""))
+        raise OptionError("give one of `bbox` XMIN YMIN XMAX YMAX, `polygon` FILE[:LAYER] or "
+                          "`window` COL ROW WIDTH HEIGHT" + (f" (got {' and '.join(given)})" if given else ""))
     output_path = Path(output_path)
     ext = output_path.suffix.lower()
     if ext not in EXPORT_FORMATS:
-        raise OptionError(f"-o: {output_path.name}: unknown extension {output_path.suffix or '(none)'!r} "
+        raise OptionError("output_path", f"{output_path.name}: unknown extension {output_path.suffix or '(none)'!r} "
                           f"(use {', '.join(EXPORT_FORMATS)})")
     fmt = EXPORT_FORMATS[ext]
     if not (isinstance(quality, int) and 1 <= quality <= 100):
-        raise OptionError(f"--quality: must be a whole number in 1-100, got {quality!r}")
+        raise OptionError("quality", f"must be a whole number in 1-100, got {quality!r}")
     mosaic_path = Path(mosaic_path)
     if not mosaic_path.is_file():
         raise InputError(mosaic_path, "not found")
-    check_writable(output_path, inputs=[mosaic_path, polygon and _parse_polygon_spec(polygon)[0]])
+    check_writable(output_path, inputs=[mosaic_path, polygon and _parse_polygon_spec(polygon)[0]],
+                   overwrite=overwrite)
     try:
         src = rasterio.open(mosaic_path)
     except rasterio.errors.RasterioIOError as exc:
@@ -260,29 +262,30 @@ def export_area(mosaic_path, output_path, bbox=None, polygon=None, window=None, 
             if bbox is not None:
                 xmin, ymin, xmax, ymax = (float(v) for v in bbox)
                 if not all(math.isfinite(v) for v in bbox) or not (xmax > xmin and ymax > ymin):
-                    raise OptionError("--bbox: give XMIN YMIN XMAX YMAX with XMAX > XMIN and YMAX > YMIN")
-                what = f"--bbox {xmin:g} {ymin:g} {xmax:g} {ymax:g}"
+                    raise OptionError("bbox", "give XMIN YMIN XMAX YMAX with XMAX > XMIN and YMAX > YMIN")
+                what = ("bbox", f"{xmin:g} {ymin:g} {xmax:g} {ymax:g}")
             else:
                 shape = read_polygons(polygon, src.crs)
                 xmin, ymin, xmax, ymax = shape.bounds
-                what = f"--polygon {polygon}"
+                what = ("polygon", str(polygon))
             win = snap_bbox(T, src.width, src.height, (xmin, ymin, xmax, ymax))
             if win is None:
                 b = src.bounds
-                raise OptionError(f"{what}: outside the mosaic (its bounds are {b.left:.3f} {b.bottom:.3f} "
+                raise OptionError(what[0], f"{what[1]} is outside the mosaic (its bounds are "
+                                  f"{b.left:.3f} {b.bottom:.3f} "
                                   f"{b.right:.3f} {b.top:.3f})")
         col, row, w, h = win
         bands = [i + 1 for i, ci in enumerate(src.colorinterp) if ci != ColorInterp.alpha] or [1]
         dtype = src.dtypes[bands[0] - 1]
         if fmt["driver"] == "JPEG":
             if dtype != "uint8" or len(bands) not in (1, 3):
-                raise OptionError(f"-o {output_path.name}: JPEG takes 8-bit grey or RGB, the mosaic has "
+                raise OptionError("output_path", f"{output_path.name}: JPEG takes 8-bit grey or RGB, the mosaic has "
                                   f"{len(bands)} band(s) of {dtype}; export to .tif or .png")
             if max(w, h) > JPEG_MAX_SIDE:
-                raise OptionError(f"-o {output_path.name}: {w} x {h} px is larger than JPEG allows "
+                raise OptionError("output_path", f"{output_path.name}: {w} x {h} px is larger than JPEG allows "
                                   f"({JPEG_MAX_SIDE}); export to .tif")
         if fmt["driver"] == "PNG" and dtype not in ("uint8", "uint16"):
-            raise OptionError(f"-o {output_path.name}: PNG takes 8- or 16-bit data, the mosaic is {dtype}")
+            raise OptionError("output_path", f"{output_path.name}: PNG takes 8- or 16-bit data, the mosaic is {dtype}")
         transform = window_transform(T, col, row)
 
         alpha = fmt["driver"] == "PNG"

@@ -226,4 +226,4 @@ def geometry_from_wkt(wkt):
     try:
         return shapely.from_wkt(wkt)
     except shapely.errors.GEOSException as exc:
-        raise OptionError(f"--wkt: not a geometry: {exc}") from None
+        raise OptionError("wkt", f"not a geometry: {exc}") from None

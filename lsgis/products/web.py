@@ -249,7 +249,7 @@ def _commit(tmp: Path, out_dir: Path) -> None:
 
 
 def write_site(mosaic, gpkg, out_dir, images=None, thumbnails=True, title=None, show_footprints=True,
-               progress=None) -> WebResult:
+               progress=None, overwrite=True) -> WebResult:
     """Write a static web viewer of a mosaic and its survey GeoPackage into a folder.
 
     Parameters
@@ -260,8 +260,8 @@ def write_site(mosaic, gpkg, out_dir, images=None, thumbnails=True, title=None, 
         Its GeoPackage (``lsgis cog --gpkg`` or ``lsgis footprints``): the
         ``footprints`` layer, and ``track`` when present.
     out_dir : path-like
-        The site folder: new, empty, or an earlier site (which is replaced);
-        any other folder is refused.
+        The site folder: new, empty, or an earlier site (which is replaced,
+        unless ``overwrite`` is False); any other folder is refused.
     images : path-like, optional
         Folder the footprints' image paths are relative to (the navigation
         file's), or that holds the images by name; default the GeoPackage's
@@ -288,7 +288,6 @@ def write_site(mosaic, gpkg, out_dir, images=None, thumbnails=True, title=None, 
     OutputError
         ``out_dir`` is a folder other than an lsgis site, or cannot be written.
     """
-
     mosaic, gpkg, out_dir = Path(mosaic), Path(gpkg), Path(out_dir)
     stages = Stages(progress, {"read": 1, "mosaic": 4, "thumbnails": 4, "page": 1})
     info = _check_mosaic(mosaic)
@@ -300,6 +299,8 @@ def write_site(mosaic, gpkg, out_dir, images=None, thumbnails=True, title=None, 
     if images is not None and not Path(images).is_dir():
         raise InputError(images, "no such images folder")
     replaced = _check_out_dir(out_dir, (mosaic, gpkg, images))
+    if replaced and not overwrite:
+        raise OutputError(f"{out_dir}: holds an lsgis web site (`overwrite` replaces it)")
     stages.report("read", 0.0, "reading footprints")
     polygons, columns = _read(gpkg, "footprints")
     tracks = np.empty(0, dtype=object)

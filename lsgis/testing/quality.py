@@ -98,7 +98,7 @@ def albedo_rms(mosaic, valid, albedo) -> float:
     mosaic, albedo, ok = _usable(mosaic, valid, albedo)
     s = _fit(mosaic, albedo, ok)
     if not ok.any():
-        raise OptionError("albedo_rms: no valid pixel where the albedo is known")
+        raise OptionError("albedo_rms", "no valid pixel where the albedo is known")
     fitted = s[:, None] * albedo[:, ok]
     rms = np.sqrt(np.mean((mosaic[:, ok] - fitted) ** 2, axis=1))
     return float(np.mean(100.0 * rms / np.mean(fitted, axis=1)))

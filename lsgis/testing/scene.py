@@ -92,6 +92,7 @@ class Layer:
 
 
 def smoothstep(t):
+    """``3t^2 - 2t^3`` of ``t`` clipped to [0, 1]: 0 below 0, 1 above 1, smooth in between."""
     t = np.clip(t, 0.0, 1.0)
     return t * t * (3 - 2 * t)
 

@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 from lsgis.core.camera import Camera, camera_from_fov, undistort_points
 from lsgis.core.geometry import apply_homography, frame_footprints, frame_homography, principal_points_on_seafloor
 from lsgis.core.navigation import Navigation
-from lsgis.errors import OptionError
+from lsgis.errors import OptionError, OutputError
 from lsgis.io.camera import camera_to_dict
 from lsgis.io.fixes import write_fixes
 from lsgis.io.navigation import write_navigation
@@ -179,7 +179,7 @@ def realistic_options(**overrides) -> SynthOptions:
     names = set(SynthOptions.__dataclass_fields__)
     unknown = sorted(set(base) - names)
     if unknown:
-        raise OptionError(f"realistic_options: unknown option {unknown[0]!r}")
+        raise OptionError("realistic_options", f"unknown option {unknown[0]!r}")
     return SynthOptions(**base)
 
 
@@ -275,7 +275,7 @@ def lawnmower(opts: SynthOptions, rng) -> dict:
     """
     n = opts.frames
     if opts.pattern not in ("lawnmower", "grid"):
-        raise OptionError("--pattern: lawnmower or grid")
+        raise OptionError("pattern", "lawnmower or grid")
     n_ns = n if opts.pattern == "lawnmower" else (n + 1) // 2
     per_line = opts.frames_per_line or max(2, int(round(math.sqrt(n_ns * opts.line_spacing / opts.spacing))))
     x, y, heading, line = _track_lines(n_ns, per_line, opts.spacing, opts.line_spacing, opts.origin)
@@ -348,7 +348,7 @@ def ray_cast_image_to_map(camera: Camera, pose: dict, k: int):
     rays_n = rays_b @ R_nb.T
     t = -centre[2] / rays_n[:, 2]
     if np.any(t <= 0):
-        raise OptionError(f"synth: frame {k} would see the horizon; lower --attitude-deg")
+        raise OptionError("attitude_deg", f"frame {k} would see the horizon; lower it")
     ground = centre + t[:, None] * rays_n  # NED, down = 0 on the seafloor
     map_xy = np.column_stack([ground[:, 1], ground[:, 0]])
     return cv2.getPerspectiveTransform(corners.astype(np.float32),
@@ -422,9 +422,9 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
     """
     bands = seafloor.texture.shape[2] if seafloor.texture.ndim == 3 else 1
     if opts.seabed not in ("texture", "basalt"):
-        raise OptionError(f"seabed: {opts.seabed!r} is not one of texture, basalt")
+        raise OptionError("seabed", f"{opts.seabed!r} is not one of texture, basalt")
     if not 0.0 <= opts.sand <= 1.0:
-        raise OptionError(f"sand: {opts.sand} is not a fraction in [0, 1]")
+        raise OptionError("sand", f"{opts.sand} is not a fraction in [0, 1]")
     rock = Layer(seafloor.texture, seafloor.cell, seafloor.origin)
     seabed = Seabed(rock, bands, opts.seabed, opts.sand)
     if opts.seabed == "basalt":
@@ -440,7 +440,7 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
                              seafloor.origin)
     terrain = None
     if opts.relief < 0:
-        raise OptionError(f"relief: {opts.relief} must not be negative")
+        raise OptionError("relief", f"{opts.relief} must not be negative")
     if opts.relief > 0:
         rseed = opts.seed if opts.relief_seed is None else opts.relief_seed
         hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin)
@@ -504,7 +504,7 @@ def frame_rays(opts: SynthOptions, camera: Camera, pose: dict, k: int, xn, yn):
     for i in range(3):
         rays[:, i] = (R[i, 2] - R[i, 0] * yn + R[i, 1] * xn) * scale
     if np.any(rays[:, 2] >= -1e-6):
-        raise OptionError(f"synth: frame {k} would see the horizon; lower attitude_deg")
+        raise OptionError("synth", f"frame {k} would see the horizon; lower attitude_deg")
     return centre, rays, R, ref
 
 
@@ -521,7 +521,7 @@ def frame_lighting(opts: SynthOptions, camera: Camera, bands: int, R, ref) -> Li
             axes_b[i] = [math.sin(tilt) * toward[0], math.sin(tilt) * toward[1], math.cos(tilt)]
     c = np.asarray(opts.attenuation, float)
     if len(c) != 3:
-        raise OptionError(f"attenuation: three coefficients (R, G, B), not {len(c)}")
+        raise OptionError("attenuation", f"three coefficients (R, G, B), not {len(c)}")
     att = c if bands == 3 else c[1:2]
     return Lighting(ref + lamps_b @ R.T, axes_b @ R.T, opts.lamp_power,
                     beam_exponent(opts.lamp_beam_deg) if len(lamps_b) else 1.0, att, opts.backscatter)
@@ -586,22 +586,22 @@ def check_realistic(opts: SynthOptions) -> None:
     try:
         lamps = np.asarray(opts.lamps, dtype=float)
     except (TypeError, ValueError):
-        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions") from None
+        raise OptionError("lamps", f"{opts.lamps!r} is not a list of (forward, starboard, down) positions") from None
     if lamps.size and (lamps.ndim != 2 or lamps.shape[1] != 3 or not np.isfinite(lamps).all()):
-        raise OptionError(f"lamps: {opts.lamps!r} is not a list of (forward, starboard, down) positions")
+        raise OptionError("lamps", f"{opts.lamps!r} is not a list of (forward, starboard, down) positions")
     if not 0 < opts.lamp_beam_deg < 90:
-        raise OptionError(f"lamp_beam_deg: {opts.lamp_beam_deg} is not between 0 and 90 degrees")
+        raise OptionError("lamp_beam_deg", f"{opts.lamp_beam_deg} is not between 0 and 90 degrees")
     if not 0 <= opts.lamp_tilt_deg < 90:
-        raise OptionError(f"lamp_tilt_deg: {opts.lamp_tilt_deg} is not between 0 and 90 degrees")
+        raise OptionError("lamp_tilt_deg", f"{opts.lamp_tilt_deg} is not between 0 and 90 degrees")
     if len(opts.attenuation) != 3 or min(opts.attenuation) < 0:
-        raise OptionError(f"attenuation: {opts.attenuation!r} is not three coefficients >= 0 (R, G, B)")
+        raise OptionError("attenuation", f"{opts.attenuation!r} is not three coefficients >= 0 (R, G, B)")
     for name in ("lamp_power", "backscatter", "vignetting", "noise", "exposure"):
         if not getattr(opts, name) >= 0:
-            raise OptionError(f"{name}: {getattr(opts, name)} must not be negative")
+            raise OptionError(name, f"{getattr(opts, name)} must not be negative")
     if not 0 < opts.exposure_target <= 1:
-        raise OptionError(f"exposure_target: {opts.exposure_target} is not a fraction of full scale in (0, 1]")
+        raise OptionError("exposure_target", f"{opts.exposure_target} is not a fraction of full scale in (0, 1]")
     if opts.albedo_cell is not None and not opts.albedo_cell > 0:
-        raise OptionError(f"albedo_cell: {opts.albedo_cell} must be positive")
+        raise OptionError("albedo_cell", f"{opts.albedo_cell} must be positive")
 
 
 def _survey_bounds(opts: SynthOptions, pose: dict) -> tuple:
@@ -619,7 +619,7 @@ def write_albedo(path, scene: Scene, bounds, cell: float, crs, block_rows: int =
     xmin, ymin, xmax, ymax = bounds
     w, h = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
     if w * h > 200e6:
-        raise OptionError(f"albedo_cell: {cell} m makes a {w} x {h} albedo.tif; use a larger cell")
+        raise OptionError("albedo_cell", f"{cell} m makes a {w} x {h} albedo.tif; use a larger cell")
     transform = Affine(cell, 0, xmin, 0, -cell, ymax)
     xs = xmin + (np.arange(w) + 0.5) * cell
     with atomic_path(path) as tmp:
@@ -650,7 +650,7 @@ def write_dem(path, scene: Scene, bounds, cell: float, crs) -> Path:
     return Path(path)
 
 
-def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dict:
+def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwrite: bool = True) -> dict:
     """Render a synthetic survey into ``out_dir``.
 
     Writes ``images/``, ``navigation.txt`` (Table A1 layout), ``camera.json``,
@@ -673,19 +673,23 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
     dict with the paths written and the :class:`Seafloor` (plus ``scene``,
     ``gains`` for realistic surveys).
     """
+    # Long: renders one survey's files in order (frames, navigation, camera, truths)
+    # from one random state; each file is a call already.
     opts = opts or SynthOptions()
     if opts.frames < 1:
-        raise OptionError("--frames: must be at least 1")
+        raise OptionError("frames", "must be at least 1")
     if opts.image_format not in IMAGE_FORMATS:
-        raise OptionError(f"--format: one of {', '.join(IMAGE_FORMATS)}")
+        raise OptionError("image_format", f"one of {', '.join(IMAGE_FORMATS)}")
     if opts.bits not in (8, 16):
-        raise OptionError("--bits: 8 or 16")
+        raise OptionError("bits", "8 or 16")
     realistic = is_realistic(opts)
     if realistic:
         check_realistic(opts)
     if opts.jpeg_quality is not None and not (1 <= opts.jpeg_quality <= 100 and opts.bits == 8):
-        raise OptionError(f"jpeg_quality: {opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
+        raise OptionError("jpeg_quality", f"{opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
     out = Path(out_dir)
+    if not overwrite and out.is_dir() and any(out.iterdir()):
+        raise OutputError(f"{out}: exists and is not empty (`overwrite` renders into it anyway)")
     (out / "images").mkdir(parents=True, exist_ok=True)
     camera = opts.camera()
     rng = np.random.default_rng(opts.seed)
@@ -703,7 +707,7 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
             pose["height"] = pose["altitude"].copy()
             pose["altitude"] = pose["height"] - scene.terrain.height(pose["x"], pose["y"])
             if pose["altitude"].min() < 0.5:
-                raise OptionError(f"relief: {opts.relief} m brings the vehicle within "
+                raise OptionError("relief", f"{opts.relief} m brings the vehicle within "
                                   f"{pose['altitude'].min():.2f} m of the seafloor; raise altitude")
     ext = "jpg" if opts.jpeg_quality is not None else opts.image_format
     names = [f"images/frame_{k:05d}.{ext}" for k in range(opts.frames)]
@@ -720,7 +724,7 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None) -> dic
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
         if not cv2.imwrite(str(out / names[k]), img, flags):
-            raise OptionError(f"synth: cannot write {out / names[k]}")
+            raise OptionError("synth", f"cannot write {out / names[k]}")
 
     with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
         for done, _ in enumerate(pool.map(render_one, range(opts.frames)), start=1):
@@ -812,7 +816,6 @@ def load_seafloor(survey_dir) -> Seafloor:
 
 def overlapping_pairs(camera: Camera, truth: Navigation, min_overlap: float = 0.2) -> np.ndarray:
     """Frame pairs whose TRUE footprints share at least ``min_overlap`` of a frame, shape (P, 2)."""
-
     H = frame_homography(camera, truth.x, truth.y, truth.altitude, truth.heading, truth.pitch, truth.roll)
     polygons = shapely.polygons(frame_footprints(camera, H))
     a, b = shapely.STRtree(polygons).query(polygons, predicate="intersects")

@@ -94,11 +94,15 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
     def createInstance(self):  # noqa: N802
         return type(self)()
 
+    #: The toolbox group (docs/qgis.md): "mosaic", "navigation" or "toolkit"; its title is GROUPS[GROUP].
+    GROUP = "toolkit"
+    GROUPS = {"mosaic": "Mosaic", "navigation": "Navigation", "toolkit": "Toolkit"}
+
     def group(self):
-        return ""
+        return self.tr(self.GROUPS[self.GROUP])
 
     def groupId(self):  # noqa: N802
-        return ""
+        return self.GROUP
 
     def helpUrl(self):  # noqa: N802
         return "https://github.com/lsgis/lsgis/blob/main/docs/qgis.md"
@@ -216,6 +220,8 @@ def crs_string(crs: QgsCoordinateReferenceSystem) -> str:
 class BuildMosaicAlgorithm(LsgisAlgorithm):
     """``lsgis:buildmosaic``: the navigation-based mosaic (COG) and the survey GeoPackage."""
 
+    GROUP = "mosaic"
+
     PIXEL_SIZE, BLEND, OUTPUT_MOSAIC = "PIXEL_SIZE", "BLEND", "OUTPUT_MOSAIC"
     NO_CORRECTION = "NO_CORRECTION"
 
@@ -279,6 +285,8 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
 class FootprintsAlgorithm(LsgisAlgorithm):
     """``lsgis:footprints``: footprints, track and coverage only; no frame decoded."""
 
+    GROUP = "mosaic"
+
     def name(self):
         return "footprints"
 
@@ -312,6 +320,8 @@ class FootprintsAlgorithm(LsgisAlgorithm):
 
 class FindFramesAlgorithm(LsgisAlgorithm):
     """``lsgis:findframes``: the frames that see each input feature (or an extent)."""
+
+    GROUP = "toolkit"
 
     GPKG, INPUT, EXTENT, LIMIT, OUTPUT = "GPKG", "INPUT", "EXTENT", "LIMIT", "OUTPUT"
 

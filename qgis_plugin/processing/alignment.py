@@ -67,6 +67,8 @@ class AlignmentAlgorithm(LsgisAlgorithm):
 class OptimizeAlgorithm(AlignmentAlgorithm):
     """``lsgis:optimize``: the navigation globally aligned from registered frame pairs (``lsgis optimize``)."""
 
+    GROUP = "navigation"
+
     FIXES, FIDUCIALS, FORCE, ROUNDS = "FIXES", "FIDUCIALS", "FORCE", "ROUNDS"
     NAV_SIGMA, HEADING_SIGMA = "NAV_SIGMA", "HEADING_SIGMA"
     ATTITUDE_SIGMA, ALTITUDE_SIGMA, MOTION_SIGMA = "ATTITUDE_SIGMA", "ALTITUDE_SIGMA", "MOTION_SIGMA"
@@ -177,6 +179,8 @@ class OptimizeAlgorithm(AlignmentAlgorithm):
 
 class HeadingAlgorithm(AlignmentAlgorithm):
     """``lsgis:heading``: each frame's heading rebuilt from consecutive registrations and the track."""
+
+    GROUP = "navigation"
 
     WINDOW, STEP, FIT, MAX_GAP, KEEP_UNRECOVERED = "WINDOW", "STEP", "FIT", "MAX_GAP", "KEEP_UNRECOVERED"
     FRAMES, RECOVERED, INTERPOLATED, UNRECOVERED = "FRAMES", "RECOVERED", "INTERPOLATED", "UNRECOVERED"

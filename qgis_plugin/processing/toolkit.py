@@ -94,6 +94,8 @@ def load_on_completion(context, path, name, output, post_processor=None, vector=
 class ExportAreaAlgorithm(LsgisAlgorithm):
     """``lsgis:exportarea``: an area of a mosaic as GeoTIFF, PNG or JPEG with world file (``lsgis export``)."""
 
+    GROUP = "toolkit"
+
     INPUT, EXTENT, POLYGON, QUALITY, OUTPUT = "INPUT", "EXTENT", "POLYGON", "QUALITY", "OUTPUT"
 
     def name(self):
@@ -191,6 +193,8 @@ class ExportAreaAlgorithm(LsgisAlgorithm):
 class SelectFramesAlgorithm(LsgisAlgorithm):
     """``lsgis:selectframes``: a navigation subset with at most F overlap between kept frames (``lsgis select``)."""
 
+    GROUP = "navigation"
+
     MAX_OVERLAP, OUTPUT, SELECTED, FRAMES = "MAX_OVERLAP", "OUTPUT", "SELECTED", "FRAMES"
 
     def name(self):
@@ -231,6 +235,8 @@ class SelectFramesAlgorithm(LsgisAlgorithm):
 
 class CompareMosaicsAlgorithm(LsgisAlgorithm):
     """``lsgis:comparemosaics``: co-register two mosaics, their difference and a change mask (``lsgis compare``)."""
+
+    GROUP = "toolkit"
 
     A, B, K_SIGMA, THRESHOLD, CLEAN = "A", "B", "K_SIGMA", "THRESHOLD", "CLEAN"
     OUTPUT_DIFF, OUTPUT_CHANGES = "OUTPUT_DIFF", "OUTPUT_CHANGES"
@@ -315,6 +321,8 @@ class CompareMosaicsAlgorithm(LsgisAlgorithm):
 class WriteGmmlAlgorithm(LsgisAlgorithm):
     """``lsgis:writegmml``: the survey's GMML file, the mosaic's blueprint (``lsgis gmml``)."""
 
+    GROUP = "toolkit"
+
     PIXEL_SIZE, OUTPUT, FRAMES = "PIXEL_SIZE", "OUTPUT", "FRAMES"
 
     def name(self):
@@ -355,6 +363,8 @@ class WriteGmmlAlgorithm(LsgisAlgorithm):
 
 class JoinNavigationAlgorithm(LsgisAlgorithm):
     """``lsgis:joinnavigation``: image poses interpolated from a navigation time series (``lsgis navjoin``)."""
+
+    GROUP = "navigation"
 
     IMAGES, IMAGE_LIST, TIME_PATTERN, TIME_REGEX = "IMAGES", "IMAGE_LIST", "TIME_PATTERN", "TIME_REGEX"
     NAV_TIME_FORMAT, MAX_GAP, COLUMNS, OUTPUT, FRAMES = "NAV_TIME_FORMAT", "MAX_GAP", "COLUMNS", "OUTPUT", "FRAMES"

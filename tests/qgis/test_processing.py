@@ -63,6 +63,27 @@ def test_plugin_registers_provider_and_algorithms(plugin):
         assert name in params
 
 
+def test_algorithms_are_grouped_in_the_toolbox(plugin):
+    """Mosaic (build, footprints), Navigation (join, select, optimize, heading) and Toolkit (the rest)."""
+    registry = QgsApplication.processingRegistry()
+    groups = {a.name(): (a.groupId(), a.group()) for a in registry.providerById("lsgis").algorithms()}
+    assert groups["buildmosaic"] == groups["footprints"] == ("mosaic", "Mosaic")
+    assert {groups[n] for n in ("joinnavigation", "selectframes", "optimize", "heading")} == {("navigation",
+                                                                                               "Navigation")}
+    assert {groups[n] for n in ("findframes", "exportarea", "comparemosaics", "writegmml")} == {("toolkit", "Toolkit")}
+    assert len(groups) == 10
+
+
+def test_a_bad_option_reads_as_the_commands_flag_in_both_modes(mode, survey, tmp_path):
+    """The library names a parameter (`` `crs` ``); in-process and executable modes both say it as the command's
+    flag, ``--crs``, with no backticks."""
+    with pytest.raises(QgsProcessingException) as err:
+        processing.run("lsgis:footprints", {"NAV": str(survey["navigation"]), "CAMERA": str(survey["camera"]),
+                                            "CRS": "EPSG:4326", "OUTPUT_GPKG": str(tmp_path / "f.gpkg")})
+    message = str(err.value)
+    assert "--crs: " in message and "is not projected" in message and "`" not in message, message
+
+
 def test_buildmosaic_outputs_are_valid_layers(mode, survey, tmp_path):
     result = processing.run("lsgis:buildmosaic", mosaic_params(survey, tmp_path))
     xmin, ymin, xmax, ymax = footprint_bounds(survey)
@@ -346,7 +367,8 @@ def test_executable_gets_clean_env_progress_and_one_line_error(fake_lsgis, tmp_p
     record = json.loads((tmp_path / "seen.json").read_text())
     assert not {"PYTHONPATH", "PROJ_DATA", "GDAL_DATA"} & set(record["env"])
     assert record["argv"][1:] == ["footprints", "nav.txt", "--crs", "EPSG:32625", "--camera", "c.json", "-o",
-                                  str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--json", "--progress", "json"]
+                                  str(tmp_path / "o.gpkg"), "--coverage-cell", "0.1", "--overwrite", "--json",
+                                  "--progress", "json"]
 
 
 def _script(path, body):

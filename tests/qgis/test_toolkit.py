@@ -189,7 +189,7 @@ def test_exportarea_outside_the_mosaic_is_the_one_line_lsgis_message(mode, mosai
         processing.run("lsgis:exportarea", {"INPUT": mosaic["mosaic"], "EXTENT": extent_string(far),
                                             "OUTPUT": str(tmp_path / "area.tif")})
     message = str(err.value)
-    assert message.startswith("--bbox ") and "outside the mosaic (its bounds are" in message, message
+    assert message.startswith("--bbox: ") and "is outside the mosaic (its bounds are" in message, message
     assert_one_line(message)
     assert list(tmp_path.iterdir()) == []
 
