@@ -41,6 +41,7 @@ _API = {
     **dict.fromkeys(["read_gmml", "write_gmml"], "lsgis.io.gmml"),
     **dict.fromkeys(["join_navigation"], "lsgis.io.navjoin"),
     **dict.fromkeys(["BLEND_METHODS"], "lsgis.mosaic.blend"),
+    **dict.fromkeys(["MosaicOptions"], "lsgis.mosaic.options"),
     **dict.fromkeys(["COG_PROFILES", "write_cog"], "lsgis.mosaic.cog"),
     **dict.fromkeys(["write_gpkg"], "lsgis.products.gpkg"),
     **dict.fromkeys(["find_frames"], "lsgis.products.query"),

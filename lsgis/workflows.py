@@ -39,11 +39,11 @@ from lsgis.io.gmml import GmmlWarning, survey_from_gmml, write_gmml
 from lsgis.io.navigation import read_navigation, write_navigation
 from lsgis.io.output import OutputSet, check_writable, refuse_existing, refuse_inputs, write_error
 from lsgis.mosaic import engine
-from lsgis.mosaic.blend import BLEND_METHODS, DEFAULT_BLEND
-from lsgis.mosaic.cog import check_mask, cog_profile, write_cog
+from lsgis.mosaic.cog import write_cog
 from lsgis.mosaic.compositor import write_frame_geotiffs
 from lsgis.mosaic.framestore import FrameStore
-from lsgis.mosaic.illumination import CORRECTIONS, DEFAULT_CORRECTION, plan_correction
+from lsgis.mosaic.illumination import plan_correction
+from lsgis.mosaic.options import MosaicOptions, mosaic_options
 from lsgis.mosaic.parts import part_stem
 from lsgis.mosaic.pyramid import PyramidWriter, assemble_pyramid
 from lsgis.mosaic.seamlines import mosaic_seamlines
@@ -127,13 +127,8 @@ class FootprintsResult:
 
 @blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS, OPENCV_THREADS)
 @opencv_threads()
-def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=None, blend=DEFAULT_BLEND,
-                 compress="DEFLATE", coverage_cell=0.1, frames_dir=None, skip_bad_frames=False,
-                 workers=None, scheduler=None, resume=False, clahe=False, normalise_gain=False,
-                 vignetting=False, correction=DEFAULT_CORRECTION, progress=None,
-                 seamlines=True, mask="internal", statistics=True, coverage_tif=True,
-                 stac=False, keep_frames=True, overwrite=True, creation_options=None,
-                 gdal_options=None, scheduler_timeout=engine.SCHEDULER_TIMEOUT) -> MosaicResult:
+def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, frames_dir=None,
+                 options: MosaicOptions | None = None, progress=None, **fields) -> MosaicResult:
     """Build the navigation-based mosaic COG and the survey GeoPackage.
 
     Parameters
@@ -146,66 +141,15 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         The COG to write.
     gpkg_path : path-like, optional
         Default: beside the mosaic, same stem, ``.gpkg``.
-    pixel_size : float, optional
-        Metres; default the median ground sampling distance of the frames.
-    blend : str
-        A key of :data:`lsgis.mosaic.blend.BLEND_METHODS`; default ``"multiband"``
-        (seam-free), ``"nadir"`` the earlier default.
-    compress : str
-        A key of :data:`lsgis.mosaic.cog.COG_PROFILES`.
-    coverage_cell : float
-        Cell size of the GeoPackage's coverage raster, metres.
     frames_dir : path-like, optional
         Also write each frame as its own GeoTIFF on the mosaic grid.
-    skip_bad_frames : bool
-        Drop frames that fail to decode, with a warning each, instead of failing.
-    workers : int, optional
-        Local worker processes (default: all cores). The result is the same
-        for any number.
-    scheduler : str, optional
-        Address of a dask.distributed scheduler to run the parts on instead.
-    scheduler_timeout : float
-        Seconds to wait for ``scheduler`` before failing.
-    resume : bool
-        Reuse the parts an interrupted run of the same job finished.
-    clahe, normalise_gain, vignetting : bool
-        The earlier illumination corrections (:mod:`lsgis.mosaic.illumination`):
-        CLAHE, one gain per frame so overlaps agree, and division by the
-        survey's smoothed median frame. Any of them replaces ``correction``.
-    correction : str
-        ``"lamp"`` (default): each frame divided by the survey's lamp flat
-        field at its altitude and by one gain per colour channel
-        (:func:`lsgis.mosaic.illumination.plan_correction`); ``"none"``: raw pixels.
+    options : MosaicOptions, optional
+        How (:class:`lsgis.mosaic.options.MosaicOptions`: blend, correction,
+        compression, workers, ...); default its defaults.
     progress : callable, optional
         ``progress(fraction, message)``.
-    seamlines : bool
-        Write the GeoPackage's ``seamlines`` layer (:mod:`lsgis.mosaic.seamlines`);
-        False only to measure what it costs.
-    mask : str
-        How the COG marks pixels no frame saw (:data:`lsgis.mosaic.cog.MASK_MODES`):
-        ``"internal"`` (default) a TIFF internal mask, ``"alpha"`` an alpha
-        band, ``"nodata"`` nodata 0 with valid zeros written as 1.
-    statistics : bool
-        Write GDAL's ``STATISTICS_*`` over the valid pixels into the COG's
-        bands (:mod:`lsgis.mosaic.stats`); False only to measure what it costs.
-    coverage_tif : bool
-        Also write the coverage counts as a COG beside the GeoPackage
-        (:func:`lsgis.products.gpkg.coverage_tif_path`).
-    stac : bool
-        Also write a STAC Item beside the mosaic (:mod:`lsgis.products.stac`).
-    keep_frames : bool
-        Keep the frames the lamp correction decodes (raw, in a hidden folder
-        beside the mosaic, removed at the end: :mod:`lsgis.mosaic.framestore`) so the
-        compositor does not decode them again; False only to measure what it saves.
-    overwrite : bool
-        Replace outputs that exist (default); False refuses them before any
-        work (``lsgis cog`` without ``--overwrite``).
-    creation_options : dict, optional
-        GDAL COG creation options over ``compress``'s profile
-        (:data:`lsgis.mosaic.cog.COG_PROFILES`), e.g. ``{"BLOCKSIZE": 256}``.
-    gdal_options : dict, optional
-        GDAL configuration options for the whole run, worker processes
-        included (:func:`lsgis._env.gdal_options`).
+    **fields
+        Options by name over ``options`` (``blend="nadir"``, ``workers=2``).
 
     Returns
     -------
@@ -216,56 +160,49 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
     LsgisError
         Subclasses naming the file, line and field of bad input. Nothing is
         left at ``mosaic_path`` or ``gpkg_path`` unless the whole run succeeded.
+    TypeError
+        A keyword that is no option.
     """
     # Long: the run's stages share one output set, work folder and frame store, whose
     # cleanup must hold across all of them (the checks are _check_mosaic_outputs).
+    o = mosaic_options(options, **fields)
     mosaic_path = Path(mosaic_path)
     gpkg_path = Path(gpkg_path) if gpkg_path is not None else mosaic_path.with_suffix(".gpkg")
-    coverage_path, item_path = _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_tif, stac,
-                                                     overwrite)
+    coverage_path, item_path = _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, o.coverage_tif, o.stac,
+                                                     o.overwrite)
     nav_source = survey.nav.source
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise OptionError("workers", f"1 (one thread) or more (processes), got {workers!r}")
-    profile = cog_profile(compress, **(creation_options or {}))
-    check_mask(mask, profile["compress"])
-    is_default = pixel_size is None
-    grid = survey_grid(survey, pixel_size)
-    check_coverage_cell(survey, coverage_cell)
-    if blend not in BLEND_METHODS:
-        raise OptionError("blend", f"{blend!r} is not one of {', '.join(BLEND_METHODS)}")
-    if correction not in CORRECTIONS:
-        raise OptionError("correction", f"{correction!r} is not one of {', '.join(CORRECTIONS)}")
-    corrections = clahe or normalise_gain or vignetting or correction != "none"
+    profile = o.profile()
+    grid = survey_grid(survey, o.pixel_size)
+    check_coverage_cell(survey, o.coverage_cell)
+    corrections = o.earlier_corrections or o.correction != "none"
     stages = Stages(progress, {"illumination": 10 if corrections else 0, "composite": 70, "cog": 20, "gpkg": 8,
                                "frames": 2 if frames_dir else 0})
-    # The lamp correction decodes every frame: kept, the compositor need not decode them again.
-    lamp = correction == "lamp" and not (clahe or normalise_gain or vignetting)
     with contextlib.ExitStack() as cleanup:
-        cleanup.enter_context(use_gdal_options(gdal_options))
+        cleanup.enter_context(use_gdal_options(o.gdal_options))
         store = None
-        if keep_frames and lamp:
+        # The lamp correction decodes every frame: kept, the compositor need not decode them again.
+        if o.keep_frames and o.lamp:
             try:
                 store = FrameStore.beside(mosaic_path)
             except OSError:
                 pass  # the store only saves time: without it, the compositor decodes the frames again
             else:
                 cleanup.callback(store.remove)
-        illumination = plan_correction(survey, correction, clahe=clahe, normalise_gain=normalise_gain,
-                                       vignetting=vignetting, workers=workers, skip_bad_frames=skip_bad_frames,
+        illumination = plan_correction(survey, o.correction, clahe=o.clahe, normalise_gain=o.normalise_gain,
+                                       vignetting=o.vignetting, workers=o.workers, skip_bad_frames=o.skip_bad_frames,
                                        progress=stages.stage("illumination"), store=store)
         index = tile_frames(survey, grid)
         parts = engine.plan_parts(index, grid)
         log.info("%d frames onto a %d x %d px grid (%.4g m pixels, origin %.3f %.3f), %d tiles in %d parts; "
                  "blend %s, correction %s", len(survey), grid.width, grid.height, grid.pixel_size, grid.x0,
-                 grid.y0, len(index), len(parts), blend, correction if not (clahe or normalise_gain or vignetting)
-                 else "earlier ones")
+                 grid.y0, len(index), len(parts), o.blend, "earlier ones" if o.earlier_corrections else o.correction)
         folder = engine.work_folder(mosaic_path)
-        job = engine.Job(survey, grid, crs, blend, skip_bad_frames, str(folder), index=index,
-                         illumination=illumination, seamlines=seamlines, statistics=statistics, store=store,
-                         gdal_options=gdal_options)
+        job = engine.Job(survey, grid, crs, o.blend, o.skip_bad_frames, str(folder), index=index,
+                         illumination=illumination, seamlines=o.seamlines, statistics=o.statistics, store=store,
+                         gdal_options=o.gdal_options)
         nav_bytes = Path(nav_source).read_bytes() if nav_source and Path(nav_source).is_file() else b""
         try:
-            done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), resume)
+            done = engine.prepare_folder(folder, engine.job_fingerprint(job, nav_bytes), o.resume)
             if done:
                 log.info("resuming: %d of %d parts reused from %s", len(done), len(parts), folder)
         except OSError as exc:
@@ -278,11 +215,11 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                 tmp_mosaic = out.add(mosaic_path)
                 tmp_gpkg = out.add(gpkg_path)
                 # An earlier run's coverage COG beside this GeoPackage would describe another survey.
-                tmp_coverage = out.add(coverage_path) if coverage_tif else out.obsolete(coverage_path)
-                tmp_item = out.add(item_path) if stac else None
+                tmp_coverage = out.add(coverage_path) if o.coverage_tif else out.obsolete(coverage_path)
+                tmp_item = out.add(item_path) if o.stac else None
                 try:
-                    summaries = engine.run_parts(job, parts, done, workers, scheduler, stages.stage("composite"),
-                                                 scheduler_timeout)
+                    summaries = engine.run_parts(job, parts, done, o.workers, o.scheduler, stages.stage("composite"),
+                                                 o.scheduler_timeout)
                 except KeyboardInterrupt:
                     keep_folder = True  # finished parts stay for --resume
                     raise
@@ -304,26 +241,26 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
                            for s in summaries if s["written"]]
                 stages.report("cog", 0.0, "writing COG")
                 try:
-                    pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder, mask, statistics)
+                    pyramid = assemble_pyramid(writers, grid, bands, dtype, crs, folder, o.mask, o.statistics)
                 except (OSError, rasterio.errors.RasterioError) as exc:
                     raise write_error(folder, exc) from None
                 log.debug("COG creation options: %s", profile)
-                write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(workers))
+                write_cog(pyramid, tmp_mosaic, profile, threads=gdal_threads(o.workers))
                 log.info("COG written: %d bands %s, %s", bands, dtype, profile.get("compress"))
                 stages.report("cog", 1.0, "COG written")
                 used = survey if not bad else survey.drop(sorted(bad), [bad[k] for k in sorted(bad)])
-                seams = mosaic_seamlines(survey, grid, blend, folder, summaries) if seamlines else None
+                seams = mosaic_seamlines(survey, grid, o.blend, folder, summaries) if o.seamlines else None
                 try:
                     histogram = write_gpkg(tmp_gpkg, crs, used.footprints, footprint_attributes(used),
-                                           used.centres[:, :2], coverage_cell=coverage_cell,
+                                           used.centres[:, :2], coverage_cell=o.coverage_cell,
                                            progress=stages.stage("gpkg"), seamlines=seams)
-                    if coverage_tif:
-                        write_coverage_tif(tmp_gpkg, tmp_coverage, histogram, threads=gdal_threads(workers))
+                    if o.coverage_tif:
+                        write_coverage_tif(tmp_gpkg, tmp_coverage, histogram, threads=gdal_threads(o.workers))
                 except OutputError as exc:
                     raise write_error(gpkg_path, exc) from None  # says when the disk is full
-                if stac:
+                if o.stac:
                     write_survey_item(tmp_item, item_path, used, crs, grid, mosaic_path, gpkg_path,
-                                      coverage_path if coverage_tif else None)
+                                      coverage_path if o.coverage_tif else None)
         finally:
             if not keep_folder:
                 engine.remove_folder(folder)
@@ -332,8 +269,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, pixel_size=No
         if progress is not None:
             progress(1.0, "done")
         return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
-                            Path(frames_dir) if frames_dir else None, is_default,
-                            coverage_path if coverage_tif else None, item_path if stac else None, mask)
+                            Path(frames_dir) if frames_dir else None, o.pixel_size is None,
+                            coverage_path if o.coverage_tif else None, item_path if o.stac else None, o.mask)
 
 
 def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_tif, stac, overwrite):
@@ -361,18 +298,28 @@ def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_t
 
 
 def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, skip_bad_frames=False, max_overlap=None, **kwargs) -> MosaicResult:
+                      degrees=False, max_overlap=None, options: MosaicOptions | None = None, **kwargs) -> MosaicResult:
     """:func:`build_mosaic` from file names and option values, as the CLI gives them.
 
     Reads the navigation, resolves the camera (file or shortcut) and the CRS,
     and checks the outputs can be written, all before any frame is decoded.
     ``max_overlap`` keeps only the frames :func:`lsgis.core.select.select_frames` keeps.
+    ``options`` and ``**kwargs`` as for :func:`build_mosaic` (options by name,
+    ``gpkg_path``, ``frames_dir``, ``progress``).
     """
+    options, kwargs = _split_options(options, kwargs)
     check_writable(mosaic_path, inputs=[navigation, camera_path])  # existing outputs: build_mosaic, after frames
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
-                                    skip_bad_frames)
+                                    options.skip_bad_frames)
     survey = subset_survey(survey, max_overlap)
-    return build_mosaic(survey, crs, mosaic_path, skip_bad_frames=skip_bad_frames, **kwargs)
+    return build_mosaic(survey, crs, mosaic_path, options=options, **kwargs)
+
+
+def _split_options(options, kwargs):
+    """``(options with the keywords that name options over it, the other keywords)``."""
+    rest = {k: v for k, v in kwargs.items() if k in ("gpkg_path", "frames_dir", "progress")}
+    # Anything else is an option (a misspelt one a TypeError), before any file is touched.
+    return mosaic_options(options, **{k: v for k, v in kwargs.items() if k not in rest}), rest
 
 
 def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
@@ -497,24 +444,24 @@ def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, reso
     return GmmlResult(Path(gmml_path), survey, write_gmml(gmml_path, survey, crs, pixel_size))
 
 
-def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=False, max_overlap=None, crs=None,
+def mosaic_from_gmml(gmml_path, mosaic_path, max_overlap=None, crs=None, options: MosaicOptions | None = None,
                      **kwargs):
     """:func:`lsgis.workflows.build_mosaic` from a GMML file (``lsgis cog --gmml``).
 
     Parameters
     ----------
     gmml_path, mosaic_path : path-like
-    pixel_size : float, optional
-        Default the GMML's ``INIT/RESOLUTION``.
-    skip_bad_frames : bool
     max_overlap : float, optional
         Keep only the frames :func:`lsgis.core.select.select_frames` keeps (``--max-overlap``).
     crs : optional
         The CRS the caller expects (anything :func:`lsgis.io.crs.resolve_crs` reads): the GMML
         file's own is used, and a different one is an :class:`~lsgis.errors.OptionError`.
+    options : MosaicOptions, optional
+        As for :func:`build_mosaic`; its ``pixel_size`` None means the GMML's
+        ``INIT/RESOLUTION``.
     **kwargs
-        Passed to :func:`~lsgis.workflows.build_mosaic` (``gpkg_path``, ``blend``,
-        ``compress``, ``progress``, ...).
+        Options by name, and :func:`build_mosaic`'s ``gpkg_path``,
+        ``frames_dir``, ``progress``.
 
     Returns
     -------
@@ -527,14 +474,15 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
         than the one the footprints give: the mosaic grid is always derived
         from the footprints and the resolution, so that it covers every frame.
     """
+    options, kwargs = _split_options(options, kwargs)
     check_writable(mosaic_path, inputs=[gmml_path])  # existing outputs: build_mosaic, after frames
     expected = None if crs is None else resolve_crs(crs)
-    crs, survey, doc = survey_from_gmml(gmml_path, skip_bad_frames)
+    crs, survey, doc = survey_from_gmml(gmml_path, options.skip_bad_frames)
     if expected is not None and expected != crs:
         raise OptionError("crs", f"{expected.to_string()} is not the CRS of {gmml_path} ({crs.to_string()}); "
                           "the GMML file's own is used: leave it out or give that one")
-    own = pixel_size is None
-    pixel_size = doc.pixel_size if own else pixel_size
+    own = options.pixel_size is None
+    pixel_size = doc.pixel_size if own else options.pixel_size
     # INIT describes the whole survey: a subset or a different pixel size has another grid.
     if own and not survey.skipped and max_overlap is None:
         grid = survey_grid(survey, pixel_size)
@@ -546,7 +494,7 @@ def mosaic_from_gmml(gmml_path, mosaic_path, pixel_size=None, skip_bad_frames=Fa
                           f"{grid.y0:.4f}), {grid.width} x {grid.height} px, which is used", GmmlWarning,
                           stacklevel=2)
     survey = subset_survey(survey, max_overlap)
-    return build_mosaic(survey, crs, mosaic_path, pixel_size=pixel_size, skip_bad_frames=skip_bad_frames,
+    return build_mosaic(survey, crs, mosaic_path, options=dataclasses.replace(options, pixel_size=pixel_size),
                         **kwargs)
 
 

@@ -214,7 +214,10 @@ def test_cli_serve_answers_ranges_until_interrupted(survey_site):
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "lsgis.cli.main", "web", "--serve", "-o", str(survey_site["site"]),
-                             "--port", "0"], stderr=subprocess.PIPE, text=True, env=env)
+                             "--port", "0"], stderr=subprocess.PIPE, text=True, env=env,
+                            # A suite started in the background (nohup, `&` without job control) runs with SIGINT
+                            # ignored, which a child inherits and Python then never turns into KeyboardInterrupt.
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         line = proc.stderr.readline()
         assert line.startswith("serving ") and "http://127.0.0.1:" in line, line

@@ -83,17 +83,19 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
       lsgis cog --gmml survey.gmml --blend nadir --no-correction -o mosaic.tif --json
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --co BLOCKSIZE=256 --overwrite -o mosaic.tif
     """
+    from lsgis.mosaic.options import MosaicOptions  # lazy: lsgis --help loads no library
     from lsgis.workflows import mosaic_from_files, mosaic_from_gmml  # lazy: lsgis --help loads no library
 
     def task(progress):
-        common = dict(gpkg_path=gpkg, pixel_size=pixel_size, blend=blend, compress=compress,
-                      coverage_cell=coverage_cell, frames_dir=frames_dir, skip_bad_frames=skip_bad_frames,
-                      workers=workers, scheduler=scheduler, scheduler_timeout=scheduler_timeout, resume=resume,
-                      max_overlap=max_overlap,
-                      clahe=clahe, normalise_gain=normalise_gain, vignetting=vignetting,
-                      correction="none" if no_correction else "lamp", mask=mask,
-                      coverage_tif=not no_coverage_tif, stac=stac, progress=progress, overwrite=overwrite,
-                      creation_options=creation_options, gdal_options=gdal_options)
+        options = MosaicOptions(pixel_size=pixel_size, blend=blend, compress=compress, coverage_cell=coverage_cell,
+                                skip_bad_frames=skip_bad_frames, workers=workers, scheduler=scheduler,
+                                scheduler_timeout=scheduler_timeout, resume=resume, clahe=clahe,
+                                normalise_gain=normalise_gain, vignetting=vignetting,
+                                correction="none" if no_correction else "lamp", mask=mask,
+                                coverage_tif=not no_coverage_tif, stac=stac, overwrite=overwrite,
+                                creation_options=creation_options, gdal_options=gdal_options)
+        common = dict(options=options, gpkg_path=gpkg, frames_dir=frames_dir, max_overlap=max_overlap,
+                      progress=progress)
         if (navigation is None) == (gmml_path is None):
             raise OptionError("give NAVIGATION or --gmml FILE, not both" if navigation else
                               "give NAVIGATION or --gmml FILE")
