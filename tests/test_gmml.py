@@ -22,6 +22,9 @@ from lsgis.workflows import gmml_from_files, mosaic_from_files, mosaic_from_gmml
 
 from .test_select import memory_survey
 
+# `make test-fast` skips these: mosaics are built from GMML files and compared pixel for pixel.
+pytestmark = pytest.mark.slow
+
 OPTS = SynthOptions(frames=20, width=96, height=64, altitude=3.0, spacing=0.8, line_spacing=1.2, attitude_deg=3,
                     lever_arm=(0.2, 0, 0.1), truth=False)
 
