@@ -291,9 +291,11 @@ def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_t
         refuse_existing(path, overwrite)
     if frames_dir is not None:
         check_writable(Path(frames_dir) / "frame.tif")
-        if not overwrite:
+        if not overwrite:  # one listing of the folder, not a check per frame
+            there = {p.name for p in Path(frames_dir).iterdir()}
             for name in survey.nav.images:
-                check_writable(Path(frames_dir) / (Path(name).stem + ".tif"), overwrite=False)
+                if Path(name).stem + ".tif" in there:
+                    refuse_existing(Path(frames_dir) / (Path(name).stem + ".tif"), overwrite)
     return coverage_path, item_path
 
 

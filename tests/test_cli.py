@@ -512,3 +512,19 @@ def test_verbose_says_what_the_run_does_through_logging(small_survey, tmp_path):
     assert "lsgis: info:" not in quiet
     assert "12 frames, 12 usable" in verbose and "frames onto a" in verbose and "lsgis: debug:" not in verbose
     assert "lsgis: debug: COG creation options:" in debug
+
+
+def test_an_existing_frame_geotiff_is_refused_unless_overwrite(small_survey, tmp_path):
+    """``lsgis cog --frames-dir``: a frame GeoTIFF already there is refused before any work (named), like the
+    mosaic; ``--overwrite`` replaces it."""
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "frame_00003.tif").write_text("earlier")
+    args = ["cog", str(small_survey["navigation"]), "--camera", str(small_survey["camera"]), "--crs", "EPSG:32625",
+            "-o", str(tmp_path / "m.tif"), "--frames-dir", str(frames), "--blend", "nadir", "--no-correction", "-q"]
+    refused = CliRunner().invoke(cli, args)
+    assert refused.exit_code == 1 and "frame_00003.tif: exists (--overwrite replaces it)" in refused.stderr
+    assert not (tmp_path / "m.tif").exists() and (frames / "frame_00003.tif").read_text() == "earlier"
+    replaced = CliRunner().invoke(cli, [*args, "--overwrite"])
+    assert replaced.exit_code == 0, replaced.output
+    assert (frames / "frame_00003.tif").read_bytes()[:2] in (b"II", b"MM")

@@ -1176,8 +1176,6 @@ class _Overlaps:
 
     def gains(self, value, min_points: int = 8, prior: float = 1.0) -> np.ndarray:
         """:func:`estimate_gains` of the samples' ``value``: the least-squares log-gains, solved directly."""
-        # scipy.sparse.linalg: imported only when wanted (0.3-0.9 s, measured), as the rest of lsgis does not use it
-
         n = self.n
         if not len(self.ia):
             return np.ones(n)
