@@ -1,7 +1,8 @@
 """Navigation data: the poses of a survey's frames, and the ranges a navigation value must be in.
 
 One image a row: image path, projected X, Y, altitude (m), heading, pitch,
-roll, and optionally a time (the file layout: :mod:`lsgis.io.navigation`).
+roll, and optionally a time and the vehicle's depth (the file layout:
+:mod:`lsgis.io.navigation`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,10 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = ("image", "x", "y", "altitude", "heading", "pitch", "roll")
-OPTIONAL_COLUMNS = ("time",)
+OPTIONAL_COLUMNS = ("time", "depth")
+#: Vehicle depths below the sea surface (metres, positive down) outside this range are typos or
+#: unit errors: the deepest ocean is under 11,000 m, and a camera cannot fly far above the water.
+DEPTH_RANGE = (-100.0, 12000.0)
 #: |x| and |y| beyond this (metres) are on no projected CRS of the Earth (its circumference
 #: is 4e7 m): a typo or a unit error, that would otherwise make a mosaic of absurd size.
 MAX_COORDINATE = 1e8
@@ -51,6 +55,8 @@ class Navigation:
     source: str | None = None
     degrees: bool = False
     base_dir: Path = field(default_factory=Path.cwd)
+    #: The vehicle reference point's depth below the sea surface, m (positive down), when known.
+    depth: np.ndarray | None = None
 
     def __len__(self):
         return len(self.images)
@@ -69,7 +75,7 @@ class Navigation:
         return Navigation([self.images[i] for i in index], self.x[index], self.y[index],
                           self.altitude[index], self.heading[index], self.pitch[index],
                           self.roll[index], self.lines[index], pick(self.time), self.source,
-                          self.degrees, self.base_dir)
+                          self.degrees, self.base_dir, pick(self.depth))
 
     def relocated(self, folder) -> "Navigation":
         """A copy for a file in ``folder``: relative image paths rewritten to find the same images.

@@ -289,12 +289,15 @@ def write_navigation(path, nav: Navigation, degrees: bool | None = None) -> None
     degrees = nav.degrees if degrees is None else degrees
     conv = np.degrees if degrees else (lambda v: v)
     h, p, r = conv(nav.heading), conv(nav.pitch), conv(nav.roll)
-    header = "Image Path UTMX UTMY Altitude Heading Pitch Roll" + (" Time" if nav.time is not None else "")
+    header = ("Image Path UTMX UTMY Altitude Heading Pitch Roll" + (" Time" if nav.time is not None else "")
+              + (" Depth" if nav.depth is not None else ""))
     rows = [header]
     for i, image in enumerate(nav.images):
         row = f"{image} {nav.x[i]:.4f} {nav.y[i]:.4f} {nav.altitude[i]:.6f} {h[i]:.9f} {p[i]:.9f} {r[i]:.9f}"
         if nav.time is not None:
             row += f" {nav.time[i]:.3f}"
+        if nav.depth is not None:
+            row += f" {nav.depth[i]:.4f}"
         rows.append(row)
     with atomic_path(path) as tmp:
         try:
