@@ -66,6 +66,10 @@ class FixesError(InputError):
     """A fixes or fiducials file (``lsgis optimize``) is malformed or names an unknown image."""
 
 
+class DemError(InputError):
+    """A terrain model (``dem``) cannot be used: not a raster, no data under the survey, unknown convention."""
+
+
 class FrameError(InputError):
     """A problem with one frame rather than with the whole input.
 
@@ -118,3 +122,7 @@ class LsgisWarning(UserWarning):
 
 class BadFrameWarning(LsgisWarning):
     """A frame was skipped; the run lists every one of these at its end."""
+
+
+class ReliefWarning(LsgisWarning):
+    """Frames over a terrain model that were projected less well than the rest (the message lists them)."""

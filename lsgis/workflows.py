@@ -32,8 +32,9 @@ from lsgis.core.grid import MosaicGrid
 from lsgis.core.select import check_fraction, select_frames, subset_survey
 from lsgis.core.survey import Survey, prepare_survey
 from lsgis.errors import BadFrameWarning, FrameError, ImageError, LsgisError, OptionError, OutputError
-from lsgis.io.camera import survey_camera
+from lsgis.io.camera import read_camera, survey_camera
 from lsgis.io.crs import resolve_crs
+from lsgis.io.dem import dem_source, load_relief
 from lsgis.io.fixes import read_fiducials, read_fixes
 from lsgis.io.gmml import GmmlWarning, survey_from_gmml, write_gmml
 from lsgis.io.navigation import read_navigation, write_navigation
@@ -47,6 +48,13 @@ from lsgis.mosaic.options import MosaicOptions, mosaic_options
 from lsgis.mosaic.parts import part_stem
 from lsgis.mosaic.pyramid import PyramidWriter, assemble_pyramid
 from lsgis.mosaic.seamlines import mosaic_seamlines
+from lsgis.products.bathymetry import (
+    DEFAULT_CELL,
+    BathymetrySummary,
+    check_bathymetry_options,
+    soundings_from_navigation,
+    write_bathymetry,
+)
 from lsgis.products.export import read_polygons
 from lsgis.products.gpkg import coverage_tif_path, write_coverage_tif, write_gpkg
 from lsgis.products.query import find_frames, footprints_crs, frames_by_index
@@ -60,14 +68,15 @@ log = logging.getLogger(__name__)
 
 
 def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
-                       crs=None, inputs=(), overwrite=True):
+                       crs=None, inputs=(), overwrite=True, depth_column=None):
     """What a command reads before any work: ``(crs, nav, camera)``.
 
     Checks every output can be written (and, with ``overwrite`` False, that
     none exists) and is none of the inputs (the
     navigation, the camera, ``inputs``, any frame), resolves ``crs`` when given
-    (None when not), reads the navigation and the camera. Decodes no frame
-    (except the first, for a ``fov``/``resolution_at_1m`` camera).
+    (None when not), reads the navigation (``degrees``, ``depth_column`` as
+    :func:`lsgis.io.navigation.read_navigation` takes them) and the camera.
+    Decodes no frame (except the first, for a ``fov``/``resolution_at_1m`` camera).
 
     Raises
     ------
@@ -78,7 +87,7 @@ def read_survey_inputs(navigation, outputs, camera_path=None, fov=None, resoluti
     for k, path in enumerate(outputs):
         check_writable(path, inputs=given + outputs[:k])
     crs = resolve_crs(crs) if crs is not None else None
-    nav = read_navigation(navigation, degrees=degrees)
+    nav = read_navigation(navigation, degrees=degrees, depth_column=depth_column)
     frames = [str(p) for p in nav.paths]
     for path in outputs:
         refuse_inputs(path, frames, "frame")
@@ -100,13 +109,25 @@ class MosaicResult:
     coverage_tif: Path | None = None
     stac: Path | None = None
     mask: str = "internal"
+    relief: dict | None = None
 
     def to_dict(self) -> dict:
         """``lsgis cog --json``: the outputs, the grid (px, m, map units) and the frames (docs/json.md)."""
         return plain({"mosaic": self.mosaic, "gpkg": self.gpkg, "coverage_tif": self.coverage_tif,
                       "stac": self.stac, "mask": self.mask, "frames_dir": self.frames_dir,
                       **grid_dict(self.grid), "pixel_size_default": self.pixel_size_default,
-                      "frames_used": self.frames_used, "skipped": skipped_dicts(self.skipped)})
+                      "frames_used": self.frames_used, "skipped": skipped_dicts(self.skipped),
+                      "relief": self.relief})
+
+
+def relief_dict(survey: Survey) -> dict | None:
+    """How a survey's frames met the seafloor, for ``--json``: None on a flat seafloor."""
+    relief = survey.relief
+    if relief is None:
+        return None
+    t = relief.terrain
+    return {"dem": t.source, "cell": t.cell, "elevation_range": [t.h_min, t.h_max],
+            "camera_height": "depth" if survey.nav.depth is not None else f"altitude ({relief.altimeter})"}
 
 
 @dataclass
@@ -122,7 +143,7 @@ class FootprintsResult:
         """``lsgis footprints --json`` (docs/json.md)."""
         return plain({"gpkg": self.gpkg, "coverage_tif": self.coverage_tif, "layers": self.layers,
                       "frames": len(self.survey),
-                      "skipped": skipped_dicts(self.survey.skipped)})
+                      "skipped": skipped_dicts(self.survey.skipped), "relief": relief_dict(self.survey)})
 
 
 @blas_threads()  # lsgis's own threads do the parallel work (lsgis._env.BLAS_THREADS, OPENCV_THREADS)
@@ -270,7 +291,8 @@ def build_mosaic(survey: Survey, crs, mosaic_path, gpkg_path=None, frames_dir=No
             progress(1.0, "done")
         return MosaicResult(mosaic_path, gpkg_path, grid, len(used), used.skipped,
                             Path(frames_dir) if frames_dir else None, o.pixel_size is None,
-                            coverage_path if o.coverage_tif else None, item_path if o.stac else None, o.mask)
+                            coverage_path if o.coverage_tif else None, item_path if o.stac else None, o.mask,
+                            relief_dict(used))
 
 
 def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_tif, stac, overwrite):
@@ -300,21 +322,27 @@ def _check_mosaic_outputs(survey, mosaic_path, gpkg_path, frames_dir, coverage_t
 
 
 def mosaic_from_files(navigation, mosaic_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, max_overlap=None, options: MosaicOptions | None = None, **kwargs) -> MosaicResult:
+                      degrees=False, max_overlap=None, options: MosaicOptions | None = None, dem=None,
+                      depth_column=None, **kwargs) -> MosaicResult:
     """:func:`build_mosaic` from file names and option values, as the CLI gives them.
 
     Reads the navigation, resolves the camera (file or shortcut) and the CRS,
     and checks the outputs can be written, all before any frame is decoded.
-    ``max_overlap`` keeps only the frames :func:`lsgis.core.select.select_frames` keeps.
+    ``max_overlap`` keeps only the frames :func:`lsgis.core.select.select_frames` keeps;
+    ``dem`` projects the frames onto a terrain model (:func:`survey_from_files`).
     ``options`` and ``**kwargs`` as for :func:`build_mosaic` (options by name,
     ``gpkg_path``, ``frames_dir``, ``progress``).
     """
     options, kwargs = _split_options(options, kwargs)
-    check_writable(mosaic_path, inputs=[navigation, camera_path])  # existing outputs: build_mosaic, after frames
+    check_writable(mosaic_path, inputs=[navigation, camera_path, _dem_path(dem)])  # existing: build_mosaic
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
-                                    options.skip_bad_frames)
+                                    options.skip_bad_frames, dem=dem, depth_column=depth_column)
     survey = subset_survey(survey, max_overlap)
     return build_mosaic(survey, crs, mosaic_path, options=options, **kwargs)
+
+
+def _dem_path(dem):
+    return getattr(dem, "path", dem)
 
 
 def _split_options(options, kwargs):
@@ -325,12 +353,20 @@ def _split_options(options, kwargs):
 
 
 def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
-                      skip_bad_frames=False):
-    """``(crs, survey)`` from a navigation file, a camera (file or shortcut) and a CRS string."""
+                      skip_bad_frames=False, dem=None, depth_column=None):
+    """``(crs, survey)`` from a navigation file, a camera (file or shortcut) and a CRS string.
+
+    ``degrees``, ``depth_column``: as :func:`lsgis.io.navigation.read_navigation` takes them.
+
+    ``dem`` (a path or a :class:`lsgis.io.dem.DemSource`): frames are projected onto
+    that terrain model (:mod:`lsgis.core.relief`) instead of a flat seafloor.
+    """
+    source = dem_source(dem)  # its options checked before any file is read
     crs = resolve_crs(crs)
-    nav = read_navigation(navigation, degrees=degrees)
+    nav = read_navigation(navigation, degrees=degrees, depth_column=depth_column)
     camera = survey_camera(nav, camera_path, fov, resolution_at_1m)
-    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    relief = None if source is None else load_relief(source, crs, nav, camera)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames, relief=relief)
     log.info("%s: %d frames, %d usable; camera %d x %d px, fx %.6g", navigation, len(nav), len(survey),
              camera.width, camera.height, camera.fx)
     return crs, survey
@@ -338,17 +374,19 @@ def survey_from_files(navigation, crs, camera_path=None, fov=None, resolution_at
 
 def footprints_from_files(navigation, gpkg_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
                           degrees=False, skip_bad_frames=False, coverage_cell=0.1,
-                          progress=None, coverage_tif=True, overwrite=True) -> FootprintsResult:
+                          progress=None, coverage_tif=True, overwrite=True, dem=None,
+                          depth_column=None) -> FootprintsResult:
     """The survey GeoPackage (footprints, track, coverage) without a mosaic.
 
     Decodes no frame (except the first, for a ``fov``/``resolution_at_1m`` camera), so
     it previews a 20k-frame survey in seconds. Returns the GeoPackage's path
     and the survey it holds. ``coverage_tif``: also the coverage counts as a
-    COG beside it (:func:`lsgis.products.gpkg.write_coverage_tif`).
+    COG beside it (:func:`lsgis.products.gpkg.write_coverage_tif`). ``dem``: the
+    footprints are where the frames' border rays meet that terrain model.
     """
-    gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path])
+    gpkg_path = check_writable(gpkg_path, inputs=[navigation, camera_path, _dem_path(dem)])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
-                                    skip_bad_frames)
+                                    skip_bad_frames, dem=dem, depth_column=depth_column)
     coverage_path = coverage_tif_path(gpkg_path)
     refuse_inputs(gpkg_path, [str(p) for p in survey.nav.paths], "frame")
     if coverage_tif:
@@ -388,7 +426,8 @@ class SelectResult:
 
 
 def select_from_files(navigation, output, max_overlap, camera_path=None, fov=None, resolution_at_1m=None,
-                      degrees=False, skip_bad_frames=False, crs=None, overwrite=True) -> SelectResult:
+                      degrees=False, skip_bad_frames=False, crs=None, overwrite=True,
+                      depth_column=None) -> SelectResult:
     """Write the navigation rows kept by :func:`select_frames` (``lsgis select``).
 
     The output has the seed's Table A1 layout, in the input's angle unit. Its
@@ -408,7 +447,7 @@ def select_from_files(navigation, output, max_overlap, camera_path=None, fov=Non
     check_fraction(max_overlap)
     output = Path(output)
     _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs,
-                                        overwrite=overwrite)
+                                        overwrite=overwrite, depth_column=depth_column)
     survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
     kept = select_frames(survey, max_overlap)
     write_navigation(output, survey.nav.subset(kept).relocated(output.resolve().parent))
@@ -430,7 +469,8 @@ class GmmlResult:
 
 
 def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                    degrees=False, skip_bad_frames=False, pixel_size=None, overwrite=True) -> GmmlResult:
+                    degrees=False, skip_bad_frames=False, pixel_size=None, overwrite=True,
+                    depth_column=None) -> GmmlResult:
     """Write the GMML file of a navigation file, as ``lsgis gmml`` does.
 
     Returns
@@ -440,7 +480,7 @@ def gmml_from_files(navigation, gmml_path, crs, camera_path=None, fov=None, reso
     """
     check_writable(gmml_path, inputs=[navigation, camera_path])
     crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
-                                    skip_bad_frames)
+                                    skip_bad_frames, depth_column=depth_column)
     refuse_inputs(gmml_path, [str(p) for p in survey.nav.paths], "frame")
     refuse_existing(gmml_path, overwrite)
     return GmmlResult(Path(gmml_path), survey, write_gmml(gmml_path, survey, crs, pixel_size))
@@ -502,20 +542,25 @@ def mosaic_from_gmml(gmml_path, mosaic_path, max_overlap=None, crs=None, options
 
 def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, resolution_at_1m=None,
                         degrees=False, fixes_path=None, fiducials_path=None, report_path=None,
-                        skip_bad_frames=False, progress=None, overwrite=True, **options) -> OptimizeResult:
+                        skip_bad_frames=False, progress=None, overwrite=True, depth_column=None, dem=None,
+                        **options) -> OptimizeResult:
     """:func:`optimize_navigation` from file names, as the CLI gives them; writes the outputs.
 
     Checks every input and that the outputs can be written before any frame
     is decoded; the optimised navigation (and the report) appear at their
-    final paths only when complete.
+    final paths only when complete. ``dem`` (a path or a :class:`lsgis.io.dem.DemSource`):
+    ground points on that terrain model (:func:`optimize_navigation`'s ``relief``).
     """
+    source = dem_source(dem)  # its options checked before any file is read
     resolve_crs(crs)  # required here (the report's CRS), optional for read_survey_inputs
     crs, nav, camera = read_survey_inputs(navigation, [output, report_path], camera_path, fov, resolution_at_1m,
-                                          degrees, crs, inputs=[fixes_path, fiducials_path], overwrite=overwrite)
+                                          degrees, crs, inputs=[fixes_path, fiducials_path, _dem_path(dem)],
+                                          overwrite=overwrite, depth_column=depth_column)
     fixes = read_fixes(fixes_path, nav.images) if fixes_path else None
     fiducials = read_fiducials(fiducials_path, nav.images) if fiducials_path else None
+    relief = None if source is None else load_relief(source, crs, nav, camera)
     result = optimize_navigation(nav, camera, fixes, fiducials, skip_bad_frames=skip_bad_frames,
-                                 progress=progress, **options)
+                                 progress=progress, relief=relief, **options)
     with OutputSet() as out:
         write_navigation(out.add(output), result.nav.relocated(Path(output).resolve().parent))
         if report_path is not None:
@@ -526,7 +571,7 @@ def optimize_from_files(navigation, output, crs, camera_path=None, fov=None, res
 
 def heading_from_files(navigation, output, camera_path=None, fov=None, resolution_at_1m=None, degrees=False,
                        skip_bad_frames=False, crs=None, window=DEFAULT_WINDOW, options: HeadingOptions | None = None,
-                       threads=1, progress=None, overwrite=True):
+                       threads=1, progress=None, overwrite=True, depth_column=None):
     """``lsgis heading``: read a navigation, recover its heading, write it in the same layout.
 
     The output keeps the input's rows, order, image column and angle unit;
@@ -542,7 +587,7 @@ def heading_from_files(navigation, output, camera_path=None, fov=None, resolutio
     """
     output = Path(output)
     _, nav, camera = read_survey_inputs(navigation, [output], camera_path, fov, resolution_at_1m, degrees, crs,
-                                        overwrite=overwrite)
+                                        overwrite=overwrite, depth_column=depth_column)
     rows = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames).index
     result = recover_heading(nav.subset(rows), camera, window, options, threads, progress)
     heading = nav.heading.copy()
@@ -566,7 +611,7 @@ class FramesResult:
 def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="footprints", base_dir=None,
                  limit=None, frames_dir=None, navigation=None, crs=None, camera_path=None, fov=None,
                  resolution_at_1m=None, degrees=False, pixel_size=None, progress=None,
-                 overwrite=False) -> FramesResult:
+                 overwrite=False, dem=None) -> FramesResult:
     """``lsgis frames``: the frames that see ``geometry``, a ``polygon`` file or have these ``indices``.
 
     Give exactly one of them. With ``frames_dir`` (and the survey's
@@ -598,14 +643,14 @@ def query_frames(gpkg_path, geometry=None, indices=None, polygon=None, layer="fo
         written = frame_geotiffs(navigation, [f["index"] for f in found], frames_dir,
                                  crs or footprints_crs(gpkg_path, layer), camera_path=camera_path, fov=fov,
                                  resolution_at_1m=resolution_at_1m, degrees=degrees, pixel_size=pixel_size,
-                                 overwrite=overwrite, progress=progress)
+                                 overwrite=overwrite, progress=progress, dem=dem)
         for f, path in zip(found, written):
             f["geotiff"] = str(path)
     return FramesResult(Path(gpkg_path), found)
 
 
 def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None, resolution_at_1m=None,
-                   degrees=False, pixel_size=None, overwrite=False, progress=None) -> list:
+                   degrees=False, pixel_size=None, overwrite=False, progress=None, dem=None) -> list:
     """Frames (by navigation index) as georeferenced GeoTIFFs on the mosaic's grid.
 
     The grid is the one ``lsgis cog`` lays over the whole survey at the same
@@ -627,7 +672,7 @@ def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BadFrameWarning)
         crs, survey = survey_from_files(navigation, crs, camera_path, fov, resolution_at_1m, degrees,
-                                        skip_bad_frames=True)
+                                        skip_bad_frames=True, dem=dem)
     skipped = dict(survey.skipped)
     positions = []
     for i in indices:
@@ -648,3 +693,67 @@ def frame_geotiffs(navigation, indices, out_dir, crs, camera_path=None, fov=None
     if missing:
         raise FrameError(navigation, f"{missing[0].name}: the frame's footprint is empty on the grid")
     return targets
+
+
+@dataclass
+class BathymetryResult:
+    """What :func:`bathymetry_from_files` wrote: the seafloor elevation COG of the navigation's soundings."""
+
+    output: Path
+    summary: BathymetrySummary
+
+    def to_dict(self) -> dict:
+        """``lsgis bathymetry --json`` (docs/json.md)."""
+        s = self.summary
+        return plain({"output": self.output, "soundings": s.soundings, "width": s.grid.width,
+                      "height": s.grid.height, "cell": s.grid.pixel_size, "bounds": s.grid.bounds,
+                      "method": s.method, "max_distance": s.max_distance, "smooth": s.smooth,
+                      "elevation_min": s.minimum, "elevation_max": s.maximum, "elevation_mean": s.mean,
+                      "nodata_fraction": s.nodata_fraction, "convention": "elevation"})
+
+
+def bathymetry_from_files(navigation, output, crs, cell=DEFAULT_CELL, camera_path=None, degrees=False,
+                          depth_column=None, max_distance=None, smooth=0.0, method="linear", progress=None,
+                          overwrite=True) -> BathymetryResult:
+    """``lsgis bathymetry``: the seafloor elevation COG from a navigation's depth and altitude.
+
+    Parameters
+    ----------
+    navigation, output : path-like
+    crs : str
+        The projected CRS of the navigation's x, y.
+    cell : float
+        Grid cell, m.
+    camera_path : path-like, optional
+        Place each sounding where the camera's optical axis meets the
+        seafloor (:func:`lsgis.products.bathymetry.soundings_from_navigation`).
+    degrees, depth_column
+        As :func:`lsgis.io.navigation.read_navigation` takes them.
+    max_distance, smooth, method
+        As :func:`lsgis.products.bathymetry.write_bathymetry` takes them.
+
+    Returns
+    -------
+    BathymetryResult
+
+    Raises
+    ------
+    LsgisError
+        Bad options or input (a navigation without depth names the file and
+        `depth_column`); nothing is left at ``output`` unless it is whole.
+    """
+    check_bathymetry_options(cell, max_distance, smooth, method)
+    check_writable(output, inputs=[navigation, camera_path])
+    crs = resolve_crs(crs)
+    nav = read_navigation(navigation, degrees=degrees, depth_column=depth_column)
+    refuse_inputs(output, [str(p) for p in nav.paths], "frame")
+    refuse_existing(output, overwrite)
+    camera = read_camera(camera_path) if camera_path is not None else None
+    soundings = soundings_from_navigation(nav, camera)
+    with OutputSet() as out:
+        summary = write_bathymetry(out.add(output), crs, soundings, cell, max_distance, smooth, method,
+                                   source=navigation, progress=progress)
+    log.info("%d soundings onto a %d x %d grid of %.3g m cells (%s, max distance %.3g m); %.1f%% nodata",
+             summary.soundings, summary.grid.width, summary.grid.height, cell, method, summary.max_distance,
+             100 * summary.nodata_fraction)
+    return BathymetryResult(Path(output), summary)

@@ -159,10 +159,14 @@ class Backend:
 
     def build_mosaic(self, navigation, mosaic, gpkg, crs, camera=None, fov=None, pixel_size=None,
                      blend="multiband", degrees=False, skip_bad_frames=False, coverage_cell=0.1,
-                     progress=None, cancelled=None, correction="lamp") -> dict:
+                     progress=None, cancelled=None, correction="lamp", dem=None, dem_band=1,
+                     dem_depth_positive=None, altimeter="dvl", altitude_smoothing=0.0) -> dict:
         """``lsgis cog``: the mosaic COG and the survey GeoPackage.
 
         ``correction`` ``"lamp"`` (the default) or ``"none"`` (``--no-correction``, raw pixels).
+        ``dem``: a terrain model file the frames are projected onto (``--dem``), read as
+        ``dem_band``, ``dem_depth_positive`` (None: the file's tag; True: depths; False:
+        elevations), ``altimeter`` and ``altitude_smoothing`` (frames) say (:data:`DEM_KEYS`).
 
         Returns ``{"mosaic": path, "gpkg": path, "pixel_size": metres}``.
         """
@@ -176,8 +180,12 @@ class Backend:
             raise
 
     def footprints(self, navigation, gpkg, crs, camera=None, fov=None, degrees=False, skip_bad_frames=False,
-                   coverage_cell=0.1, progress=None, cancelled=None) -> dict:
-        """``lsgis footprints``: the survey GeoPackage alone. Returns ``{"gpkg": path}``."""
+                   coverage_cell=0.1, progress=None, cancelled=None, dem=None, dem_band=1, dem_depth_positive=None,
+                   altimeter="dvl", altitude_smoothing=0.0) -> dict:
+        """``lsgis footprints``: the survey GeoPackage alone (``dem`` & co. as :meth:`build_mosaic`'s).
+
+        Returns ``{"gpkg": path}``.
+        """
         return self._run("footprints", dict(locals()))
 
     def find_frames(self, gpkg, wkt, base_dir=None, limit=None, layer="footprints") -> list:
@@ -275,6 +283,18 @@ class Backend:
         "residual_median", "residual_max" (sets against the track, m)}``.
         """
         return self._run("heading", dict(locals()))
+
+    def bathymetry(self, navigation, output, crs, cell=0.5, camera=None, degrees=False, depth_column=None,
+                   max_distance=None, smooth=0.0, method="linear", progress=None, cancelled=None) -> dict:
+        """``lsgis bathymetry``: the seafloor elevation COG gridded from the navigation's depth and altitude.
+
+        ``depth_column`` None: the header's ``depth`` column; ``max_distance`` None: lsgis's
+        default. Returns ``lsgis bathymetry --json``'s keys (docs/json.md) but ``convention``:
+        ``{"output": path, "soundings", "width", "height", "cell", "bounds": (xmin, ymin, xmax,
+        ymax), "method", "max_distance" (m, the one used), "smooth", "elevation_min",
+        "elevation_max", "elevation_mean" (m, positive up), "nodata_fraction"}``.
+        """
+        return self._run("bathymetry", dict(locals()))
 
     def _run(self, name, p):
         """Operation ``name`` of :data:`OPERATIONS` with parameters ``p``, in this backend's mode."""
@@ -550,6 +570,31 @@ class Operation(NamedTuple):
     outputs: Callable = lambda p: []
 
 
+#: The terrain model's parameters of :meth:`Backend.build_mosaic` and :meth:`Backend.footprints`.
+DEM_KEYS = ("dem", "dem_band", "dem_depth_positive", "altimeter", "altitude_smoothing")
+
+
+def _dem_args(p) -> list:
+    """``--dem FILE`` and its options (none without a DEM: lsgis's defaults then mean nothing)."""
+    if not p["dem"]:
+        return []
+    args = ["--dem", str(p["dem"]), "--dem-band", str(p["dem_band"]), "--altimeter", str(p["altimeter"]),
+            "--altitude-smoothing", _number(p["altitude_smoothing"])]
+    if p["dem_depth_positive"] is not None:
+        args.append("--dem-depth-positive" if p["dem_depth_positive"] else "--dem-elevation")
+    return args
+
+
+def _dem_source(p):
+    """The library's ``dem`` argument: a :class:`lsgis.io.dem.DemSource`, or None (the flat seafloor)."""
+    from lsgis.io.dem import DemSource
+
+    if not p["dem"]:
+        return None
+    # Passed as given: lsgis checks them and names a bad one (`dem_band`, ...) as the executable does.
+    return DemSource(str(p["dem"]), p["dem_band"], p["dem_depth_positive"], p["altimeter"], p["altitude_smoothing"])
+
+
 def _cog_args(p):
     args = [str(p["navigation"]), *_survey_args(p["camera"], p["fov"], p["crs"], p["degrees"], p["skip_bad_frames"]),
             "-o", str(p["mosaic"]), "--gpkg", str(p["gpkg"]), "--blend", p["blend"],
@@ -558,7 +603,7 @@ def _cog_args(p):
         args.append("--no-correction")
     if p["pixel_size"]:
         args += ["--pixel-size", _number(p["pixel_size"])]
-    return args
+    return args + _dem_args(p)
 
 
 def _cog_call(p, report):
@@ -567,7 +612,11 @@ def _cog_call(p, report):
     return mosaic_from_files(p["navigation"], p["mosaic"], p["crs"], camera_path=p["camera"], fov=p["fov"],
                              degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"], gpkg_path=p["gpkg"],
                              pixel_size=p["pixel_size"], blend=p["blend"], coverage_cell=p["coverage_cell"],
-                             correction=p["correction"], progress=report)
+                             correction=p["correction"], dem=_dem_source(p), progress=report)
+
+
+def _footprints_args(p):
+    return _survey_command_args(("-o", "gpkg"), ("--coverage-cell", "coverage_cell"))(p) + _dem_args(p)
 
 
 def _footprints_call(p, report):
@@ -575,7 +624,25 @@ def _footprints_call(p, report):
 
     return footprints_from_files(p["navigation"], p["gpkg"], p["crs"], camera_path=p["camera"], fov=p["fov"],
                                  degrees=p["degrees"], skip_bad_frames=p["skip_bad_frames"],
-                                 coverage_cell=p["coverage_cell"], progress=report)
+                                 coverage_cell=p["coverage_cell"], dem=_dem_source(p), progress=report)
+
+
+def _bathymetry_args(p):
+    args = [str(p["navigation"]), "-o", str(p["output"]), "--crs", p["crs"], "--cell", _number(p["cell"]),
+            "--smooth", _number(p["smooth"]), "--method", p["method"]]
+    args += _flags(p, ("--camera", "camera"), ("--depth-column", "depth_column"))
+    if p["max_distance"] is not None:
+        args += ["--max-distance", _number(p["max_distance"])]
+    return args + (["--degrees"] if p["degrees"] else [])
+
+
+def _bathymetry_call(p, report):
+    from lsgis.workflows import bathymetry_from_files
+
+    return bathymetry_from_files(p["navigation"], p["output"], p["crs"], cell=p["cell"], camera_path=p["camera"],
+                                 degrees=p["degrees"], depth_column=p["depth_column"],
+                                 max_distance=p["max_distance"], smooth=p["smooth"], method=p["method"],
+                                 progress=report)
 
 
 def _frames_call(p, report):
@@ -747,8 +814,8 @@ def _survey_command_args(*extra):
 OPERATIONS = {
     "cog": Operation("cog", _cog_args, _cog_call, _keep("pixel_size", mosaic="mosaic", gpkg="gpkg"),
                      lambda p: [p["mosaic"], p["gpkg"]]),
-    "footprints": Operation("footprints", _survey_command_args(("-o", "gpkg"), ("--coverage-cell", "coverage_cell")),
-                            _footprints_call, _keep(gpkg="gpkg"), lambda p: [p["gpkg"]]),
+    "footprints": Operation("footprints", _footprints_args, _footprints_call, _keep(gpkg="gpkg"),
+                            lambda p: [p["gpkg"]]),
     "frames": Operation("frames", lambda p: [str(p["gpkg"]), "--wkt", p["wkt"], "--layer", p["layer"],
                                              *_flags(p, ("--images-dir", "base_dir"), ("--limit", "limit"))],
                         _frames_call, lambda found, p: found["frames"]),
@@ -771,6 +838,10 @@ OPERATIONS = {
                          lambda p: [p["output"]]),
     "optimize": Operation("optimize", _optimize_args, _optimize_call, lambda found, p: found,
                           lambda p: [p["output"]] + ([p["report"]] if p["report"] else [])),
+    "bathymetry": Operation("bathymetry", _bathymetry_args, _bathymetry_call,
+                            _keep("soundings", "width", "height", "cell", "bounds", "method", "max_distance",
+                                  "smooth", "elevation_min", "elevation_max", "elevation_mean", "nodata_fraction",
+                                  output="output"), lambda p: [p["output"]]),
     "heading": Operation("heading", _heading_args, _heading_call,
                          _keep("frames", "recovered", "interpolated", "unrecovered", "registered", "pairs",
                                "residual_median", "residual_max", navigation="output"), lambda p: [p["output"]]),

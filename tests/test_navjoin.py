@@ -244,3 +244,67 @@ def test_a_bad_time_regex_is_an_option_error_from_the_library_before_any_file_is
         join_navigation(tmp_path / "missing.csv", tmp_path, tmp_path / "nav.txt", time_regex="(")
     assert info.value.parameter == "time_regex"
     assert not list(tmp_path.iterdir())
+
+
+def depth_of(t):
+    """The vehicle's depth (m, positive down) at ``t`` seconds after T0: a slow descent and a swell."""
+    return 1700 + 0.3 * t + 4.0 * np.sin(2 * math.pi * t / 120)
+
+
+def add_depth(path, t, name="depth", values=None):
+    """Append a depth column named ``name`` to a series written by :func:`write_series` (no rows dropped)."""
+    lines = path.read_text().splitlines()
+    values = [f"{d:.6f}" for d in depth_of(t)] if values is None else values
+    path.write_text("\n".join([f"{lines[0]},{name}"] + [f"{row},{d}" for row, d in zip(lines[1:], values)]) + "\n")
+    return path
+
+
+def test_depth_is_interpolated_at_the_image_times_and_written(tmp_path):
+    t = np.arange(0, 601, 1.0) + 0.5  # images halfway between samples, as above
+    nav = add_depth(write_series(tmp_path / "nav.csv", t), t, name="Depth (m)")
+    shots = np.arange(5, 590, 13.0)
+    make_images(tmp_path / "images", shots)
+    res = join_navigation(nav, tmp_path / "images", tmp_path / "out" / "nav.txt", degrees=True)
+    assert (tmp_path / "out" / "nav.txt").read_text().splitlines()[0].endswith(" Time Depth")
+    out = read_navigation(res.navigation)
+    error = np.abs(out.depth - depth_of(shots)).max()
+    # dt^2/8 |f''| for the swell (the descent is linear), plus the file's rounding (0.05 mm).
+    bound = 4.0 * (2 * math.pi / 120) ** 2 / 8 + 5e-5
+    assert 0.2 * bound < error <= bound * 1.01, (error, bound)
+    assert np.abs(out.altitude - trajectory(shots)["altitude"]).max() < 1e-3  # the other columns unchanged
+
+
+def test_depth_aliases_and_the_columns_mapping(tmp_path):
+    t = np.arange(0, 40, 1.0)
+    s = read_nav_series(add_depth(write_series(tmp_path / "a.csv", t), t, name="Vehicle_Depth"), degrees=True)
+    assert s.columns["depth"] == "Vehicle_Depth" and np.allclose(s.depth, depth_of(t), atol=1e-6)
+    s = read_nav_series(add_depth(write_series(tmp_path / "b.csv", t), t, name="ctd_p"), degrees=True,
+                        columns={"depth": "ctd_p"})
+    assert np.allclose(s.depth, depth_of(t), atol=1e-6)
+    # `z` may be an elevation (positive up): never read as the depth.
+    z = add_depth(write_series(tmp_path / "z.csv", t), t, name="z")
+    assert read_nav_series(z, degrees=True).depth is None
+    make_images(tmp_path / "images", [13, 26])
+    res = join_navigation(z, tmp_path / "images", tmp_path / "nav.txt", degrees=True)
+    assert read_navigation(res.navigation).depth is None
+    assert "Depth" not in (tmp_path / "nav.txt").read_text().splitlines()[0]
+    # Through the CLI's --column.
+    out = tmp_path / "cli.txt"
+    cli_res = CliRunner().invoke(cli, ["navjoin", str(tmp_path / "b.csv"), "--images", str(tmp_path / "images"),
+                                       "--degrees", "--column", "depth=ctd_p", "-o", str(out), "-q"])
+    assert cli_res.exit_code == 0, cli_res.output
+    assert np.allclose(read_navigation(out).depth, depth_of(np.array([13.0, 26.0])), atol=1e-4)
+
+
+@pytest.mark.parametrize("token,words", [("20000", "not a vehicle's depth"), ("nan", "not a finite number"),
+                                         ("deep", "not a number")])
+def test_a_bad_depth_names_file_line_and_column(tmp_path, token, words):
+    t = np.arange(0, 10, 1.0)
+    values = [f"{d:.3f}" for d in depth_of(t)]
+    values[3] = token
+    nav = add_depth(write_series(tmp_path / "nav.csv", t), t, name="Depth", values=values)
+    with pytest.raises(NavigationError, match=words) as info:
+        read_nav_series(nav, degrees=True)
+    assert (info.value.line, info.value.field) == (5, "Depth") and str(nav) in str(info.value)
+    if token == "20000":
+        assert "metres below the sea surface, positive down" in str(info.value)

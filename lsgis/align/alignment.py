@@ -10,7 +10,10 @@ The seafloor projection of pixel ``p`` in frame ``i`` is ``inv(H_i) p`` with
 ``H_i = frame_homography(camera, pose_i)`` (flat seafloor, lever arm applied).
 It is computed here in closed form, as the ray from the camera centre
 intersected with the seafloor, so that its derivatives with respect to the
-six pose parameters are analytic. Each correspondence residual depends on
+six pose parameters are analytic. Over a terrain model the ground point is
+the ray's first hit on the terrain (ray cast at every evaluation), and its
+derivatives follow from the terrain's tangent plane at the hit (implicit
+differentiation: no extra ray casts). Each correspondence residual depends on
 two frames only, and the normal equations have one 6 x 6 block per frame
 and one per pair; they are assembled block-wise and solved by a sparse
 direct factorisation (Levenberg-Marquardt with iteratively reweighted least
@@ -282,6 +285,8 @@ class Alignment:
     ----------
     x, y, altitude, heading, pitch, roll : ndarray, shape (N,)
         Optimised poses of the navigation reference point; heading in [0, 2 pi).
+        Over a terrain (:func:`align_poses` ``terrain``) ``altitude`` holds the
+        reference point's elevation (m, positive up).
     cost_before, cost_after : float
         The robust cost (half the sum of the loss of the squared, sigma-scaled
         residuals) at the navigation and at the solution, same loss and scale.
@@ -358,7 +363,7 @@ def _rotation_derivatives(heading, pitch, roll):
     return R, (ez @ R, Rz @ Ry @ ey @ Rx, R @ ex)
 
 
-def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
+def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False, terrain=None):
     """Seafloor points of pixels, and optionally their derivatives with respect to the pose.
 
     Parameters
@@ -376,12 +381,23 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
         Raster pixel coordinates.
     jacobian : bool
         Also return the derivatives.
+    terrain : lsgis.core.relief.TerrainModel, optional
+        The seafloor's shape (elevation, m, positive up; anything with
+        ``height(x, y)`` and ``intersect(origins, directions)`` in map axes).
+        Then ``poses[:, 2]`` is the reference point's elevation (m, positive
+        up, the terrain's datum), not its altitude, and each pixel lands
+        where its ray from the camera centre first meets the terrain. The
+        derivatives are the implicit function's: with ``F = z_c + t d_up -
+        h(x_c + t d_e, y_c + t d_n)`` zero at the hit, ``dt = -F_theta / F_t``
+        needs only the terrain's gradient at the hit (its tangent plane
+        there), so they cost one gradient per point and no extra ray casts.
+        Poses of six columns only (the terrain replaces the slopes).
 
     Returns
     -------
     ground : ndarray, shape (K, 2)
         Easting, northing, m: the same as ``apply_homography(inv(H_i), uv)``
-        with ``H_i = frame_homography(camera, *poses[i])``.
+        with ``H_i = frame_homography(camera, *poses[i])`` (without ``terrain``).
     d_ground : ndarray, shape (K, 2, 6) (or (K, 2, 8) with slopes), only if ``jacobian``
         d(easting, northing) / d(pose parameters of the pixel's own frame).
 
@@ -420,6 +436,8 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
 
     m = per_frame(R, True)
     rn, re, rd = rays(m)
+    if terrain is not None:
+        return _terrain_points(terrain, m, (rn, re, rd), dR, per_frame, rays, jacobian)
     # The ray (n, e, d) t from the centre meets the plane where t (d + s_e e + s_n n) = h
     # (a level seafloor: s = 0, t = h / d).
     depth = rd if slope is None else rd + slope[:, 0] * re + slope[:, 1] * rn
@@ -448,12 +466,49 @@ def ground_points(camera: Camera, poses, frame, uv, jacobian: bool = False):
     return ground, J
 
 
+def _terrain_points(terrain, m, ray, dR, per_frame, rays, jacobian):
+    """:func:`ground_points` over a terrain model: ``m`` the points' frames' (ray matrix, centre) rows."""
+    rn, re, rd = ray
+    centre = m[:, 9:12]                                       # easting, northing, elevation of the camera
+    t = terrain.intersect(centre, np.column_stack([re, rn, -rd]))
+    ground = np.column_stack([centre[:, 0] + t * re, centre[:, 1] + t * rn])
+    if not jacobian:
+        return ground
+    hx, hy = terrain_gradient(terrain, ground[:, 0], ground[:, 1])
+    # F = zc - t rd - h(xc + t re, yc + t rn) = 0 at the hit; -dF/dt = rd + hx re + hy rn (the
+    # slope model's denominator, with the tangent plane's slopes), and dt = dF/dtheta / (-dF/dt).
+    inv_d = 1.0 / (rd + hx * re + hy * rn)
+    J = np.zeros((len(t), 2, NP))
+    J[:, 0, 0], J[:, 1, 0] = 1.0 - hx * re * inv_d, -hx * rn * inv_d          # x: dF = -hx
+    J[:, 0, 1], J[:, 1, 1] = -hy * re * inv_d, 1.0 - hy * rn * inv_d          # y: dF = -hy
+    J[:, 0, 2], J[:, 1, 2] = re * inv_d, rn * inv_d                          # elevation: dF = 1
+    for col, dRa in zip((3, 4, 5), dR):
+        dm = per_frame(dRa, False)
+        dn, de, dd = rays(dm)
+        dt = (dm[:, 11] - t * dd - hx * (dm[:, 9] + t * de) - hy * (dm[:, 10] + t * dn)) * inv_d
+        J[:, 0, col] = dm[:, 9] + dt * re + t * de
+        J[:, 1, col] = dm[:, 10] + dt * rn + t * dn
+    return ground, J
+
+
+def terrain_gradient(terrain, x, y):
+    """The terrain's rise per metre east and north at map points: central differences over one cell."""
+    e = 0.5 * float(getattr(terrain, "cell", 0.02))
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    h = terrain.height(np.concatenate([x + e, x - e, x, x]), np.concatenate([y, y, y + e, y - e])).reshape(4, -1)
+    return (h[0] - h[1]) / (2.0 * e), (h[2] - h[3]) / (2.0 * e)
+
+
 def wrap_angle(a):
     """Angles wrapped to [-pi, pi)."""
     return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 # ---------------------------------------------------------------- the problem
+
+#: Over a terrain, a frame's height above the ground is taken as at least this (m) for its match sigma.
+_MIN_HEIGHT_M = 0.1
+
 
 class _Problem:
     """Residuals, Jacobian and normal equations of one alignment problem.
@@ -464,12 +519,15 @@ class _Problem:
     each), fixes (F x 2), fiducials (M x 2), motion, and with slopes their
     steps between neighbours (S x 2). Parameters are frame-major:
     ``theta[k i + j]`` is parameter j of frame i, ``k`` 6 (the pose) or 8
-    (the pose, then the seafloor's :data:`SLOPES`).
+    (the pose, then the seafloor's :data:`SLOPES`). With a ``terrain`` the
+    pose's third parameter is the reference point's elevation and ground
+    points are the rays' hits on it (:func:`ground_points`).
     """
 
     def __init__(self, camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit="point",
-                 motion=None, slope_sigma=None, slope_step_sigma=None):
+                 motion=None, slope_sigma=None, slope_step_sigma=None, terrain=None):
         self.camera = camera
+        self.terrain = terrain
         self.motion = motion if motion is not None and len(motion) else None
         self.robust_unit = robust_unit
         pose = priors.pose_array()
@@ -492,8 +550,11 @@ class _Problem:
         self.pa = matches.pairs[matches.pair_of_point, 0]
         self.pb = matches.pairs[matches.pair_of_point, 1]
         gsd = np.sqrt(camera.fx * camera.fy)
-        self.match_sigma = match_sigma_px * 0.5 * (self.prior[matches.pairs[:, 0], 2]
-                                                   + self.prior[matches.pairs[:, 1], 2]) / gsd
+        # The ground sampling distance scales with the height above the ground: the altitude, or
+        # over a terrain the elevation less the terrain's under the vehicle.
+        height = self.prior[:, 2] if terrain is None else np.maximum(
+            self.prior[:, 2] - terrain.height(self.prior[:, 0], self.prior[:, 1]), _MIN_HEIGHT_M)
+        self.match_sigma = match_sigma_px * 0.5 * (height[matches.pairs[:, 0]] + height[matches.pairs[:, 1]]) / gsd
         self.point_sigma = self.match_sigma[matches.pair_of_point]
         self.heading_sigma = priors.heading_sigma
         prior_sig = [priors.nav_sigma, priors.nav_sigma, priors.altitude_sigma,
@@ -517,11 +578,11 @@ class _Problem:
     def match_residuals(self, poses, jacobian=False):
         m = self.matches
         if not jacobian:
-            ga = ground_points(self.camera, poses, self.pa, m.points_a)
-            gb = ground_points(self.camera, poses, self.pb, m.points_b)
+            ga = ground_points(self.camera, poses, self.pa, m.points_a, terrain=self.terrain)
+            gb = ground_points(self.camera, poses, self.pb, m.points_b, terrain=self.terrain)
             return (ga - gb) / self.point_sigma[:, None]
-        ga, Ja = ground_points(self.camera, poses, self.pa, m.points_a, jacobian=True)
-        gb, Jb = ground_points(self.camera, poses, self.pb, m.points_b, jacobian=True)
+        ga, Ja = ground_points(self.camera, poses, self.pa, m.points_a, jacobian=True, terrain=self.terrain)
+        gb, Jb = ground_points(self.camera, poses, self.pb, m.points_b, jacobian=True, terrain=self.terrain)
         s = 1.0 / self.point_sigma
         return (ga - gb) * s[:, None], Ja * s[:, None, None], -Jb * s[:, None, None]
 
@@ -546,7 +607,8 @@ class _Problem:
 
     def fiducial_residuals(self, poses, jacobian=False):
         f = self.fiducials
-        out = ground_points(self.camera, poses, f.frame, np.column_stack([f.u, f.v]), jacobian=jacobian)
+        out = ground_points(self.camera, poses, f.frame, np.column_stack([f.u, f.v]), jacobian=jacobian,
+                            terrain=self.terrain)
         g = out[0] if jacobian else out
         r = (g - np.column_stack([f.x, f.y])) / f.sigma[:, None]
         return (r, out[1] / f.sigma[:, None, None]) if jacobian else r
@@ -563,8 +625,8 @@ class _Problem:
         """
         m = self.matches
         P = len(m.pairs)
-        ga = ground_points(self.camera, poses, self.pa, m.points_a)
-        gb = ground_points(self.camera, poses, self.pb, m.points_b)
+        ga = ground_points(self.camera, poses, self.pa, m.points_a, terrain=self.terrain)
+        gb = ground_points(self.camera, poses, self.pb, m.points_b, terrain=self.terrain)
         a = (ga[:, 0] + 1j * ga[:, 1]) / self.point_sigma
         b = (gb[:, 0] + 1j * gb[:, 1]) / self.point_sigma
         pop = m.pair_of_point
@@ -879,7 +941,7 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
                 loss: str = "cauchy",
                 loss_scale: float = 3.0, robust_unit: str = "point", max_iterations: int = 50,
                 tolerance: float = 1e-6, slope_sigma: float | None = None, slope_step_sigma: float | None = None,
-                progress=None) -> Alignment:
+                terrain=None, progress=None) -> Alignment:
     """Globally align frame poses (seed section 3.2.3).
 
     Minimises half the sum of squared, sigma-scaled residuals of
@@ -949,6 +1011,15 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
         With slopes, hold the slopes of consecutive frames this close (the
         same seafloor seen a step apart; with ``motion``, its steps, so not
         across a break); None: no such constraint.
+    terrain : lsgis.core.relief.TerrainModel, optional
+        The seafloor's shape: each correspondence's (and fiducial's) ground
+        point is where the pixel's ray from the current camera pose meets it
+        (:func:`ground_points`). The poses' third parameter is then the
+        reference point's elevation (m, positive up, the terrain's datum):
+        ``priors.altitude`` holds the elevations (e.g.
+        :func:`lsgis.core.survey.vehicle_elevation`, ``-depth``), held with
+        ``priors.altitude_sigma``, and so does the result's ``altitude``.
+        Not with ``slope_sigma`` (the terrain is the ground's shape).
     progress : callable(fraction, message), optional
 
     Returns
@@ -972,8 +1043,10 @@ def align_poses(camera: Camera, priors: Priors, matches: Matches, fixes: Fixes |
     for name, value in (("slope_sigma", slope_sigma), ("slope_step_sigma", slope_step_sigma)):
         if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise OptionError(name, f"must be a positive number or None, got {value!r}")
+    if terrain is not None and slope_sigma is not None:
+        raise OptionError("slope_sigma", "must be None with a `terrain` (the terrain is the seafloor's shape)")
     problem = _Problem(camera, priors, matches, fixes, fiducials, match_sigma_px, robust_unit, motion,
-                       slope_sigma, slope_step_sigma)
+                       slope_sigma, slope_step_sigma, terrain)
     poses = problem.prior.copy()
     final = float(loss_scale)
 

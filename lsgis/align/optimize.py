@@ -11,6 +11,7 @@ input's layout, so ``lsgis cog NAV_OPT.txt`` builds the optimised mosaic.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -35,7 +36,7 @@ from lsgis.core.camera import Camera
 from lsgis.core.coverage import footprint_attributes
 from lsgis.core.geometry import frame_footprints, frame_homography
 from lsgis.core.navigation import Navigation
-from lsgis.core.survey import Survey, prepare_survey
+from lsgis.core.survey import Relief, Survey, prepare_survey, vehicle_elevation
 from lsgis.errors import LsgisWarning, OptimizeError, OptionError
 from lsgis.progress import Stages
 from lsgis.results import plain
@@ -201,9 +202,9 @@ class OptimizeResult:
             (per frame, how far the solve moved it from its reading, in prior
             sigmas); ``nonplanar`` (frames moved beyond
             :data:`NONPLANAR_SIGMAS` in altitude or attitude: where relief or
-            a wrong altitude reading bends the seafloor model, level or a
-            plane per frame); with slopes solved, ``slope_deg`` (each frame's
-            seafloor slope, degrees) and ``sloped`` (frames steeper than
+            a wrong altitude reading bends the seafloor model, level, a
+            plane per frame or the terrain model); with slopes solved,
+            ``slope_deg`` (each frame's seafloor slope, degrees) and ``sloped`` (frames steeper than
             :data:`SLOPED_DEG`: the relief, named); ``warnings`` (lines for a
             person).
         """
@@ -237,8 +238,12 @@ class OptimizeResult:
             out["altitude_ratio"], out["attitude_ratio"] = alt, att
             nonplanar = (alt > NONPLANAR_SIGMAS) | (att > NONPLANAR_SIGMAS)
             if nonplanar.any():
-                model, cause = (("flat-seafloor model", "relief, or a wrong altitude") if self.alignment.slope is None
-                                else ("seafloor-plane model", "relief no plane fits, or a wrong altitude"))
+                if self.survey.relief is not None:
+                    model, cause = "terrain model", "a terrain model unlike the seafloor, or a wrong depth or altitude"
+                elif self.alignment.slope is None:
+                    model, cause = "flat-seafloor model", "relief, or a wrong altitude"
+                else:
+                    model, cause = "seafloor-plane model", "relief no plane fits, or a wrong altitude"
                 warn.append(f"the {model} does not fit {int(nonplanar.sum())} frame(s): the solve "
                             f"moved their altitude or attitude beyond {NONPLANAR_SIGMAS:g} sigma of the readings "
                             f"({cause}), at " + _named_runs(images, np.flatnonzero(nonplanar)))
@@ -398,13 +403,30 @@ def predict_pairs(footprints, sigma_m: float, tried=None) -> np.ndarray:
     return np.unique(np.concatenate([near, far]), axis=0)
 
 
-def _poses_to_navigation(nav: Navigation, poses) -> Navigation:
-    """A copy of ``nav`` with the poses (N, 6, :data:`PARAMETERS` order) in place of its own."""
+def _poses_to_navigation(nav: Navigation, poses, priors: Priors | None = None, relief=None) -> Navigation:
+    """A copy of ``nav`` with the poses (N, 6, :data:`PARAMETERS` order) in place of its own.
+
+    With ``relief`` the poses' third column is the vehicle's elevation: its
+    change from ``priors.altitude`` (the elevation the navigation implied)
+    moves ``nav``'s altitude up and its depth (when there is one) down.
+    """
     out = nav.subset(np.arange(len(nav)))
     for k, name in enumerate(PARAMETERS):
         setattr(out, name, np.asarray(poses[:, k], dtype=float).copy())
+    if relief is not None:
+        rise = np.asarray(poses[:, 2], dtype=float) - np.asarray(priors.altitude, dtype=float)
+        out.altitude = np.asarray(nav.altitude, dtype=float) + rise
+        if nav.depth is not None:
+            out.depth = np.asarray(nav.depth, dtype=float) - rise
     out.heading %= 2 * math.pi
     return out
+
+
+def _reread_elevations(nav: Navigation, poses, priors: Priors, relief: Relief) -> Priors:
+    """``priors`` with the elevations the recorded altitudes imply at the poses' positions and attitude."""
+    at = _poses_to_navigation(nav, poses)
+    at.altitude = np.asarray(nav.altitude, dtype=float).copy()     # the readings, where the frames now are
+    return dataclasses.replace(priors, altitude=vehicle_elevation(at, relief))
 
 
 def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = None, fiducials: dict | None = None,
@@ -414,7 +436,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
                         slope_sigma: float | None = SLOPE_SIGMA, slope_step_sigma: float | None = SLOPE_STEP_SIGMA,
                         detector: str = "sift", fallback: bool = True, ecc: bool = True, max_rounds: int = 4,
                         threads: int | None = None, skip_bad_frames: bool = False, force: bool = False,
-                        progress=None) -> OptimizeResult:
+                        relief: Relief | None = None, progress=None) -> OptimizeResult:
     """Register overlapping frames and globally align the survey (seed section 3.2).
 
     Parameters
@@ -430,7 +452,7 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     attitude_sigma : float
         Pitch/roll sigma, degrees.
     altitude_sigma : float
-        Altitude sigma, m.
+        Altitude sigma (with ``relief``: of the vehicle's elevation), m.
     motion_sigma : float or None
         Sigma of the navigation's position increment between consecutive
         frames (over the median step; longer steps' grow as its square root),
@@ -457,6 +479,16 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         Registration threads [all cores].
     force : bool
         Return the solution even when its cost is above the navigation's.
+    relief : lsgis.core.survey.Relief, optional
+        A terrain model (:func:`lsgis.io.dem.load_relief`): each matched
+        pixel's ray from the current camera pose is cast onto it
+        (``align_poses``' ``terrain``) instead of onto a plane, and the slopes
+        (``slope_sigma``, ``slope_step_sigma``) are not solved for. The camera's
+        height is the vehicle's elevation (:func:`lsgis.core.survey.vehicle_elevation`:
+        ``-depth`` when the navigation has a depth, else the one the recorded
+        altitude implies over the terrain, taken again at each round's solved
+        positions), held to it with ``altitude_sigma``. The solved elevation's
+        change goes into the output's altitude and depth alike.
     progress : callable, optional
 
     Raises
@@ -478,11 +510,16 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     if max_rounds < 1:
         raise OptionError("max_rounds", f"must be at least 1, got {max_rounds}")
     stages = Stages(progress, {"registering": 8, "aligning": 2})
-    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames)
+    survey = prepare_survey(nav, camera, skip_bad_frames=skip_bad_frames, relief=relief)
+    if relief is not None:     # the terrain is the seafloor's shape: no planes of their own
+        slope_sigma = slope_step_sigma = None
+    terrain = None if relief is None else relief.terrain
     options = RegistrationOptions(detector=detector, nav_sigma_m=nav_sigma, fallback=fallback, ecc=ecc).check()
     priors = Priors.from_navigation(survey.nav, nav_sigma=nav_sigma,
                                     heading_sigma=None if heading_sigma is None else math.radians(heading_sigma),
                                     attitude_sigma=math.radians(attitude_sigma), altitude_sigma=altitude_sigma)
+    if relief is not None:     # over a terrain the solver's third parameter is the vehicle's elevation
+        priors.altitude = vehicle_elevation(survey.nav, relief)
     motion = None if motion_sigma is None else motion_constraints(
         priors, motion_sigma, None if motion_heading_sigma is None else math.radians(motion_heading_sigma),
         time=survey.nav.time)
@@ -509,14 +546,15 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     inliers, methods = [], []
     alignment, seconds, solving = None, 0.0, 0.0
     for round_no in range(max_rounds):
-        H = frame_homography(camera, *poses.T)
+        current = _poses_to_navigation(survey.nav, poses, priors, relief)
+        H = frame_homography(camera, current.x, current.y, current.altitude, current.heading, current.pitch,
+                             current.roll)
         margin = FIRST_ROUND_GROWTH * nav_sigma if round_no == 0 else SOLVED_MARGIN_M
         candidates = predict_pairs(frame_footprints(camera, H), margin, tried=tried)
         if not len(candidates):
             break
         report_round = lambda f, m, r=round_no: stages.report(  # noqa: E731
             "registering", (r + f) / max_rounds, f"round {r + 1}: {m}")
-        current = _poses_to_navigation(survey.nav, poses)
         # The guided search allows the navigation's whole relative error, whatever the growth.
         search = math.sqrt(2) * (nav_sigma if round_no == 0 else SOLVED_MARGIN_M)
         if round_no == 0 and motion is not None:
@@ -546,8 +584,12 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
         if not new and alignment is not None:
             break
         started = time.perf_counter()
+        if relief is not None and survey.nav.depth is None and alignment is not None:
+            # The elevation the altitude implies depends on the ground under the vehicle: take it
+            # again where the last solve put the frames (drift moves them over the relief).
+            priors = _reread_elevations(survey.nav, poses, priors, relief)
         alignment = align_poses(camera, priors, Matches.concatenate(parts), fix_arg, fid_arg, motion,
-                                slope_sigma=slope_sigma, slope_step_sigma=slope_step_sigma,
+                                slope_sigma=slope_sigma, slope_step_sigma=slope_step_sigma, terrain=terrain,
                                 progress=lambda f, m: stages.report("aligning", f, m))
         solving += time.perf_counter() - started
         rounds[-1]["cost"] = alignment.cost_after
@@ -570,9 +612,9 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
              "method": np.concatenate(methods).astype(object),
              "residual_before": alignment.pair_rms_before, "residual_after": alignment.pair_rms_after,
              "weight": alignment.pair_weight}
-    optimised = survey.moved(_poses_to_navigation(survey.nav, poses))
+    optimised = survey.moved(_poses_to_navigation(survey.nav, poses, priors, relief))
     full = nav.subset(np.arange(len(nav)))
-    for name in PARAMETERS:
+    for name in PARAMETERS + (("depth",) if nav.depth is not None else ()):
         getattr(full, name)[survey.index] = getattr(optimised.nav, name)
 
     def errors(table, before_xy, after_xy):
@@ -589,8 +631,8 @@ def optimize_navigation(nav: Navigation, camera: Camera, fixes: dict | None = No
     if fid_table is not None:
         uv = np.column_stack([fid_table["u"], fid_table["v"]])
         solved = poses if alignment.slope is None else np.column_stack([poses, alignment.slope])
-        fid_table = errors(fid_table, ground_points(camera, start, fid_table["frame"], uv),
-                           ground_points(camera, solved, fid_table["frame"], uv))
+        fid_table = errors(fid_table, ground_points(camera, start, fid_table["frame"], uv, terrain=terrain),
+                           ground_points(camera, solved, fid_table["frame"], uv, terrain=terrain))
     stages.report("aligning", 1.0, "optimised")
     registered = sum(r["tried"] for r in rounds)   # a deferred pair retried counts twice
     return OptimizeResult(survey, optimised, full, alignment, links, registered, len(pairs), reasons, rounds,

@@ -10,6 +10,8 @@ from .options import (
     co_option,
     config_option,
     coverage_tif_option,
+    dem_options,
+    dem_source,
     json_option,
     overwrite_option,
     progress_option,
@@ -26,6 +28,7 @@ from .options import (
               help="Instead of NAVIGATION: a GMML file (lsgis gmml); it holds the camera and CRS, "
                    "and its homographies place the frames.")
 @survey_options
+@dem_options
 @click.option("--pixel-size", type=float, help="Mosaic pixel size, m [default: median ground sampling distance].")
 @click.option("--max-overlap", type=float, metavar="F",
               help="Only frames that the kept earlier frames cover at most F of (the seed's subset: 0.05).")
@@ -70,7 +73,8 @@ from .options import (
 @overwrite_option
 @quiet_option
 @progress_option
-def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size,
+def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees, depth_column, skip_bad_frames,
+        dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance, pixel_size,
         max_overlap, output, gpkg, blend, compress, coverage_cell, mask, no_coverage_tif, stac, frames_dir, workers,
         scheduler, scheduler_timeout, no_correction, clahe, normalise_gain, vignetting, resume, creation_options,
         gdal_options, as_json, overwrite, quiet, progress_mode):
@@ -82,6 +86,7 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --max-overlap 0.05 --pixel-size 0.015 -o mosaic.tif
       lsgis cog --gmml survey.gmml --blend nadir --no-correction -o mosaic.tif --json
       lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --co BLOCKSIZE=256 --overwrite -o mosaic.tif
+      lsgis cog NAV.txt --camera CAMERA.json --crs EPSG:32625 --dem seafloor.tif -o mosaic.tif
     """
     from lsgis.mosaic.options import MosaicOptions  # lazy: lsgis --help loads no library
     from lsgis.workflows import mosaic_from_files, mosaic_from_gmml  # lazy: lsgis --help loads no library
@@ -101,13 +106,16 @@ def cog(navigation, gmml_path, camera_path, fov, resolution_at_1m, crs, degrees,
                               "give NAVIGATION or --gmml FILE")
         if gmml_path is not None:
             extra = [n for n, v in (("--camera", camera_path), ("--fov", fov), ("--degrees", degrees),
-                                    ("--resolution-at-1m", resolution_at_1m)) if v]
+                                    ("--resolution-at-1m", resolution_at_1m), ("--dem", dem_path),
+                                    ("--depth-column", depth_column)) if v]
             if extra:
                 raise OptionError("--gmml: the GMML file holds the camera and radians; "
                                   f"drop {', '.join(extra)}")
             return mosaic_from_gmml(gmml_path, output, crs=crs, **common)
         return mosaic_from_files(navigation, output, crs=crs, camera_path=camera_path, fov=fov or None,
-                                 resolution_at_1m=resolution_at_1m, degrees=degrees, **common)
+                                 resolution_at_1m=resolution_at_1m, degrees=degrees, depth_column=depth_column,
+                                 dem=dem_source(dem_path, dem_band, dem_depth_positive, altimeter,
+                                                altitude_smoothing, altitude_tolerance), **common)
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

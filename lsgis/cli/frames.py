@@ -6,7 +6,7 @@ import click
 
 from lsgis.errors import OptionError
 
-from .options import chosen, progress_option, quiet_option, renamed_option, report, run
+from .options import chosen, dem_options, dem_source, progress_option, quiet_option, renamed_option, report, run
 
 
 @click.command(short_help="Frames whose footprint sees a point or area, nearest nadir first.")
@@ -38,11 +38,12 @@ from .options import chosen, progress_option, quiet_option, renamed_option, repo
 @click.option("--crs", help="CRS for the GeoTIFFs [default: the GeoPackage's].")
 @click.option("--degrees", is_flag=True, help="The navigation's angles are degrees.")
 @click.option("--pixel-size", type=float, help="GeoTIFF pixel size, m [default: as lsgis cog's].")
+@dem_options
 @quiet_option
 @progress_option
 def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, as_json, frames_dir,
            deprecated_frames_dir, overwrite, navigation, camera_path, fov, resolution_at_1m, crs, degrees, pixel_size,
-           quiet,
+           dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance, quiet,
            progress_mode):
     """List the frames of GPKG (a survey GeoPackage) that see a place, nearest nadir first.
 
@@ -70,7 +71,9 @@ def frames(gpkg, point, bbox, wkt, polygon, indices, layer, images_dir, limit, a
                             indices=indices or None, polygon=polygon, layer=layer, base_dir=images_dir,
                             limit=limit, frames_dir=frames_dir, navigation=navigation, crs=crs,
                             camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-                            degrees=degrees, pixel_size=pixel_size, progress=progress, overwrite=overwrite)
+                            degrees=degrees, pixel_size=pixel_size, progress=progress, overwrite=overwrite,
+                            dem=dem_source(dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing,
+                                           altitude_tolerance))
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

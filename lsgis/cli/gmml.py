@@ -16,8 +16,8 @@ from .options import json_option, overwrite_option, progress_option, quiet_optio
 @overwrite_option
 @quiet_option
 @progress_option
-def gmml(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, pixel_size, output,
-         as_json, overwrite, quiet, progress_mode):
+def gmml(navigation, camera_path, fov, resolution_at_1m, crs, degrees, depth_column, skip_bad_frames, pixel_size,
+         output, as_json, overwrite, quiet, progress_mode):
     """Write the GMML file of NAVIGATION: grid, camera, and per frame its pose, homography and overlaps.
 
     `lsgis cog --gmml FILE` builds the same mosaic from it (see docs/gmml.md).
@@ -30,8 +30,8 @@ def gmml(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_
 
     result = run(lambda progress: gmml_from_files(
         navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-        degrees=degrees, skip_bad_frames=skip_bad_frames, pixel_size=pixel_size, overwrite=overwrite), quiet,
-        progress_mode, as_json)
+        degrees=degrees, depth_column=depth_column, skip_bad_frames=skip_bad_frames, pixel_size=pixel_size,
+        overwrite=overwrite), quiet, progress_mode, as_json)
     report(result, as_json, lambda r: click.echo(
         f"gmml: {output} ({len(r.survey)} nodes; mosaic {r.grid.width} x {r.grid.height} px, "
         f"{r.grid.pixel_size:.6g} m)"))

@@ -43,8 +43,8 @@ LIST_LIMIT = 20
 @overwrite_option
 @quiet_option
 @progress_option
-def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, window, step,
-            fit, detector, max_gap, keep_unrecovered, threads, deprecated_workers, as_json, overwrite, quiet,
+def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, depth_column, skip_bad_frames, output, window,
+            step, fit, detector, max_gap, keep_unrecovered, threads, deprecated_workers, as_json, overwrite, quiet,
             progress_mode):
     """Write NAVIGATION with each frame's heading rebuilt from consecutive-frame registrations.
 
@@ -66,8 +66,8 @@ def heading(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_b
                              registration=RegistrationOptions(detector=detector))
     result = run(lambda progress: heading_from_files(
         navigation, output, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-        degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs, window=window, options=options,
-        threads=threads, progress=progress, overwrite=overwrite), quiet, progress_mode, as_json)
+        degrees=degrees, depth_column=depth_column, skip_bad_frames=skip_bad_frames, crs=crs, window=window,
+        options=options, threads=threads, progress=progress, overwrite=overwrite), quiet, progress_mode, as_json)
     report(result, as_json, _human)
 
 

@@ -4,6 +4,7 @@ import click
 
 from lsgis import __version__
 
+from .bathymetry import bathymetry
 from .cog import cog
 from .compare import compare
 from .export import export
@@ -49,6 +50,7 @@ cli.add_command(export)
 cli.add_command(heading)
 cli.add_command(optimize)
 cli.add_command(web)
+cli.add_command(bathymetry)
 
 if __name__ == "__main__":
     cli()

@@ -6,6 +6,8 @@ import click
 
 from .options import (
     chosen_threads,
+    dem_options,
+    dem_source,
     overwrite_option,
     progress_option,
     quiet_option,
@@ -19,6 +21,7 @@ from .options import (
 @click.command(short_help="Globally aligned navigation from frame registration (seed section 3.2).")
 @click.argument("navigation", type=click.Path(dir_okay=False))
 @survey_options
+@dem_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Optimised navigation file (same layout, rows and angle unit as NAVIGATION).")
 @click.option("--fixes", "fixes_path", type=click.Path(dir_okay=False),
@@ -31,7 +34,8 @@ from .options import (
 @click.option("--heading-sigma", default=5.0, show_default=True, type=float, help="Heading sigma, degrees.")
 @click.option("--no-heading-prior", is_flag=True, help="Do not trust the compass at all (its sigma is infinite).")
 @click.option("--attitude-sigma", default=0.5, show_default=True, type=float, help="Pitch/roll sigma, degrees.")
-@click.option("--altitude-sigma", default=0.05, show_default=True, type=float, help="Altitude sigma, m.")
+@click.option("--altitude-sigma", default=0.05, show_default=True, type=float,
+              help="Altitude sigma (with --dem: the vehicle's elevation's), m.")
 @click.option("--motion-sigma", default=0.1, show_default=True, type=float,
               help="Sigma of the navigation's position step between consecutive frames, m (dead reckoning).")
 @click.option("--motion-heading-sigma", type=float,
@@ -39,7 +43,9 @@ from .options import (
 @click.option("--no-motion", is_flag=True, help="No relative-motion constraints between consecutive frames.")
 @click.option("--slope-sigma", default=0.1, show_default=True, type=float,
               help="Each frame's seafloor is a plane of its own: sigma of its slope (rise per metre).")
-@click.option("--flat-seafloor", is_flag=True, help="A level seafloor under every frame (no slopes solved for).")
+@click.option("--flat-seafloor", is_flag=True,
+              help="A level seafloor under every frame (no slopes solved for). With --dem neither applies: the "
+                   "matched pixels' rays are cast onto the terrain.")
 @click.option("--detector", default="sift", show_default=True, type=click.Choice(["sift", "orb", "akaze"]),
               help="Features for registration.")
 @click.option("--no-fallback", is_flag=True,
@@ -54,10 +60,11 @@ from .options import (
 @overwrite_option
 @quiet_option
 @progress_option
-def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, output, fixes_path,
-             fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
+def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, depth_column, skip_bad_frames, output,
+             fixes_path, fiducials_path, report_path, nav_sigma, heading_sigma, no_heading_prior, attitude_sigma,
              altitude_sigma, motion_sigma, motion_heading_sigma, no_motion, slope_sigma, flat_seafloor, detector,
-             no_fallback, no_ecc, rounds, threads, deprecated_workers, force, as_json, overwrite, quiet, progress_mode):
+             no_fallback, no_ecc, rounds, threads, deprecated_workers, force, as_json, overwrite, quiet, progress_mode,
+             dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance):
     """Optimise NAVIGATION so overlapping frames agree; write it to --output.
 
     Then `lsgis cog OUTPUT ...` builds the globally aligned mosaic.
@@ -66,6 +73,7 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
     Examples:
       lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --fixes FIXES.txt -o NAV_OPT.txt
       lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --report report.txt -o NAV_OPT.txt --json
+      lsgis optimize NAV.txt --camera CAMERA.json --crs EPSG:32625 --dem seafloor.tif -o NAV_OPT.txt
     """
     from lsgis.workflows import optimize_from_files  # lazy: lsgis --help loads no library
 
@@ -74,13 +82,15 @@ def optimize(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_
     def task(progress):  # a missing --crs is the library's error (lsgis.io.crs.resolve_crs), as for every command
         return optimize_from_files(
             navigation, output, crs, camera_path=camera_path, fov=fov or None, resolution_at_1m=resolution_at_1m,
-            degrees=degrees, fixes_path=fixes_path, fiducials_path=fiducials_path, report_path=report_path,
+            degrees=degrees, depth_column=depth_column, fixes_path=fixes_path, fiducials_path=fiducials_path,
+            report_path=report_path,
             skip_bad_frames=skip_bad_frames, nav_sigma=nav_sigma,
             heading_sigma=None if no_heading_prior else heading_sigma, attitude_sigma=attitude_sigma,
             altitude_sigma=altitude_sigma, motion_sigma=None if no_motion else motion_sigma,
             motion_heading_sigma=motion_heading_sigma, slope_sigma=None if flat_seafloor else slope_sigma,
             detector=detector, fallback=not no_fallback, ecc=not no_ecc,
-            max_rounds=rounds, threads=threads, force=force, progress=progress, overwrite=overwrite)
+            max_rounds=rounds, threads=threads, force=force, progress=progress, overwrite=overwrite,
+            dem=dem_source(dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance))
 
     report(run(task, quiet, progress_mode, as_json), as_json, _human)
 

@@ -89,8 +89,41 @@ coverage_tif_option = click.option(
     help="Do not write the coverage counts as a COG beside the GeoPackage (<gpkg stem>.coverage.tif).")
 
 
+def dem_options(f):
+    """The options that project frames onto a terrain model (``--dem``) instead of a flat seafloor."""
+    for option in reversed([
+        click.option("--dem", "dem_path", type=click.Path(dir_okay=False),
+                     help="A terrain model (any GDAL raster, any CRS, e.g. lsgis bathymetry's): frames are "
+                          "projected onto it instead of a flat seafloor (docs/relief.md)."),
+        click.option("--dem-band", type=int, default=1, show_default=True, help="The DEM's band of elevations."),
+        click.option("--dem-depth-positive/--dem-elevation", "dem_depth_positive", default=None,
+                     help="The DEM holds depths, positive down / elevations, positive up [default: its "
+                          "LSGIS_DEM_CONVENTION tag, as lsgis bathymetry writes; else one of these is needed]."),
+        click.option("--altimeter", type=click.Choice(["dvl", "vertical"]), default="dvl", show_default=True,
+                     help="Without a depth column, the instrument the altitude comes from: dvl = the mean "
+                          "range of 4 beams at 30 deg (its footprint is as wide as the altitude), vertical = "
+                          "the range straight down."),
+        click.option("--altitude-smoothing", type=float, default=0.0, show_default=True, metavar="FRAMES",
+                     help="Without a depth column, smooth the vehicle depth implied by the altitude along the "
+                          "track (Gaussian sigma, frames)."),
+        click.option("--altitude-tolerance", type=float, default=0.5, show_default=True, metavar="M",
+                     help="With a depth column, warn about frames whose altitude disagrees with the DEM by more."),
+    ]):
+        f = option(f)
+    return f
+
+
+def dem_source(dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance):
+    """The library's :class:`lsgis.io.dem.DemSource` of the ``--dem`` options (None without ``--dem``)."""
+    if dem_path is None:
+        return None
+    from lsgis.io.dem import DemSource  # lazy: lsgis --help loads no library
+
+    return DemSource(dem_path, dem_band, dem_depth_positive, altimeter, altitude_smoothing, altitude_tolerance)
+
+
 def survey_options(f):
-    """The options that say how to read a survey: camera, CRS, angle unit."""
+    """The options that say how to read a survey: camera, CRS, angle unit, depth column."""
     for option in reversed([
         click.option("--camera", "camera_path", type=click.Path(dir_okay=False), help="Camera JSON file."),
         click.option("--fov", nargs=2, type=float, metavar="H V",
@@ -99,6 +132,9 @@ def survey_options(f):
                      help="Instead of --camera: metres per pixel at 1 m altitude."),
         click.option("--crs", help="Projected CRS of the navigation's x, y (anything pyproj reads, e.g. EPSG:32625)."),
         click.option("--degrees", is_flag=True, help="The navigation's angles are degrees (default radians)."),
+        click.option("--depth-column", type=int, metavar="N",
+                     help="Column number (1-based) of the vehicle's depth, m positive down, when the header "
+                          "does not name it 'depth'."),
         click.option("--skip-bad-frames", is_flag=True,
                      help="Skip bad frames (listed at the end) instead of failing."),
     ]):

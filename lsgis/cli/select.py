@@ -18,8 +18,8 @@ from .options import json_option, overwrite_option, progress_option, quiet_optio
 @overwrite_option
 @quiet_option
 @progress_option
-def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_bad_frames, max_overlap, output,
-           as_json, overwrite, quiet, progress_mode):
+def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, depth_column, skip_bad_frames, max_overlap,
+           output, as_json, overwrite, quiet, progress_mode):
     """Write the rows of NAVIGATION kept by the seed's overlap rule, in navigation order.
 
     Frame i is kept when area(footprint i ∩ kept earlier footprints) / area(footprint i) <= F.
@@ -32,8 +32,8 @@ def select(navigation, camera_path, fov, resolution_at_1m, crs, degrees, skip_ba
 
     result = run(lambda progress: select_from_files(
         navigation, output, max_overlap, camera_path=camera_path, fov=fov or None,
-        resolution_at_1m=resolution_at_1m, degrees=degrees, skip_bad_frames=skip_bad_frames, crs=crs,
-        overwrite=overwrite),
+        resolution_at_1m=resolution_at_1m, degrees=degrees, depth_column=depth_column, skip_bad_frames=skip_bad_frames,
+        crs=crs, overwrite=overwrite),
         quiet, progress_mode, as_json)
     report(result, as_json, lambda r: click.echo(
         f"selected {len(r.kept)} of {len(r.survey)} frames (max overlap {max_overlap:g}) -> {output}"))

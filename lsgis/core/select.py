@@ -106,9 +106,7 @@ def restrict_survey(survey: Survey, positions) -> Survey:
     Unlike :meth:`Survey.drop`, the frames left out are not added to
     ``skipped``: they are good frames the user chose not to use.
     """
-    positions = np.asarray(positions, dtype=np.int64)
-    return Survey(survey.nav.subset(positions), survey.camera, survey.index[positions], survey.H[positions],
-                  survey.footprints[positions], survey.centres[positions], list(survey.skipped))
+    return survey.subset(np.asarray(positions, dtype=np.int64))
 
 
 def subset_survey(survey: Survey, max_overlap: float | None) -> Survey:

@@ -4,7 +4,8 @@ Vehicles log navigation at their own rate (1 Hz or more) while the camera
 fires every few seconds (every 13 s on ARGO II, seed section 2). The pose of
 each image is interpolated in time from the series:
 
-- positions, altitude, pitch and roll linearly;
+- positions, altitude, pitch and roll linearly, and the vehicle's depth
+  when the series has a depth column (m below the sea surface, positive down);
 - heading on the circle (along the shorter arc between the two samples),
   so 359 deg -> 1 deg passes through 0, not through 180;
 - never across a gap in the series longer than ``max_gap`` seconds, nor
@@ -29,15 +30,16 @@ import numpy as np
 import pyproj
 import rasterio.crs
 
-from lsgis.core.navigation import ANGLE_LIMITS, Navigation
+from lsgis.core.navigation import ANGLE_LIMITS, DEPTH_RANGE, Navigation
 from lsgis.errors import BadFrameWarning, FrameError, NavigationError, OptionError
 from lsgis.io.crs import resolve_crs
-from lsgis.io.navigation import read_rows, write_navigation
+from lsgis.io.navigation import DEPTH_UNIT, read_rows, write_navigation
 from lsgis.io.output import check_writable
 from lsgis.results import crs_name, plain, skipped_dicts
 
 #: Accepted header names (lower case, after stripping a trailing unit such as
-#: ``(deg)`` or ``[m]``) for each quantity. Checked in this order.
+#: ``(deg)`` or ``[m]``) for each quantity. Checked in this order. ``z`` is no depth: it may
+#: as well be an elevation, positive up.
 COLUMN_ALIASES = {
     "time": ("time", "timestamp", "t", "datetime", "date_time", "utc", "time_s", "unix_time"),
     "x": ("x", "easting", "utmx", "utm_x", "east"),
@@ -45,7 +47,7 @@ COLUMN_ALIASES = {
     "lon": ("lon", "longitude", "long", "lng"),
     "lat": ("lat", "latitude"),
     "altitude": ("altitude", "alt", "height", "altitude_m"),
-    "depth": ("depth", "depth_m", "z"),
+    "depth": ("depth", "vehicle_depth", "depth_m"),
     "heading": ("heading", "yaw", "hdg"),
     "pitch": ("pitch",),
     "roll": ("roll",),
@@ -67,7 +69,9 @@ class NavSeries:
     """A navigation time series, in file order (times strictly increasing).
 
     ``time`` is seconds since 1970-01-01 UTC; angles are radians; ``x``/``y``
-    are projected metres, or None when the file gave ``lon``/``lat`` (degrees).
+    are projected metres, or None when the file gave ``lon``/``lat`` (degrees);
+    ``depth`` is the vehicle's, m below the sea surface (positive down), None
+    when the file has no depth column.
     """
 
     time: np.ndarray
@@ -82,6 +86,7 @@ class NavSeries:
     lines: np.ndarray
     source: str
     columns: dict = field(default_factory=dict)
+    depth: np.ndarray | None = None
 
     def __len__(self):
         return len(self.time)
@@ -167,20 +172,22 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
         latitude are always degrees.
     columns : dict, optional
         Quantity -> header name, for names the aliases do not know, e.g.
-        ``{"altitude": "dvl_range"}``.
+        ``{"altitude": "dvl_range"}`` or ``{"depth": "ctd_depth"}``.
     time_format : str, optional
         strptime format of the time column (default: Unix seconds or ISO 8601).
 
     Returns
     -------
     NavSeries
+        With the vehicle's depth when the file has a depth column (``depth``,
+        ``vehicle_depth``; m below the sea surface, positive down).
 
     Raises
     ------
     NavigationError
         Naming the file, the line and the column: a missing column (the header
         is line 1 or the first non-comment line), a bad number or time, times
-        not strictly increasing, altitude <= 0, an angle out of range.
+        not strictly increasing, altitude <= 0, an angle or a depth out of range.
     """
     # Long: one streaming pass over the file: header, column aliases, units and
     # every row's checks, so that an error names its line without a second read.
@@ -242,6 +249,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
             raise missing(q)
 
     wanted = ["time"] + (["x", "y"] if projected else ["lon", "lat"]) + ["altitude", "heading", "pitch", "roll"]
+    wanted += ["depth"] if "depth" in index else []
     ncol = len(names)
     data_rows = rows[1:]
     if not data_rows:
@@ -318,6 +326,14 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
                                   field=column_name(q))
         if degrees:
             values[q] = np.radians(values[q])
+    if "depth" in values:
+        low, high = DEPTH_RANGE
+        beyond = (values["depth"] < low) | (values["depth"] > high)
+        if np.any(beyond):
+            k = int(np.flatnonzero(beyond)[0])
+            raise NavigationError(path, f"depth {values['depth'][k]:g} m is not a vehicle's depth in {DEPTH_UNIT} "
+                                  f"({low:g} to {high:g} m): a typo or a unit error?", line=int(lines[k]),
+                                  field=column_name("depth"))
     if not projected:
         for q, lim in (("lat", 90.0), ("lon", 360.0)):
             over = np.abs(values[q]) > lim
@@ -327,7 +343,7 @@ def read_nav_series(path, degrees: bool = False, columns: dict | None = None,
                                       field=column_name(q))
     return NavSeries(time, values.get("x"), values.get("y"), values.get("lon"), values.get("lat"), alt,
                      values["heading"], values["pitch"], values["roll"], lines, str(path),
-                     {q: column_name(q) for q in wanted})
+                     {q: column_name(q) for q in wanted}, values.get("depth"))
 
 
 def time_regex_for(time_format: str) -> str:
@@ -497,7 +513,8 @@ def interpolate_poses(series: NavSeries, times, x=None, y=None, max_gap: float =
 
     Returns
     -------
-    poses : dict of arrays ``x, y, altitude, heading, pitch, roll`` (radians, heading in [0, 2 pi))
+    poses : dict of arrays ``x, y, altitude, heading, pitch, roll`` (radians, heading in [0, 2 pi)),
+        and ``depth`` when the series has one
     problem : array of str, ``""`` where the pose is good, else the reason.
 
     Examples
@@ -544,6 +561,8 @@ def interpolate_poses(series: NavSeries, times, x=None, y=None, max_gap: float =
     heading = np.mod(h[i] + w * step, 2 * math.pi)
     poses = {"x": lin(np.asarray(x, float)), "y": lin(np.asarray(y, float)), "altitude": lin(series.altitude),
              "heading": heading, "pitch": lin(series.pitch), "roll": lin(series.roll)}
+    if series.depth is not None:
+        poses["depth"] = lin(np.asarray(series.depth, float))
     return poses, problem
 
 
@@ -565,8 +584,9 @@ def join_navigation(nav_path, images, output, crs="auto", max_gap: float = DEFAU
     images : path-like
         A folder of images or an image list (see :func:`list_images`).
     output : path-like
-        The navigation file to write (Table A1 + a time column; angles in
-        radians; image paths relative to its folder when they can be).
+        The navigation file to write (Table A1 + a time column, + a depth
+        column when the series has one; angles in radians; image paths
+        relative to its folder when they can be).
     crs : str
         ``auto`` (UTM zone of the median lon/lat) or a projected CRS, for a
         lon/lat series. An x/y series is written as it is.
@@ -635,7 +655,7 @@ def join_navigation(nav_path, images, output, crs="auto", max_gap: float = DEFAU
         raise OptionError(f"image path {n!r} holds a space: Table A1 is whitespace-separated; rename it")
     nav = Navigation(names, poses["x"][keep], poses["y"][keep], poses["altitude"][keep], poses["heading"][keep],
                      poses["pitch"][keep], poses["roll"][keep], found.lines[keep], found.time[keep],
-                     str(output), False, base)
+                     str(output), False, base, poses["depth"][keep] if "depth" in poses else None)
     write_navigation(output, nav, degrees=False)
     gaps = np.diff(series.time)
     if progress is not None:

@@ -89,6 +89,10 @@ class _FrameCache:
             del self.images[i]
 
 
+def _terrain(survey):
+    return None if survey.relief is None else survey.relief.terrain
+
+
 class Compositor:
     """Composites a survey onto a grid, tile by tile (see :meth:`tiles`)."""
 
@@ -101,7 +105,7 @@ class Compositor:
         self.method = BLEND_METHODS[blend]
         self.split = getattr(self.method, "split", None)
         self.taus = None if self.split is None else self.split.taus(survey.camera, survey.centres)
-        self.warper = FrameWarper(survey.camera, grid)
+        self.warper = FrameWarper(survey.camera, grid, _terrain(survey))
         self.workers = workers or os.cpu_count() or 1
         self.skip_bad_frames = skip_bad_frames
         self.index = tile_frames(survey, grid) if index is None else index
@@ -117,7 +121,8 @@ class Compositor:
         """Frame ``i``'s score and blurred frames on the coarse band grids (:class:`lsgis.mosaic.warp.CoarseBands`)."""
         fp = self.survey.footprints[i]
         bbox = self.grid.pixel_window(fp[:, 0].min(), fp[:, 1].min(), fp[:, 0].max(), fp[:, 1].max())
-        return CoarseBands(self.warpers, lows, self.split.factors, self.split.grids, self.survey.H[i], bbox, PAD)
+        return CoarseBands(self.warpers, lows, self.split.factors, self.split.grids, self.survey.projection(i),
+                           bbox, PAD)
 
     @property
     def bad_frames(self) -> dict:
@@ -153,15 +158,15 @@ class Compositor:
             window = (slice(b0 - r0, b1 - r0), slice(a0 - c0, a1 - c0))
             if self.split is None:
                 if inside:
-                    data, score = self.warper.warp(self.cache.images[i], self.survey.H[i], sub)
+                    data, score = self.warper.warp(self.cache.images[i], self.survey.projection(i), sub)
                     self.method(acc, data, score, window, int(i))
                 continue
             # multiband, first pass: every pixel's nadir frame and lowest score, on each band's grid;
             # frames that only reach a coarse grid's margin (beyond the tile) count there alone
             image, lows, coarse = self.cache.images[i]
-            data = BandWarp(self.warpers, image, lows, self.split.factors, self.survey.H[i],
+            data = BandWarp(self.warpers, image, lows, self.split.factors, self.survey.projection(i),
                             (fc0[k], fr0[k], fc1[k], fr1[k]), coarse)
-            score = self.warper.warp_score(self.survey.H[i], sub) if inside else None
+            score = self.warper.warp_score(self.survey.projection(i), sub) if inside else None
             self.method.rank(acc, score, window if inside else None, int(i), data)
             ranked.append((i, data, score, window))
         for i, data, score, window in ranked:
@@ -241,7 +246,7 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
     """
     frames_dir = Path(frames_dir)
     frames_dir.mkdir(parents=True, exist_ok=True)
-    warper = FrameWarper(survey.camera, grid)
+    warper = FrameWarper(survey.camera, grid, _terrain(survey))
     fp = survey.footprints
     c0, r0, c1, r1 = grid.pixel_window(fp[..., 0].min(1), fp[..., 1].min(1), fp[..., 0].max(1), fp[..., 1].max(1))
     positions = range(len(survey)) if positions is None else positions
@@ -256,7 +261,7 @@ def write_frame_geotiffs(survey: Survey, grid: MosaicGrid, frames_dir, crs, posi
         nav = survey.nav
         image = warper.undistort(read_frame(nav.paths[i], survey.camera, where=nav.location(i, "image")))
         window = (int(c0[i]), int(r0[i]), int(c1[i] - c0[i]), int(r1[i] - r0[i]))
-        data, score = warper.warp(image, survey.H[i], window)
+        data, score = warper.warp(image, survey.projection(i), window)
         data = data[None] if data.ndim == 2 else np.moveaxis(data, -1, 0)
         s = grid.pixel_size
         transform = rasterio.Affine(s, 0.0, grid.x0 + window[0] * s, 0.0, -s, grid.y0 - window[1] * s)

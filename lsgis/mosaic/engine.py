@@ -202,8 +202,11 @@ def job_fingerprint(job: Job, navigation_bytes: bytes) -> str:
     survey = job.survey
     h = hashlib.sha256()
     h.update(navigation_bytes)
-    for arr in (survey.H, survey.index):
-        h.update(np.ascontiguousarray(arr).tobytes())
+    for arr in (survey.H, survey.index, survey.P):
+        if arr is not None:
+            h.update(np.ascontiguousarray(arr).tobytes())
+    if survey.relief is not None:
+        h.update(np.ascontiguousarray(survey.relief.terrain.z).tobytes())
     h.update(repr((survey.camera, job.grid, job.crs.to_wkt(), job.blend, job.skip_bad_frames,
                    ROWS_PER_PART, __version__, job.seamlines, job.statistics)).encode())
     h.update(pickle.dumps(job.illumination))  # its arrays in full (repr would elide them)

@@ -263,6 +263,8 @@ class SeamlineRule:
     cy: float
     distorted: bool
     tolerance_m: float
+    #: Frames projected onto a terrain model: footprint corners do not give the projection (the rule is inexact).
+    relief: bool = False
 
     def to_json(self) -> str:
         return json.dumps(self.__dict__)
@@ -272,10 +274,15 @@ class SeamlineRule:
         return cls(**json.loads(text))
 
     @classmethod
-    def of(cls, blend, grid, camera) -> "SeamlineRule":
+    def of(cls, blend, grid, camera, relief: bool = False) -> "SeamlineRule":
         return cls(blend, float(grid.x0), float(grid.y0), float(grid.pixel_size), int(camera.width),
                    int(camera.height), float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
-                   camera.distortion is not None, tolerance_m(grid.pixel_size))
+                   camera.distortion is not None, tolerance_m(grid.pixel_size), bool(relief))
+
+    @property
+    def exact(self) -> bool:
+        """Whether :func:`pixel_source` can settle a pixel (no lens distortion, no relief)."""
+        return not (self.distorted or self.relief)
 
 
 def corner_homographies(corners: np.ndarray, origin) -> np.ndarray:
@@ -318,9 +325,9 @@ def pixel_source(rule: SeamlineRule, corners: np.ndarray, frames: np.ndarray, x:
     Returns
     -------
     int or None: the navigation index, None when no candidate sees the pixel
-    or the camera's lens distortion makes the rule inexact here.
+    or the camera's lens distortion or relief makes the rule inexact here.
     """
-    if rule.distorted or not len(frames):
+    if not rule.exact or not len(frames):
         return None
     # The pixel's centre, as the compositor samples it.
     s = rule.pixel_size
@@ -366,4 +373,5 @@ def mosaic_seamlines(survey, grid, blend: str, folder, summaries) -> dict:
         frames, geometries = merge_parts([part_seamlines(folder, s["rows"]) for s in summaries], grid)
     except (OSError, ValueError) as exc:  # a part's file gone or cut short
         raise OutputError(f"{folder}: cannot read the parts' seamlines: {exc}") from None
-    return seamline_layer(survey, frames, geometries, SeamlineRule.of(blend, grid, survey.camera))
+    return seamline_layer(survey, frames, geometries, SeamlineRule.of(blend, grid, survey.camera,
+                                                                             survey.relief is not None))

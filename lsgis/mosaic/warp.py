@@ -3,11 +3,19 @@
 OpenCV puts pixel centres at integers, docs/geometry.md at half-integers: the
 matrices here convert at both ends so that a mosaic pixel takes the value of
 the frame at exactly ``H`` applied to the pixel's centre.
+
+Over relief a frame's matrix is its 3x4 projection ``P``
+(:mod:`lsgis.core.relief`): each window pixel's ground point ``(x, y, z(x,
+y))`` is projected through it into per-pixel maps for ``cv2.remap``, in place
+of ``cv2.warpPerspective``; the flat path is untouched.
 """
 
 from __future__ import annotations
 
+import collections
 import copy
+import math
+import threading
 
 import cv2
 import numpy as np
@@ -15,6 +23,10 @@ import numpy as np
 from lsgis.core.camera import Camera
 from lsgis.core.grid import MosaicGrid
 from lsgis.mosaic.blend import _extend, cover, upsample
+
+#: Tiles of terrain heights a warper keeps (2 MiB each at 512 px): a tile's frames are warped one after
+#: another by one worker, so a few per worker suffice.
+Z_TILES = 16
 
 #: Raster (half-integer centres) -> OpenCV (integer centres) pixel coordinates.
 RASTER_TO_CV = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
@@ -35,9 +47,11 @@ class FrameWarper:
     projection); pixels that come from outside the sensor are invalid.
     """
 
-    def __init__(self, camera: Camera, grid: MosaicGrid):
+    def __init__(self, camera: Camera, grid: MosaicGrid, terrain=None):
         self.camera = camera
         self.grid = grid
+        self.terrain = terrain  # lsgis.core.relief.TerrainModel: 3x4 matrices are projected onto it
+        self._z_tiles, self._z_lock = collections.OrderedDict(), threading.Lock()
         self._maps = None
         score = nadir_score_image(camera)
         if camera.distortion is not None:
@@ -58,6 +72,65 @@ class FrameWarper:
         """OpenCV inverse map: window pixel index -> frame pixel index."""
         return RASTER_TO_CV @ H @ self.grid.window_matrix(col_off, row_off)
 
+    def maps(self, P: np.ndarray, window: tuple, factor: int = 1) -> tuple:
+        """``cv2.remap`` maps (float32 x, y) of ``window``'s pixels into the frame over the terrain.
+
+        ``factor`` > 1: into the frame reduced ``factor`` times (as :meth:`warp_reduced`).
+        Pixels whose ground point is behind the camera map outside the frame.
+        """
+        col_off, row_off, width, height = window
+        g = self.grid
+        s = g.pixel_size
+        # About the grid pixel under the camera and the terrain's lowest point: in float32, map coordinates
+        # of 1e5-1e7 m or elevations of -1e3 m would cost the digits that matter. Both are the frame's, not
+        # the window's, so a pixel maps the same whatever window it is warped in (mosaic tile or frame GeoTIFF).
+        centre = np.linalg.solve(P[:, :3], -P[:, 3])
+        col_o = math.floor((centre[0] - g.x0) / s)
+        row_o = math.floor((g.y0 - centre[1]) / s)
+        x_o, y_o, z_o = g.x0 + (col_o + 0.5) * s, g.y0 - (row_o + 0.5) * s, self.terrain.h_min
+        z = self._heights(window)
+        b = P[:, 0] * x_o + P[:, 1] * y_o + P[:, 2] * z_o + P[:, 3]
+        dz = (z - z_o).astype(np.float32)
+        dx, dy = (np.arange(width) + (col_off - col_o)) * s, -(np.arange(height) + (row_off - row_o)) * s
+        f = float(factor)
+        # Raster (half-integer centres) -> OpenCV on the (reduced) frame: u / f - 0.5 = (U - 0.5 f W) / (f W).
+        rows = [P[0] - 0.5 * f * P[2], P[1] - 0.5 * f * P[2], f * P[2]]
+        consts = [b[0] - 0.5 * f * b[2], b[1] - 0.5 * f * b[2], f * b[2]]
+        uvw = []
+        for k in range(3):
+            A = rows[k]
+            plane = (A[0] * dx + consts[k]).astype(np.float32)[None, :] + (A[1] * dy).astype(np.float32)[:, None]
+            uvw.append(plane + np.float32(A[2]) * dz)
+        w = uvw[2]
+        behind = w <= 0
+        np.copyto(w, np.float32(1.0), where=behind)
+        lim = (self.camera.width / f + 16.0, self.camera.height / f + 16.0)
+        out = []
+        for k in range(2):
+            m = uvw[k]
+            np.divide(m, w, out=m)
+            np.clip(m, -16.0, lim[k], out=m)
+            m[behind] = -16.0
+            out.append(m)
+        return tuple(out)
+
+    def _heights(self, window) -> np.ndarray:
+        """The terrain at ``window``'s pixel centres; windows inside one tile share the tile's, computed once."""
+        col_off, row_off, width, height = window
+        t = self.grid.tile_size
+        key = (col_off // t, row_off // t)
+        if (col_off + width - 1) // t != key[0] or (row_off + height - 1) // t != key[1]:
+            return self.terrain.window_heights(self.grid, col_off, row_off, width, height)
+        block = self._z_tiles.get(key)
+        if block is None:
+            block = self.terrain.window_heights(self.grid, key[0] * t, key[1] * t, t, t)
+            with self._z_lock:
+                self._z_tiles[key] = block
+                while len(self._z_tiles) > Z_TILES:
+                    self._z_tiles.popitem(last=False)
+        c, r = col_off - key[0] * t, row_off - key[1] * t
+        return block[r:r + height, c:c + width]
+
     def warp(self, image: np.ndarray, H: np.ndarray, window: tuple):
         """Warp an (undistorted) frame onto ``window`` = (col_off, row_off, width, height).
 
@@ -67,6 +140,10 @@ class FrameWarper:
         score : float32 ndarray, distance from the principal point; ``inf``
             where the pixel centre falls outside the frame
         """
+        if H.shape == (3, 4):
+            mx, my = self.maps(H, window)
+            return (cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                    self._remap_score(mx, my))
         col_off, row_off, width, height = window
         M = self.matrix(H, col_off, row_off)
         flags = cv2.WARP_INVERSE_MAP
@@ -80,25 +157,36 @@ class FrameWarper:
 
     def warp_pixels(self, image: np.ndarray, H: np.ndarray, window: tuple) -> np.ndarray:
         """:meth:`warp`'s ``data`` alone."""
+        if H.shape == (3, 4):
+            return cv2.remap(image, *self.maps(H, window), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         col_off, row_off, width, height = window
         return cv2.warpPerspective(image, self.matrix(H, col_off, row_off), (width, height),
                                    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
 
     def warp_score(self, H: np.ndarray, window: tuple) -> np.ndarray:
         """:meth:`warp`'s ``score`` alone."""
+        if H.shape == (3, 4):
+            return self._remap_score(*self.maps(H, window))
         col_off, row_off, width, height = window
         return cv2.warpPerspective(self.score, self.matrix(H, col_off, row_off), (width, height),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,
                                    borderValue=float("inf"))
 
+    def _remap_score(self, mx, my):
+        return cv2.remap(self.score, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=float("inf"))
+
     def for_grid(self, grid: MosaicGrid) -> "FrameWarper":
         """A copy of this warper onto another grid (a coarser one for the multiband bands), sharing its maps."""
         other = copy.copy(self)
         other.grid = grid
+        other._z_tiles, other._z_lock = collections.OrderedDict(), threading.Lock()
         return other
 
     def warp_reduced(self, band: np.ndarray, factor: int, H: np.ndarray, window: tuple) -> np.ndarray:
         """Warp a band kept at ``1 / factor`` of the frame's size onto ``window`` (bilinear, float32)."""
+        if H.shape == (3, 4):
+            return cv2.remap(band, *self.maps(H, window, factor), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         col_off, row_off, width, height = window
         f = float(factor)
         # full-size OpenCV pixel index -> reduced one (pixel centres at (i + 0.5) / f - 0.5)

@@ -77,7 +77,8 @@ def write_gpkg(path, crs, footprints, attributes, centres, coverage_cell=0.1, pr
     crs : pyproj.CRS
         Projected CRS of all coordinates, metres.  Written by its EPSG code
         when it has one, so GIS software shows "EPSG:xxxxx".
-    footprints : ndarray, shape (N, 4, 2)
+    footprints : ndarray, shape (N, P, 2)
+        Corners TL, TR, BR, BL (P = 4), or border points from TL (over relief).
         Frame corners TL, TR, BR, BL, (easting, northing).
     attributes : dict
         Length-N columns, one field each: ``image`` (str), ``index`` (int),
@@ -178,8 +179,8 @@ def epoch_to_datetime(seconds) -> np.ndarray:
 def check_inputs(footprints, centres, fields, coverage_cell):
     """Raise ValueError on inputs no GeoPackage could be written from."""
     n = len(footprints)
-    if footprints.ndim != 3 or footprints.shape[1:] != (4, 2):
-        raise ValueError(f"footprints have shape {footprints.shape}, expected (N, 4, 2)")
+    if footprints.ndim != 3 or footprints.shape[1] < 4 or footprints.shape[2] != 2:
+        raise ValueError(f"footprints have shape {footprints.shape}, expected (N, P >= 4, 2)")
     if n == 0:
         raise ValueError("no frames: a GeoPackage needs at least one footprint")
     if centres.shape != (n, 2):
@@ -223,7 +224,9 @@ def footprint_polygons(footprints) -> np.ndarray:
     """Shapely polygons, exterior counter-clockwise, first vertex TL.
 
     TL, TR, BR, BL runs clockwise on a north-up map, so usually every ring is
-    reversed; done in numpy so it works on any shapely 2.
+    reversed (its first vertex kept); done in numpy so it works on any shapely 2.
+    Rings of any number of vertices (footprints over relief have more; one
+    that folds over itself there is replaced by its convex hull).
 
     Raises
     ------
@@ -232,9 +235,15 @@ def footprint_polygons(footprints) -> np.ndarray:
     """
     x, y = footprints[..., 0], footprints[..., 1]
     signed = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
-    ring = np.where((signed < 0)[:, None, None], footprints[:, [0, 3, 2, 1]], footprints)
+    reverse = np.r_[0, np.arange(footprints.shape[1] - 1, 0, -1)]
+    ring = np.where((signed < 0)[:, None, None], footprints[:, reverse], footprints)
     polygons = shapely.polygons(ring)  # closes the rings
     bad = np.flatnonzero(~shapely.is_valid(polygons))
+    if bad.size and footprints.shape[1] > 4:
+        # Over relief a border ray can fall behind a ridge its neighbour clears, folding the ring: its
+        # convex hull is the area the frame spans.
+        polygons[bad] = shapely.convex_hull(polygons[bad])
+        bad = np.flatnonzero(~shapely.is_valid(polygons))
     if bad.size:
         raise ValueError(f"{bad.size} footprint(s) are not valid polygons, e.g. frame {bad[:5].tolist()}")
     return polygons

@@ -108,7 +108,7 @@ def source_frames(gpkg_path, geometry, layer="footprints") -> set | None:
     near = shapely.distance(shapely.boundary(seams), geometry) <= tol if len(seams) else np.zeros(0, bool)
     if len(inside) == 1 and not near[inside[0]]:
         return {int(index[inside[0]])}  # well inside one seamline: the decimation cannot matter
-    if rule is not None and near.any():
+    if rule is not None and rule.exact and near.any():
         # Near an edge: the blend rule on this very pixel, over the frames whose footprint holds its centre.
         s = rule.pixel_size
         polygons, columns = _read(gpkg_path, layer, bbox=(x0 - s, y0 - s, x1 + s, y1 + s))
@@ -116,8 +116,7 @@ def source_frames(gpkg_path, geometry, layer="footprints") -> set | None:
             # Footprints are written counter-clockwise from TL: TL, BL, BR, TR (see lsgis.products.gpkg).
             corners = shapely.get_coordinates(shapely.get_exterior_ring(polygons)).reshape(len(polygons), 5, 2)
             found = pixel_source(rule, corners[:, [0, 3, 2, 1]], columns["index"], geometry.x, geometry.y)
-            if found is not None or not rule.distorted:
-                return set() if found is None else {found}
+            return set() if found is None else {found}
     return {int(index[inside[0]])} if len(inside) else set()
 
 

@@ -24,6 +24,7 @@ from rasterio.warp import Resampling, reproject
 
 from lsgis.errors import OptionError
 from lsgis.mosaic.compositor import Compositor
+from lsgis.testing.synth import frame_rays
 
 
 def read_mosaic(path) -> tuple:
@@ -208,3 +209,61 @@ def mosaic_labels(survey, grid, blend: str = "nadir") -> np.ndarray:
     The labels of :func:`composite` (``blend`` one of the compositor's methods).
     """
     return composite(survey, grid, blend)[2]
+
+
+def pixel_ground_error(survey, grid, labels, scene, pose, step: int = 4, detail: bool = False):
+    """Ground distance (m) between where the mosaic puts each sampled pixel and where it truly is.
+
+    Every ``step``-th mosaic pixel taken from a frame (``labels``, survey
+    positions, as :func:`composite` gives) is followed back into that frame
+    through the survey's own geometry (``survey.projection``: the flat
+    homography, or the projection onto the terrain model it was given), and
+    from there forward along the true camera ray of the synthetic survey
+    (``pose`` and ``scene`` of :func:`lsgis.testing.synth.make_survey`, the
+    renderer's own ray model) onto the true seafloor. Only pixels whose true
+    ground point the frame's camera can see are measured (the rest are
+    hidden behind relief, which the mosaic does not model).
+
+    Returns
+    -------
+    ndarray, metres, one value per measured pixel; with ``detail`` a dict of
+    arrays: ``error``, the pixels' ``x``, ``y``, survey position ``frame``,
+    ``tan``, the tangent of its true ray's angle from the vertical, and
+    ``hit_x``, ``hit_y``, where that pixel truly is.
+    """
+    rows, cols = np.mgrid[step // 2:grid.height:step, step // 2:grid.width:step]
+    lab = labels[rows, cols]
+    keep = lab >= 0
+    rows, cols, lab = rows[keep], cols[keep], lab[keep]
+    x = grid.x0 + (cols + 0.5) * grid.pixel_size
+    y = grid.y0 - (rows + 0.5) * grid.pixel_size
+    terrain = None if survey.relief is None else survey.relief.terrain
+    cam = survey.camera
+    out, where = [], []
+    for p in np.unique(lab):
+        sel = lab == p
+        xs, ys = x[sel], y[sel]
+        M = survey.projection(int(p))
+        if M.shape == (3, 4):
+            uvw = M @ np.vstack([xs, ys, terrain.height(xs, ys), np.ones_like(xs)])
+        else:
+            uvw = M @ np.vstack([xs, ys, np.ones_like(xs)])
+        u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
+        k = int(survey.index[p])
+        centre, rays, _, _ = frame_rays(scene.opts, cam, pose, k, (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy)
+        hit = centre + scene.intersect(centre, rays)[:, None] * rays
+        # Visible: the true ground point at (x, y) is the first thing on the ray from the camera to it.
+        ground = np.column_stack([xs, ys, scene.height(xs, ys)])
+        to = ground - centre
+        dist = np.linalg.norm(to, axis=1)
+        seen = scene.intersect(centre, to / dist[:, None]) >= dist - 2e-3
+        out.append(np.hypot(hit[seen, 0] - xs[seen], hit[seen, 1] - ys[seen]))
+        if detail:
+            tan = np.hypot(rays[seen, 0], rays[seen, 1]) / -rays[seen, 2]  # the ray the pixel came along
+            where.append(np.column_stack([xs[seen], ys[seen], np.full(seen.sum(), p), tan, hit[seen, :2]]))
+    error = np.concatenate(out) if out else np.zeros(0)
+    if not detail:
+        return error
+    w = np.concatenate(where) if where else np.zeros((0, 6))
+    return {"error": error, "x": w[:, 0], "y": w[:, 1], "frame": w[:, 2].astype(int), "tan": w[:, 3],
+            "hit_x": w[:, 4], "hit_y": w[:, 5]}

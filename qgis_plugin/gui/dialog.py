@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from qgis.core import Qgis, QgsApplication, QgsMessageLog, QgsProject, QgsTask
-from qgis.gui import QgsFileWidget, QgsProjectionSelectionWidget
+from qgis.gui import QgsFileWidget, QgsMapLayerComboBox, QgsProjectionSelectionWidget
 from qgis.PyQt.QtCore import pyqtSignal
 from qgis.PyQt.QtWidgets import (
     QButtonGroup,
@@ -25,9 +25,9 @@ from qgis.PyQt.QtWidgets import (
     QWidget,
 )
 
-from .. import settings
+from .. import compat, settings
 from ..backend import LsgisRunError, RunCancelled
-from ..processing.algorithms import BLEND_MODES, NAV_FILTER, crs_string
+from ..processing.algorithms import BLEND_MODES, DEM_VALUES, NAV_FILTER, crs_string, raster_layer_file
 from ..styles import add_results
 
 
@@ -66,7 +66,7 @@ class MosaicTask(QgsTask):
 
 
 class MosaicDialog(QDialog):
-    """Navigation, camera (file or field of view), CRS, pixel size, blend, outputs; Run / Cancel."""
+    """Navigation, camera (file or field of view), CRS, terrain model, pixel size, blend, outputs; Run / Cancel."""
 
     #: Emitted with the task when a run ends (done, failed or cancelled).
     runFinished = pyqtSignal(object)  # noqa: N815 (Qt naming)
@@ -112,6 +112,18 @@ class MosaicDialog(QDialog):
             self.crs.setCrs(QgsProject.instance().crs())
         self.degrees = QCheckBox("Navigation angles are degrees (default radians)")
 
+        self.dem = QgsMapLayerComboBox()
+        self.dem.setFilters(compat.LAYER_FILTER_RASTER)
+        self.dem.setAllowEmptyLayer(True)
+        self.dem.setLayer(None)  # a flat seafloor unless a terrain model is chosen
+        self.dem.setToolTip("A terrain model (any raster file GDAL reads, in any CRS, e.g. from Seafloor from the "
+                            "navigation): the frames are projected onto it instead of a flat seafloor")
+        self.dem_values = QComboBox()
+        self.dem_values.addItems([label for label, _ in DEM_VALUES])  # the first: the file's tag says
+        self.dem_values.setToolTip("What the terrain model holds; lsgis bathymetry's grids say so in their "
+                                   "LSGIS_DEM_CONVENTION tag")
+        self.dem.layerChanged.connect(self._dem_changed)
+
         self.pixel_size = QDoubleSpinBox()
         self.pixel_size.setRange(0.0, 100.0)
         self.pixel_size.setDecimals(4)
@@ -140,6 +152,8 @@ class MosaicDialog(QDialog):
         form.addRow(self.use_fov, fov_row)
         form.addRow("CRS", self.crs)
         form.addRow("", self.degrees)
+        form.addRow("Terrain model (DEM)", self.dem)
+        form.addRow("DEM values", self.dem_values)
         mosaic = QGroupBox("Mosaic")
         form2 = QFormLayout(mosaic)
         form2.addRow("Pixel size", self.pixel_size)
@@ -170,8 +184,12 @@ class MosaicDialog(QDialog):
         layout.addWidget(self.status)
         layout.addWidget(self.buttons)
         self._camera_source_changed(True)
+        self._dem_changed(self.dem.currentLayer())
 
     # -- form --------------------------------------------------------------
+
+    def _dem_changed(self, layer):
+        self.dem_values.setEnabled(layer is not None)
 
     def _camera_source_changed(self, use_file):
         self.camera.setEnabled(use_file)
@@ -211,10 +229,17 @@ class MosaicDialog(QDialog):
         if Path(mosaic).suffix.lower() not in (".tif", ".tiff"):
             mosaic += ".tif"
         gpkg = self.gpkg.filePath().strip() or str(Path(mosaic).with_suffix(".gpkg"))
+        dem, layer = None, self.dem.currentLayer()
+        if layer is not None:
+            dem = raster_layer_file(layer)
+            if dem is None:
+                raise ValueError(f"the terrain model {layer.name()} is not a raster file lsgis can read "
+                                 "(save it as a GeoTIFF first)")
         return {"navigation": navigation, "camera": camera, "fov": fov, "crs": crs_string(crs),
                 "degrees": self.degrees.isChecked(), "pixel_size": self.pixel_size.value() or None,
                 "blend": self.blend.currentText(), "correction": "none" if self.raw.isChecked() else "lamp",
-                "mosaic": mosaic, "gpkg": gpkg}
+                "mosaic": mosaic, "gpkg": gpkg, "dem": dem,
+                "dem_depth_positive": DEM_VALUES[self.dem_values.currentIndex()][1]}
 
     # -- running -----------------------------------------------------------
 

@@ -7,6 +7,7 @@ lsgis's one-line errors become :class:`QgsProcessingException` messages.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from qgis.core import (
@@ -33,7 +34,9 @@ from qgis.core import (
     QgsProcessingParameterFileDestination,
     QgsProcessingParameterNumber,
     QgsProcessingParameterRasterDestination,
+    QgsProcessingParameterRasterLayer,
     QgsProcessingUtils,
+    QgsProviderRegistry,
     QgsRasterLayer,
     QgsVectorLayer,
 )
@@ -46,6 +49,10 @@ from ..styles import STYLES, layer_uris, tag_footprints
 #: ``lsgis cog --blend`` choices; the first (multiband, seam-free) is the default.
 BLEND_MODES = ["multiband", "nadir", "last", "first", "mean"]
 NAV_FILTER = "Navigation (*.txt *.csv *.nav *.tsv);;All files (*.*)"
+#: What a terrain model's values are (the DEM values choice): its label, and ``dem_depth_positive``.
+DEM_VALUES = [("from the file's tag", None), ("elevations, positive up", False), ("depths, positive down", True)]
+#: ``--altimeter`` choices (:data:`lsgis.core.altimeter.ALTIMETERS`); the first is lsgis's default.
+ALTIMETERS = ["dvl", "vertical"]
 
 # Post-processors are called after processAlgorithm returns, from C++; a
 # Python object only the C++ side refers to is garbage-collected first and
@@ -80,11 +87,26 @@ def feedback_progress(feedback):
     return report
 
 
+def raster_layer_file(layer):
+    """The file a raster layer reads (what lsgis is given), or None when it is not one GDAL file alone.
+
+    A WMS, a GeoPackage raster table or a virtual layer has no such file; lsgis reads raster files,
+    not QGIS layers.
+    """
+    parts = QgsProviderRegistry.instance().decodeUri(layer.providerType(), layer.source())
+    path = parts.get("path") or layer.source()
+    if layer.providerType() != "gdal" or parts.get("layerName") or not os.path.isfile(path):
+        return None
+    return path
+
+
 class LsgisAlgorithm(QgsProcessingAlgorithm):
     """What the lsgis algorithms share: naming, the survey parameters, running the backend."""
 
     NAV, CAMERA, HFOV, VFOV, CRS = "NAV", "CAMERA", "HFOV", "VFOV", "CRS"
     DEGREES, SKIP_BAD_FRAMES, COVERAGE_CELL = "DEGREES", "SKIP_BAD_FRAMES", "COVERAGE_CELL"
+    DEM, DEM_BAND, DEM_VALUES, ALTIMETER = "DEM", "DEM_BAND", "DEM_VALUES", "ALTIMETER"
+    ALTITUDE_SMOOTHING = "ALTITUDE_SMOOTHING"
     OUTPUT_GPKG = "OUTPUT_GPKG"
     FOOTPRINTS, TRACK, COVERAGE, SEAMLINES = "FOOTPRINTS", "TRACK", "COVERAGE", "SEAMLINES"
 
@@ -138,6 +160,53 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
         self.addParameter(param)
 
+    def add_dem_parameters(self):
+        """The optional terrain model the frames are projected onto, and (advanced) how to read it."""
+        self.addParameter(QgsProcessingParameterRasterLayer(
+            self.DEM, self.tr("Terrain model (DEM; empty: a flat seafloor)"), optional=True))
+        advanced = [
+            QgsProcessingParameterNumber(self.DEM_BAND, self.tr("DEM band"), compat.NUMBER_INTEGER, defaultValue=1,
+                                         minValue=1),
+            QgsProcessingParameterEnum(self.DEM_VALUES, self.tr("DEM values"),
+                                       options=[label for label, _ in DEM_VALUES], defaultValue=0),
+            QgsProcessingParameterEnum(self.ALTIMETER, self.tr("Altimeter (without a depth column: where the "
+                                                               "altitude comes from)"),
+                                       options=ALTIMETERS, defaultValue=0),
+            QgsProcessingParameterNumber(self.ALTITUDE_SMOOTHING, self.tr("Altitude smoothing along the track, "
+                                                                          "frames (without a depth column)"),
+                                         compat.NUMBER_DOUBLE, defaultValue=0.0, minValue=0.0)]
+        for param in advanced:
+            param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
+            self.addParameter(param)
+
+    def dem_inputs(self, parameters, context) -> dict:
+        """The backend's ``dem`` keywords (:data:`..backend.DEM_KEYS`); ``dem`` None: no terrain model."""
+        value = parameters.get(self.DEM)
+        if value is None or value == "":
+            dem = None
+        elif self.dem_is_a_file(parameters):
+            dem = value
+        else:
+            layer = self.parameterAsRasterLayer(parameters, self.DEM, context)
+            if layer is None:
+                raise QgsProcessingException(self.invalidRasterError(parameters, self.DEM))
+            dem = raster_layer_file(layer)
+            if dem is None:
+                raise QgsProcessingException(self.tr("{}: lsgis reads raster files; {} is not one (save it as a "
+                                                     "GeoTIFF first)").format(self.DEM, layer.source()))
+        return {"dem": dem, "dem_band": self.parameterAsInt(parameters, self.DEM_BAND, context),
+                "dem_depth_positive": DEM_VALUES[self.parameterAsEnum(parameters, self.DEM_VALUES, context)][1],
+                "altimeter": ALTIMETERS[self.parameterAsEnum(parameters, self.ALTIMETER, context)],
+                "altitude_smoothing": self.parameterAsDouble(parameters, self.ALTITUDE_SMOOTHING, context)}
+
+    def dem_is_a_file(self, parameters) -> bool:
+        """The DEM is given as a file name: lsgis opens it, and says in one line what is wrong with it.
+
+        QGIS would refuse a file it cannot open as a layer with a message naming no reason.
+        """
+        value = parameters.get(self.DEM) if self.parameterDefinition(self.DEM) is not None else None
+        return isinstance(value, str) and os.path.isfile(value)
+
     def add_gpkg_outputs(self):
         self.addOutput(QgsProcessingOutputVectorLayer(self.FOOTPRINTS, self.tr("Footprints"),
                                                       compat.SOURCE_POLYGON))
@@ -145,7 +214,9 @@ class LsgisAlgorithm(QgsProcessingAlgorithm):
         self.addOutput(QgsProcessingOutputRasterLayer(self.COVERAGE, self.tr("Coverage")))
 
     def checkParameterValues(self, parameters, context):  # noqa: N802
-        ok, message = super().checkParameterValues(parameters, context)
+        checked = {k: v for k, v in parameters.items() if k != self.DEM} if self.dem_is_a_file(parameters) \
+            else parameters
+        ok, message = super().checkParameterValues(checked, context)
         if not ok:
             return ok, message
         camera = self.parameterAsFile(parameters, self.CAMERA, context)
@@ -239,10 +310,16 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
                        "median ground sampling distance. Blend multiband (default) hides seams: fine detail "
                        "from the nearest-nadir frame, coarser bands blended over wider seams; nadir is the "
                        "earlier default. Frames are corrected for the lamps' fall-off at their altitude and "
-                       "given one gain per colour channel, unless raw pixels are asked for.")
+                       "given one gain per colour channel, unless raw pixels are asked for. With a terrain "
+                       "model (DEM: any raster GDAL reads, in any CRS, e.g. from Seafloor from the navigation) "
+                       "the frames are projected onto it instead of a flat seafloor: its values are "
+                       "elevations or depths as its LSGIS_DEM_CONVENTION tag says, else as DEM values says; "
+                       "the camera's height comes from the navigation's depth column, or without one from "
+                       "the altitude (Altimeter: dvl, the mean of four beams at 30 degrees, or vertical).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.add_survey_parameters()
+        self.add_dem_parameters()
         self.addParameter(QgsProcessingParameterNumber(
             self.PIXEL_SIZE, self.tr("Pixel size, m (empty: median ground sampling distance)"),
             compat.NUMBER_DOUBLE, optional=True, minValue=0.0))
@@ -274,7 +351,7 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
             correction="none" if raw else "lamp",
             degrees=survey["degrees"], skip_bad_frames=survey["skip_bad_frames"],
             coverage_cell=survey["coverage_cell"], progress=feedback_progress(feedback),
-            cancelled=feedback.isCanceled)
+            cancelled=feedback.isCanceled, **self.dem_inputs(parameters, context))
         survey["pixel_size"] = result["pixel_size"]
         self.load_gpkg_on_completion(gpkg, context, survey, seamlines=True)
         uris = layer_uris(gpkg, seamlines=True)
@@ -296,10 +373,12 @@ class FootprintsAlgorithm(LsgisAlgorithm):
     def shortHelpString(self):  # noqa: N802
         return self.tr("Writes the survey GeoPackage (frame footprints, camera track, coverage count) from "
                        "the navigation and camera alone, without decoding the frames: a preview of a "
-                       "large survey in seconds.")
+                       "large survey in seconds. With a terrain model (DEM) each footprint is where the "
+                       "frame's border rays meet it, as Build navigation mosaic projects the frames.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.add_survey_parameters()
+        self.add_dem_parameters()
         self.addParameter(QgsProcessingParameterFileDestination(
             self.OUTPUT_GPKG, self.tr("Survey GeoPackage"), "GeoPackage (*.gpkg)"))
         self.add_gpkg_outputs()
@@ -310,7 +389,8 @@ class FootprintsAlgorithm(LsgisAlgorithm):
         self.run_backend("footprints", feedback, navigation=survey["navigation"], gpkg=gpkg, crs=survey["crs"],
                          camera=survey["camera"], fov=survey["fov"], degrees=survey["degrees"],
                          skip_bad_frames=survey["skip_bad_frames"], coverage_cell=survey["coverage_cell"],
-                         progress=feedback_progress(feedback), cancelled=feedback.isCanceled)
+                         progress=feedback_progress(feedback), cancelled=feedback.isCanceled,
+                         **self.dem_inputs(parameters, context))
         survey["pixel_size"] = None
         self.load_gpkg_on_completion(gpkg, context, survey)
         uris = layer_uris(gpkg)

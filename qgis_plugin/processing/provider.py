@@ -20,7 +20,7 @@ ICON = Path(__file__).resolve().parent.parent / "icons" / "lsgis.svg"
 class LsgisProvider(QgsProcessingProvider):
     """Provider id ``lsgis``: ``lsgis:buildmosaic``, ``lsgis:footprints``, ``lsgis:findframes``, the
     toolkit's ``lsgis:exportarea``, ``lsgis:selectframes``, ``lsgis:comparemosaics``, ``lsgis:writegmml``,
-    ``lsgis:joinnavigation``, and the alignment's ``lsgis:optimize``, ``lsgis:heading``."""
+    ``lsgis:joinnavigation``, ``lsgis:bathymetry``, and the alignment's ``lsgis:optimize``, ``lsgis:heading``."""
 
     def id(self):
         return "lsgis"

@@ -1,4 +1,5 @@
-"""The lsgis toolkit algorithms: export an area, select frames, compare mosaics, write GMML, join navigation.
+"""The lsgis toolkit algorithms: export an area, select frames, compare mosaics, write GMML, join navigation,
+grid the seafloor from the navigation (bathymetry).
 
 Same glue as :mod:`.algorithms`: parameters to one backend operation (the
 library in process, or the ``lsgis`` executable), lsgis's one-line errors as
@@ -8,7 +9,6 @@ library in process, or the ``lsgis`` executable), lsgis's one-line errors as
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 from qgis.core import (
@@ -22,6 +22,7 @@ from qgis.core import (
     QgsProcessingOutputNumber,
     QgsProcessingParameterBoolean,
     QgsProcessingParameterCrs,
+    QgsProcessingParameterEnum,
     QgsProcessingParameterExtent,
     QgsProcessingParameterFeatureSource,
     QgsProcessingParameterFile,
@@ -31,14 +32,13 @@ from qgis.core import (
     QgsProcessingParameterRasterLayer,
     QgsProcessingParameterString,
     QgsProcessingUtils,
-    QgsProviderRegistry,
     QgsVectorFileWriter,
     QgsWkbTypes,
 )
 from qgis.PyQt.QtGui import QColor
 
 from .. import compat
-from .algorithms import NAV_FILTER, LsgisAlgorithm, crs_string, feedback_progress
+from .algorithms import NAV_FILTER, LsgisAlgorithm, crs_string, feedback_progress, raster_layer_file
 
 EXPORT_FILTER = "GeoTIFF (*.tif *.tiff);;PNG (*.png);;JPEG (*.jpg *.jpeg)"
 EXPORT_EXTENSIONS = (".tif", ".tiff", ".png", ".jpg", ".jpeg")
@@ -73,9 +73,8 @@ def raster_file(algorithm, parameters, name, context) -> str:
     layer = algorithm.parameterAsRasterLayer(parameters, name, context)
     if layer is None:
         raise QgsProcessingException(algorithm.invalidRasterError(parameters, name))
-    parts = QgsProviderRegistry.instance().decodeUri(layer.providerType(), layer.source())
-    path = parts.get("path") or layer.source()
-    if layer.providerType() != "gdal" or parts.get("layerName") or not os.path.isfile(path):
+    path = raster_layer_file(layer)
+    if path is None:
         raise QgsProcessingException(algorithm.tr("{}: lsgis reads raster files; {} is not one (save it as a "
                                                   "GeoTIFF first)").format(name, layer.source()))
     return path
@@ -456,5 +455,96 @@ class JoinNavigationAlgorithm(LsgisAlgorithm):
         return {self.OUTPUT: output, self.FRAMES: result["frames"]}
 
 
+#: ``lsgis bathymetry --method`` choices; the first is lsgis's default.
+BATHYMETRY_METHODS = ["linear", "cubic", "nearest"]
+
+
+class BathymetryAlgorithm(LsgisAlgorithm):
+    """``lsgis:bathymetry``: the seafloor elevation grid of the navigation's soundings (``lsgis bathymetry``)."""
+
+    GROUP = "navigation"
+
+    DEPTH_COLUMN, CELL, MAX_DISTANCE, SMOOTH, METHOD = "DEPTH_COLUMN", "CELL", "MAX_DISTANCE", "SMOOTH", "METHOD"
+    OUTPUT, SOUNDINGS, ELEVATION_MIN, ELEVATION_MAX = "OUTPUT", "SOUNDINGS", "ELEVATION_MIN", "ELEVATION_MAX"
+    NODATA_FRACTION = "NODATA_FRACTION"
+
+    def name(self):
+        return "bathymetry"
+
+    def displayName(self):  # noqa: N802
+        return self.tr("Seafloor from the navigation (bathymetry)")
+
+    def shortHelpString(self):  # noqa: N802
+        return self.tr("Grids the seafloor elevation, -(depth + altitude), of every navigation row into a "
+                       "Cloud-Optimized GeoTIFF: Float32, metres, positive up, the sea surface at 0, nodata "
+                       "where no sounding is within the maximum distance. The navigation needs the vehicle's "
+                       "depth (a 'depth' column, or its column number). With a camera file each sounding lies "
+                       "where the camera's optical axis meets the seafloor; without one, under the "
+                       "navigation's x, y. The grid is tagged as elevations, so Build navigation mosaic takes "
+                       "it as a terrain model (DEM) as it is; QGIS can hillshade it.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile(
+            self.NAV, self.tr("Navigation file (image, x, y, altitude, heading, pitch, roll, depth)"),
+            fileFilter=NAV_FILTER))
+        self.addParameter(QgsProcessingParameterCrs(
+            self.CRS, self.tr("CRS of the navigation's x, y (projected, metres)"), defaultValue="ProjectCrs"))
+        self.addParameter(QgsProcessingParameterFile(
+            self.CAMERA, self.tr("Camera file (JSON; empty: soundings under the navigation's x, y)"), optional=True,
+            fileFilter="Camera (*.json)"))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.DEPTH_COLUMN, self.tr("Depth column number, from 1 (empty: the header's 'depth')"),
+            compat.NUMBER_INTEGER, optional=True, minValue=1))
+        self.addParameter(QgsProcessingParameterNumber(self.CELL, self.tr("Grid cell, m"), compat.NUMBER_DOUBLE,
+                                                       defaultValue=0.5, minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.MAX_DISTANCE, self.tr("Nodata farther than this from every sounding, m (empty: from the track's "
+                                       "spacing)"), compat.NUMBER_DOUBLE, optional=True, minValue=0.0))
+        self.addParameter(QgsProcessingParameterNumber(
+            self.SMOOTH, self.tr("Gaussian smoothing, sigma in m (0: none)"), compat.NUMBER_DOUBLE,
+            defaultValue=0.0, minValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum(self.METHOD, self.tr("Interpolation between soundings"),
+                                                     options=BATHYMETRY_METHODS, defaultValue=0))
+        param = QgsProcessingParameterBoolean(self.DEGREES, self.tr("Navigation angles are degrees (default "
+                                                                    "radians)"), defaultValue=False)
+        param.setFlags(param.flags() | compat.PARAMETER_ADVANCED)
+        self.addParameter(param)
+        self.addParameter(QgsProcessingParameterRasterDestination(self.OUTPUT, self.tr("Seafloor elevation")))
+        for name, label in ((self.SOUNDINGS, "Soundings gridded"), (self.ELEVATION_MIN, "Lowest elevation, m"),
+                            (self.ELEVATION_MAX, "Highest elevation, m"),
+                            (self.NODATA_FRACTION, "Fraction of the grid that is nodata")):
+            self.addOutput(QgsProcessingOutputNumber(name, self.tr(label)))
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802  (a camera is optional here, no fov)
+        ok, message = QgsProcessingAlgorithm.checkParameterValues(self, parameters, context)
+        if ok and not self.parameterAsCrs(parameters, self.CRS, context).isValid():
+            return False, self.tr("Choose the CRS of the navigation")
+        return ok, message
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        output = self.parameterAsOutputLayer(parameters, self.OUTPUT, context)
+        if Path(output).suffix.lower() not in (".tif", ".tiff"):
+            raise QgsProcessingException(self.tr("The elevation grid is a GeoTIFF: give a .tif file name"))
+        depth_column = self.optional_number(parameters, self.DEPTH_COLUMN, context)
+        result = self.run_backend(
+            "bathymetry", feedback, navigation=self.parameterAsFile(parameters, self.NAV, context), output=output,
+            crs=crs_string(self.parameterAsCrs(parameters, self.CRS, context)),
+            cell=self.parameterAsDouble(parameters, self.CELL, context),
+            camera=self.parameterAsFile(parameters, self.CAMERA, context) or None,
+            degrees=self.parameterAsBoolean(parameters, self.DEGREES, context),
+            depth_column=None if depth_column is None else int(depth_column),
+            max_distance=self.optional_number(parameters, self.MAX_DISTANCE, context),
+            smooth=self.parameterAsDouble(parameters, self.SMOOTH, context),
+            method=BATHYMETRY_METHODS[self.parameterAsEnum(parameters, self.METHOD, context)],
+            progress=feedback_progress(feedback), cancelled=feedback.isCanceled)
+        feedback.pushInfo(self.tr("elevation: {} ({} soundings, {} x {} cells of {:g} m, {:.2f} to {:.2f} m, "
+                                  "{:.1f}% nodata)").format(output, result["soundings"], result["width"],
+                                                           result["height"], result["cell"], result["elevation_min"],
+                                                           result["elevation_max"],
+                                                           100 * result["nodata_fraction"]))
+        return {self.OUTPUT: output, self.SOUNDINGS: result["soundings"], self.ELEVATION_MIN: result["elevation_min"],
+                self.ELEVATION_MAX: result["elevation_max"], self.NODATA_FRACTION: result["nodata_fraction"]}
+
+
 TOOLKIT_ALGORITHMS = (ExportAreaAlgorithm, SelectFramesAlgorithm, CompareMosaicsAlgorithm, WriteGmmlAlgorithm,
-                      JoinNavigationAlgorithm)
+                      JoinNavigationAlgorithm, BathymetryAlgorithm)

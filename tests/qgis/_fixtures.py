@@ -21,6 +21,9 @@ from qgis_plugin.plugin import LsgisPlugin  # noqa: E402
 
 #: The survey of the issue: 30 frames, two and a bit lines, footprints about 3.3 x 2.2 m.
 SURVEY = dict(frames=30, width=192, height=128, altitude=4.0, spacing=1.0, line_spacing=1.6)
+#: A small survey over 0.6 m of relief (hills and a scarp) at 3 m: navigation.txt with a Depth column (the
+#: recorded altitude is the vertical range), dem.tif of the seafloor's elevations (tagged so).
+RELIEF = dict(frames=12, width=96, height=64, altitude=3.0, relief=0.6, seabed="basalt")
 
 
 
@@ -73,6 +76,12 @@ def plugin(qgis_iface, qgis_processing):
 def survey(tmp_path_factory):
     """Rendered once; tests must not modify it."""
     return make_survey(tmp_path_factory.mktemp("survey"), SynthOptions(**SURVEY))
+
+
+@pytest.fixture(scope="session")
+def relief_survey(tmp_path_factory):
+    """Rendered once; tests must not modify it."""
+    return make_survey(tmp_path_factory.mktemp("relief"), SynthOptions(**RELIEF))
 
 
 @pytest.fixture(params=["library", "executable"])

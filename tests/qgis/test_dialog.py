@@ -4,7 +4,7 @@ import os
 from pathlib import Path
 
 import pytest
-from qgis.core import Qgis, QgsCoordinateReferenceSystem, QgsProject, QgsRasterLayer
+from qgis.core import Qgis, QgsCoordinateReferenceSystem, QgsProject, QgsRasterLayer, QgsVectorLayer
 from qgis.PyQt.QtCore import QSize, Qt
 
 from ._fixtures import wait_for
@@ -102,6 +102,28 @@ def test_field_of_view_and_pixel_size(plugin, dialog, survey, tmp_path):
     assert task.error is None
     mosaic = QgsRasterLayer(str(tmp_path / "mosaic.tif"), "m", "gdal")
     assert mosaic.rasterUnitsPerPixelX() == pytest.approx(0.04)
+
+
+def test_terrain_model_combo(plugin, dialog, relief_survey, tmp_path):
+    """Only raster layers are offered, none chosen by default; the chosen one's file reaches lsgis."""
+    dem = QgsRasterLayer(str(relief_survey["dem"]), "seafloor", "gdal")
+    points = QgsVectorLayer("Point?crs=EPSG:32625", "points", "memory")
+    QgsProject.instance().addMapLayers([dem, points])
+    assert dialog.dem.currentLayer() is None and not dialog.dem_values.isEnabled()
+    assert dialog.dem.count() == 2  # the empty entry and the raster: no vector layer
+    fill(dialog, relief_survey, tmp_path)
+    assert dialog.parameters()["dem"] is None
+    dialog.dem.setLayer(dem)
+    assert dialog.dem_values.isEnabled()
+    params = dialog.parameters()
+    assert params["dem"] == str(relief_survey["dem"]) and params["dem_depth_positive"] is None
+    dialog.dem_values.setCurrentIndex(1)
+    assert dialog.parameters()["dem_depth_positive"] is False
+    task = run(dialog)
+    assert task.error is None and task.result is not None
+    footprints = next(lyr for lyr in dialog.added_layers if lyr.name() == "mosaic footprints")
+    # 32 border rays' hits on the terrain, closed: projected onto the DEM, not the flat seafloor (5).
+    assert {len(list(f.geometry().vertices())) for f in footprints.getFeatures()} == {33}
 
 
 def test_cancel_leaves_no_layer_and_no_file(mode, dialog, survey, tmp_path, qgis_iface):

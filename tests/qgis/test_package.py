@@ -92,7 +92,7 @@ def test_plugin_zip_installs_and_loads(tmp_path):
                          env={"QT_QPA_PLATFORM": "offscreen", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
                          timeout=120)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert ("['lsgis:buildmosaic', 'lsgis:comparemosaics', 'lsgis:exportarea', 'lsgis:findframes', "
+    assert ("['lsgis:bathymetry', 'lsgis:buildmosaic', 'lsgis:comparemosaics', 'lsgis:exportarea', 'lsgis:findframes', "
             "'lsgis:footprints', 'lsgis:heading', 'lsgis:joinnavigation', 'lsgis:optimize', 'lsgis:selectframes', "
             "'lsgis:writegmml']") in run.stdout
 

@@ -64,14 +64,14 @@ def test_plugin_registers_provider_and_algorithms(plugin):
 
 
 def test_algorithms_are_grouped_in_the_toolbox(plugin):
-    """Mosaic (build, footprints), Navigation (join, select, optimize, heading) and Toolkit (the rest)."""
+    """Mosaic (build, footprints), Navigation (join, select, optimize, heading, bathymetry) and Toolkit (the rest)."""
     registry = QgsApplication.processingRegistry()
     groups = {a.name(): (a.groupId(), a.group()) for a in registry.providerById("lsgis").algorithms()}
     assert groups["buildmosaic"] == groups["footprints"] == ("mosaic", "Mosaic")
-    assert {groups[n] for n in ("joinnavigation", "selectframes", "optimize", "heading")} == {("navigation",
-                                                                                               "Navigation")}
+    assert {groups[n] for n in ("joinnavigation", "selectframes", "optimize", "heading", "bathymetry")} == {
+        ("navigation", "Navigation")}
     assert {groups[n] for n in ("findframes", "exportarea", "comparemosaics", "writegmml")} == {("toolkit", "Toolkit")}
-    assert len(groups) == 10
+    assert len(groups) == 11
 
 
 def test_a_bad_option_reads_as_the_commands_flag_in_both_modes(mode, survey, tmp_path):
@@ -464,7 +464,8 @@ def test_graphical_modeler_chain(mode, survey):
     footprints.addParameterSources("CAMERA", [Source.fromStaticValue(str(survey["camera"]))])
     footprints.addParameterSources("CRS", [Source.fromStaticValue("EPSG:32625")])
     # What the modeler's widgets fill in from the parameters' defaults.
-    for name, value in (("DEGREES", False), ("SKIP_BAD_FRAMES", False), ("COVERAGE_CELL", 0.1)):
+    for name, value in (("DEGREES", False), ("SKIP_BAD_FRAMES", False), ("COVERAGE_CELL", 0.1), ("DEM_BAND", 1),
+                        ("DEM_VALUES", 0), ("ALTIMETER", 0), ("ALTITUDE_SMOOTHING", 0.0)):
         footprints.addParameterSources(name, [Source.fromStaticValue(value)])
     model.addChildAlgorithm(footprints)
     find = QgsProcessingModelChildAlgorithm("lsgis:findframes")

@@ -1,4 +1,5 @@
-"""The toolkit algorithms (export, select, compare, gmml) in a real QGIS: processing.run, both backends."""
+"""The toolkit algorithms (export, select, compare, gmml, navjoin; bathymetry's cancel) in a real QGIS: processing.run,
+both backends (bathymetry's own tests: test_relief.py)."""
 
 import processing
 import pytest
@@ -18,7 +19,7 @@ from qgis_plugin.backend import Backend
 
 from .test_processing import CancelAtFirstProgress
 
-TOOLKIT = ("exportarea", "selectframes", "comparemosaics", "writegmml", "joinnavigation")
+TOOLKIT = ("exportarea", "selectframes", "comparemosaics", "writegmml", "joinnavigation", "bathymetry")
 #: What the lsgis CLI and library say for a bad navigation row (see test_processing).
 BAD_NAV = "images/frame_00000.png 564300 4127100 4.0 0 0 0\nimages/frame_00001.png 564300 north 4 0 0 0\n"
 
@@ -397,7 +398,9 @@ def test_joinnavigation_needs_images(plugin, tmp_path):
 # -- Cancel ----------------------------------------------------------------------
 
 
-def cancel_params(name, survey, mosaic, out):
+def cancel_params(name, survey, mosaic, out, relief_survey=None):
+    if name == "bathymetry":  # a navigation with the vehicle's depth
+        return {"NAV": str(relief_survey["navigation"]), "CRS": "EPSG:32625", "OUTPUT": str(out / "b.tif")}
     if name == "exportarea":
         return {"INPUT": mosaic["mosaic"], "EXTENT": extent_string(mosaic["extent"]), "OUTPUT": str(out / "a.png")}
     if name == "comparemosaics":
@@ -412,9 +415,9 @@ def cancel_params(name, survey, mosaic, out):
 
 
 @pytest.mark.parametrize("name", TOOLKIT)
-def test_cancel_leaves_no_file(mode, name, survey, mosaic, tmp_path):
+def test_cancel_leaves_no_file(mode, name, survey, mosaic, relief_survey, tmp_path):
     """Cancel pressed before lsgis starts (select and gmml report no progress) leaves nothing."""
-    params = cancel_params(name, survey, mosaic, tmp_path)
+    params = cancel_params(name, survey, mosaic, tmp_path, relief_survey)
     feedback = QgsProcessingFeedback()
     feedback.cancel()
     with pytest.raises(QgsProcessingException, match="Cancelled"):
