@@ -67,7 +67,7 @@ from run import (  # noqa: E402
 
 from lsgis.core.coverage import survey_grid  # noqa: E402
 from lsgis.core.survey import prepare_survey  # noqa: E402
-from lsgis.errors import ReliefWarning  # noqa: E402
+from lsgis.errors import OptionError, ReliefWarning  # noqa: E402
 from lsgis.io.camera import read_camera  # noqa: E402
 from lsgis.io.dem import DemSource, load_relief  # noqa: E402
 from lsgis.io.navigation import read_navigation  # noqa: E402
@@ -77,19 +77,22 @@ from lsgis.testing.synth import SynthOptions, make_survey, realistic_options  # 
 
 RESULTS = HERE / "results-relief-{}-latest.md"  # per section
 UTM = rasterio.crs.CRS.from_user_input(CRS)
-CASES = [(0.3, 3.0), (0.3, 6.0), (0.3, 10.0), (1.0, 3.0), (1.0, 6.0), (1.0, 10.0), (3.0, 6.0), (3.0, 10.0)]
+#: (relief m, altitude m, relief features): hills and a scarp, and once with boulders and a 2 m vent chimney.
+CASES = [(0.3, 3.0, ()), (0.3, 6.0, ()), (0.3, 10.0, ()), (1.0, 3.0, ()), (1.0, 6.0, ()), (1.0, 10.0, ()),
+         (1.0, 6.0, ("boulders", "chimney")), (3.0, 6.0, ()), (3.0, 10.0, ())]
 
 
 def _stats(e) -> str:
     return f"{np.median(e):.3f} / {np.percentile(e, 95):.3f}"
 
 
-def accuracy_case(relief: float, altitude: float, frames: int, out: Path) -> dict:
-    folder = out / f"relief{relief:g}-alt{altitude:g}"
+def accuracy_case(relief: float, altitude: float, features: tuple, frames: int, out: Path) -> dict:
+    folder = out / (f"relief{relief:g}-alt{altitude:g}" + "".join(f"-{f}" for f in features))
     # Line and frame spacing scale with the footprint, so every case overlaps as a survey would.
     spacing = 0.25 * altitude
     paths = make_survey(folder, realistic_options(frames=frames, width=240, height=160, altitude=altitude,
-                                                  relief=relief, altimeter="dvl", depth_noise=0.02,
+                                                  relief=relief, relief_features=features,
+                                                  altimeter="dvl", depth_noise=0.02,
                                                   spacing=spacing, line_spacing=2.2 * spacing,
                                                   jpeg_quality=None, noise=0.0))
     nav_true = read_navigation(paths["navigation_true"])
@@ -110,7 +113,8 @@ def accuracy_case(relief: float, altitude: float, frames: int, out: Path) -> dic
             relief_ = load_relief(DemSource(paths["dem"], altimeter=altimeter), UTM, no_depth, cam)
             runs[f"(b) DEM, altitude ({altimeter})"] = prepare_survey(no_depth, cam, relief=relief_)
         runs["(c) bathymetry DEM, noisy depth"] = prepare_survey(nav, cam, relief=load_relief(bathy, UTM, nav, cam))
-    row = {"relief": relief, "altitude": altitude, "pixel_mm": grid.pixel_size * 1e3}
+    row = {"relief": f"{relief:g}" + (" + " + ", ".join(features) if features else ""), "altitude": altitude,
+           "pixel_mm": grid.pixel_size * 1e3}
     for name, survey in runs.items():
         _, _, labels = composite(survey, grid, "nadir")
         d = pixel_ground_error(survey, grid, labels, scene, pose, step=3, detail=True)
@@ -143,13 +147,13 @@ def section_accuracy(frames: int) -> str:
     out = DATA / "relief"
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for relief, altitude in CASES:
-        log(f"relief {relief} m at {altitude} m")
+    for relief, altitude, features in CASES:
+        log(f"relief {relief} m {' + '.join(features)} at {altitude} m")
         try:
-            rows.append(accuracy_case(relief, altitude, frames, out))
-        except Exception as exc:  # noqa: BLE001 - a case the synthetic survey cannot fly is reported, not fatal
-            log(f"  skipped: {exc}")
-            rows.append({"relief": relief, "altitude": altitude, "skipped": str(exc)})
+            rows.append(accuracy_case(relief, altitude, features, frames, out))
+        except OptionError as exc:  # a case the synthetic survey cannot fly is reported, not fatal
+            log(f"  not flown: {exc}")
+            rows.append({"relief": f"{relief:g}", "altitude": altitude, "skipped": str(exc)})
     names = ["(a) flat", "(b) DEM, depth", "(b) DEM, altitude (dvl)", "(b) DEM, altitude (vertical)",
              "(c) bathymetry DEM, noisy depth", "(c) DEM error, cm", "(c) bound", "(c) within bound"]
     lines = [f"### Relief: georeferencing error, px (median / p95), {frames} frames of 240 x 160 a case", "",
@@ -157,9 +161,9 @@ def section_accuracy(frames: int) -> str:
              "|---|---|---|" + "---|" * len(names)]
     for r in rows:
         if "skipped" in r:
-            lines.append(f"| {r['relief']:g} | {r['altitude']:g} | | not flown: {r['skipped']} |")
+            lines.append(f"| {r['relief']} | {r['altitude']:g} | | not flown: {r['skipped']} |")
             continue
-        lines.append(f"| {r['relief']:g} | {r['altitude']:g} | {r['pixel_mm']:.1f} | "
+        lines.append(f"| {r['relief']} | {r['altitude']:g} | {r['pixel_mm']:.1f} | "
                      + " | ".join(r[n] for n in names) + " |")
     return "\n".join(lines)
 

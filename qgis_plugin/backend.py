@@ -196,8 +196,13 @@ class Backend:
         return self._run("frames", dict(locals(), progress=None, cancelled=None))
 
     def frame_geotiff(self, gpkg, index, out_dir, navigation, crs, camera=None, fov=None, degrees=False,
-                      pixel_size=None, progress=None, cancelled=None) -> str:
-        """One frame as a GeoTIFF on the mosaic's grid (built once, then reused); its path."""
+                      pixel_size=None, progress=None, cancelled=None, dem=None, dem_band=1, dem_depth_positive=None,
+                      altimeter="dvl", altitude_smoothing=0.0) -> str:
+        """One frame as a GeoTIFF on the mosaic's grid (built once, then reused); its path.
+
+        ``dem`` & co. as :meth:`build_mosaic`'s: the terrain model the mosaic was projected onto
+        (``lsgis frames --dem``), so the frame lands where the mosaic put it.
+        """
         return self._run("frame_geotiff", dict(locals()))
 
     def export_area(self, mosaic, output, bbox=None, polygon=None, window=None, quality=90, progress=None,
@@ -661,7 +666,7 @@ def _frame_geotiff_args(p):
         args.append("--degrees")
     if p["pixel_size"]:
         args += ["--pixel-size", _number(p["pixel_size"])]
-    return args
+    return args + _dem_args(p)
 
 
 def _frame_geotiff_call(p, report):
@@ -669,7 +674,7 @@ def _frame_geotiff_call(p, report):
 
     return query_frames(p["gpkg"], indices=[int(p["index"])], frames_dir=p["out_dir"], navigation=p["navigation"],
                         crs=p["crs"], camera_path=p["camera"], fov=p["fov"], degrees=p["degrees"],
-                        pixel_size=p["pixel_size"], progress=report)
+                        pixel_size=p["pixel_size"], progress=report, dem=_dem_source(p))
 
 
 def _export_args(p):

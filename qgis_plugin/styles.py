@@ -173,10 +173,21 @@ REPORT_STYLES = {"links": style_links, "footprints": style_footprints,
                  "fiducials": lambda layer: _style_points(layer, "star", "30,200,80,255")}
 
 
+#: The terrain model inputs :func:`tag_footprints` keeps (the backend's ``DEM_KEYS``), with the
+#: defaults of a survey dict that leaves one out (the backend's and lsgis's).
+DEM_DEFAULTS = {"dem": None, "dem_band": 1, "dem_depth_positive": None, "altimeter": "dvl",
+                "altitude_smoothing": 0.0}
+#: ``dem_depth_positive`` as stored: a custom property keeps a string, and None (the file's tag) is not False.
+DEPTH_POSITIVE = {None: "", True: "depths", False: "elevations"}
+
+
 def tag_footprints(layer, survey: dict):
     """Remember the survey inputs on the footprints layer, for "Identify source frames".
 
-    ``survey``: navigation, camera, fov ((h, v) or None), crs, degrees, pixel_size.
+    ``survey``: navigation, camera, fov ((h, v) or None), crs, degrees, pixel_size, and the
+    terrain model the frames were projected onto: dem (a file, or None for the flat seafloor),
+    dem_band, dem_depth_positive (None, True or False), altimeter, altitude_smoothing
+    (:data:`DEM_DEFAULTS` for those left out).
     """
     layer.setCustomProperty(PROP + "role", "footprints")
     for key in ("navigation", "camera", "crs"):
@@ -186,18 +197,31 @@ def tag_footprints(layer, survey: dict):
     layer.setCustomProperty(PROP + "degrees", "1" if survey.get("degrees") else "0")
     size = survey.get("pixel_size")
     layer.setCustomProperty(PROP + "pixel_size", repr(float(size)) if size else "")
+    dem = {**DEM_DEFAULTS, **{k: survey[k] for k in DEM_DEFAULTS if survey.get(k) is not None}}
+    layer.setCustomProperty(PROP + "dem", str(dem["dem"] or ""))
+    layer.setCustomProperty(PROP + "dem_band", str(int(dem["dem_band"])))
+    layer.setCustomProperty(PROP + "dem_depth_positive", DEPTH_POSITIVE[dem["dem_depth_positive"]])
+    layer.setCustomProperty(PROP + "altimeter", str(dem["altimeter"]))
+    layer.setCustomProperty(PROP + "altitude_smoothing", repr(float(dem["altitude_smoothing"])))
 
 
 def survey_of(layer) -> dict | None:
-    """The survey inputs :func:`tag_footprints` stored, or None for an untagged layer."""
+    """The survey inputs :func:`tag_footprints` stored, or None for an untagged layer.
+
+    A layer tagged before the terrain model was kept (an older project) reads as the flat seafloor.
+    """
     if layer.customProperty(PROP + "role") != "footprints":
         return None
     get = lambda key: layer.customProperty(PROP + key) or None  # noqa: E731
     fov = get("fov")
     size = get("pixel_size")
+    depth_positive = {v: k for k, v in DEPTH_POSITIVE.items()}.get(get("dem_depth_positive") or "")
     return {"navigation": get("navigation"), "camera": get("camera"), "crs": get("crs"),
             "fov": tuple(float(v) for v in fov.split()) if fov else None,
-            "degrees": get("degrees") == "1", "pixel_size": float(size) if size else None}
+            "degrees": get("degrees") == "1", "pixel_size": float(size) if size else None,
+            "dem": get("dem"), "dem_band": int(get("dem_band") or DEM_DEFAULTS["dem_band"]),
+            "dem_depth_positive": depth_positive, "altimeter": get("altimeter") or DEM_DEFAULTS["altimeter"],
+            "altitude_smoothing": float(get("altitude_smoothing") or DEM_DEFAULTS["altitude_smoothing"])}
 
 
 def add_results(gpkg, mosaic=None, survey=None, project=None, group_name=None) -> list:

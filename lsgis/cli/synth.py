@@ -70,8 +70,23 @@ from .options import json_option, overwrite_option, progress_option, quiet_optio
 @click.option("--sand", type=float, help="Fraction of the area under smooth low-texture sand.  [default: 0]")
 @click.option("--relief", type=float,
               help="Relief, m: hills and a scarp of this height; frames ray-cast onto it, dem.tif written, "
-                   "navigation altitude = vertical range to the seafloor.  [default: 0]")
+                   "navigation altitude = what --altimeter reads, plus a Depth column.  [default: 0]")
 @click.option("--relief-seed", type=int, help="Seed of the relief (default: --seed).")
+@click.option("--seafloor-depth", type=float,
+              help="With --relief: depth of the mean seafloor below the sea surface, m. The navigation gets a "
+                   "Depth column (this minus the vehicle's height) and dem.tif is elevation with 0 = the sea "
+                   "surface.  [default: 1700]")
+@click.option("--depth-noise", type=float,
+              help="With --relief: recorded depth noise sigma, m (navigation_true.txt keeps the truth).  "
+                   "[default: 0]")
+@click.option("--altimeter", type=click.Choice(["vertical", "dvl"]),
+              help="With --relief: what the recorded altitude is: the vertical range to the seafloor, or a "
+                   "4-beam Janus DVL's (beams 30 deg off down, at 45/135/225/315 deg) mean slant range x "
+                   "cos 30 deg.  [default: vertical]")
+@click.option("--relief-feature", "relief_features", multiple=True, type=click.Choice(["boulders", "chimney"]),
+              help="With --relief: steep features on it, repeat for both: boulders (6-12 rounded bumps 0.3-0.8 m "
+                   "tall, 0.5-1.5 m across), chimney (a vent column 2-4 m tall, ~0.8 m across, near the survey's "
+                   "centre).")
 @click.option("--albedo-cell", type=float, help="Pixel size of albedo.tif, m (default: the nadir GSD).")
 @click.option("--texture-size", type=int, help="Side of the periodic seafloor texture, texels (smaller: faster, "
                                                "repeats sooner).  [default: 2048]")
@@ -83,18 +98,21 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
           line_spacing, frames_per_line, origin, crs, colour, bits, image_format, degrees, no_truth, seed,
           pattern, nav_drift, heading_noise, attitude_noise, altitude_noise, fix_every, fix_sigma,
           realistic, lamps, lamp_beam_deg, lamp_tilt_deg, lamp_power, attenuation, backscatter, vignetting,
-          auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, albedo_cell,
-          texture_size, as_json, overwrite, quiet, progress_mode):
+          auto_exposure, exposure_target, noise, jpeg_quality, seabed, sand, relief, relief_seed, seafloor_depth,
+          depth_noise, altimeter, relief_features, albedo_cell, texture_size, as_json, overwrite, quiet, progress_mode):
     """Render a lawnmower survey of a synthetic seafloor into OUT_DIR.
 
     Realistic frames (lamps, water, camera effects, seabed, relief): see
     docs/synth.md. A realistic survey writes albedo.tif (and dem.tif with
-    relief) instead of truth.tif.
+    relief, elevation relative to the sea surface) instead of truth.tif;
+    with relief the navigation also has a Depth column.
 
     \b
     Examples:
       lsgis synth OUT_DIR --frames 200 --attitude-deg 3 --lever-arm 0.17 -0.06 0.25
       lsgis synth OUT_DIR --realistic
+      lsgis synth OUT_DIR --realistic --relief 1 --altimeter dvl --depth-noise 0.05
+      lsgis synth OUT_DIR --realistic --relief 1.5 --relief-feature boulders --relief-feature chimney
     """
     from lsgis.testing.synth import SynthOptions, make_survey, realistic_options  # lazy: lsgis --help loads no library
 
@@ -122,6 +140,8 @@ def synth(out_dir, frames, size, fov, k, distortion, lever_arm, altitude, attitu
         "exposure_target": {"exposure_target": exposure_target}, "noise": {"noise": noise},
         "jpeg_quality": {"jpeg_quality": jpeg_quality}, "seabed": {"seabed": seabed}, "sand": {"sand": sand},
         "relief": {"relief": relief}, "relief_seed": {"relief_seed": relief_seed},
+        "seafloor_depth": {"seafloor_depth": seafloor_depth}, "depth_noise": {"depth_noise": depth_noise},
+        "altimeter": {"altimeter": altimeter}, "relief_features": {"relief_features": tuple(relief_features)},
         "albedo_cell": {"albedo_cell": albedo_cell}, "texture_size": {"texture_size": texture_size},
     }
     # Without --realistic every idealised option applies as before; the realistic

@@ -188,7 +188,8 @@ def read_dem(path, crs, bounds, band: int = 1, depth_positive: bool | None = Non
 
 def _read_window(src, band, bounds, max_cells):
     """The DEM's own cells over ``bounds`` (plus one each side), beyond its edge NaN; every ``step``-th
-    cell (block averages) when that would be more than ``max_cells``."""
+    cell (block averages) when that would be more than ``max_cells``.
+    """
     cell = src.transform.a
     win = rasterio.windows.from_bounds(*bounds, transform=src.transform)
     c0, r0 = math.floor(win.col_off) - 1, math.floor(win.row_off) - 1

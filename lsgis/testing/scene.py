@@ -11,7 +11,8 @@ Models (all deliberately simple, each a few lines):
   grey-brown tones) or the plain texture, with smooth low-texture sand
   patches covering a given fraction of the area;
 * relief: smooth hills plus one steep scarp (a ``tanh`` step of ``relief``
-  metres across a line through the survey's centre), zero mean over the
+  metres across a line through the survey's centre), optionally boulders
+  (rounded bumps) and a vent chimney (a steep column), zero mean over the
   survey area;
 * lamps: point sources with a ``cos^n`` beam about their (optionally tilted)
   downward axis, 1/r² fall-off, Lambert shading on the surface normal and
@@ -27,6 +28,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from lsgis.core.relief import intersect_height_field
 
 #: Sand and basalt colours (R, G, B albedo); greyscale uses their luminance.
 SAND_RGB = (0.52, 0.47, 0.37)
@@ -148,6 +151,20 @@ class Seabed:
         return (1 - m) * rock + m * sand
 
 
+#: Vertical step (m) of the ray march for rays that pass over a boulder, and over the chimney
+#: (:meth:`Terrain.intersect`): a ray that cuts through a feature for less than one step misses it.
+#: Over the chimney that is a ray clipping the edge of its top (24 steps through its 4-5 m slab miss
+#: about 1 ray in 1000 there, 2 cm steps none in 25 000 against brute-force marches).
+BOULDER_MARCH_STEP = 0.08
+CHIMNEY_MARCH_STEP = 0.02
+
+
+def smootherstep(u):
+    """``6u^5 - 15u^4 + 10u^3`` of ``u`` clipped to [0, 1] (zero first and second derivatives at both ends)."""
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
+
+
 @dataclass
 class Terrain:
     """Seafloor height (m, positive up, 0 = mean plane) at any map point.
@@ -156,6 +173,15 @@ class Terrain:
     peak-to-peak amplitude plus a scarp: ``relief/2 * tanh(d / width)`` with
     ``d`` the signed distance from a line through ``centre`` at ``angle``
     (radians from east), minus ``offset`` so the survey area averages 0.
+
+    Optional features add to that (each zero outside its radius ``a``, ``r``
+    the distance from its centre):
+
+    * ``boulders``: ``(x, y, height, a)`` each, a rounded bump
+      ``height * (1 - (r/a)^2)^2``;
+    * ``chimney``: ``(x, y, height, a, wall)``, a steep column
+      ``height * S((a - r) / wall)`` with ``S`` :func:`smootherstep`: a flat
+      top of radius ``a - wall``, walls of slope up to ``1.875 height / wall``.
     """
 
     hills: Layer
@@ -164,6 +190,8 @@ class Terrain:
     angle: float
     width: float
     offset: float = 0.0
+    boulders: tuple = ()
+    chimney: tuple | None = None
 
     def __post_init__(self):
         tex = self.hills.texture
@@ -181,91 +209,168 @@ class Terrain:
         self._across = (-math.sin(self.angle), math.cos(self.angle))
         #: An upper bound on the terrain's slope (rise over run) anywhere.
         self.max_slope = 0.5 * self.relief * (float(np.hypot(du, dv).max()) + 1.0 / self.width)
+        self.boulders = tuple(tuple(float(v) for v in b) for b in self.boulders)
+        if self.chimney is not None:
+            self.chimney = tuple(float(v) for v in self.chimney)
+        b = np.array(self.boulders, float).reshape(-1, 4)
+        self._boulders, self._b_inv_a2 = b, 1.0 / (b[:, 3] * b[:, 3])
+        # Top and slope bounds of hills and scarp alone, with the boulders, with the chimney as well:
+        # a ray or lamp path that passes over no feature's disc (over no chimney's) needs only the first
+        # (second). Where discs overlap the features' bounds add (boulder (1 - q)^2: steepest at
+        # r = a / sqrt(3), 8 h / (3 sqrt(3) a); smootherstep: 30/16 h / wall).
+        self._tops, self._slopes = [self.h_max] * 3, [self.max_slope] * 3
+        if not self.has_features:
+            return
+        discs = [(x, y, a, h, 8.0 * h / (3.0 * math.sqrt(3.0) * a)) for x, y, h, a in self.boulders]
+        for level, features in ((1, discs), (2, discs + self._chimney_disc())):
+            top, slope = _stacked_bounds(features)
+            self._tops[level], self._slopes[level] = self.h_max + top, self.max_slope + slope
+        if self.chimney is not None:
+            # The chimney's top bounded by the ground under it rather than the highest ground anywhere:
+            # a shorter slab for the rays over it. Sampled every 2 cm, plus the steepest rise between
+            # samples and 1 cm for OpenCV's 1/32-texel interpolation weights.
+            x, y, h, a, _ = self.chimney
+            g = np.arange(-a, a + 0.02, 0.02)
+            ground = float(self._base_height(*np.meshgrid(x + g, y + g)).max()) + 0.02 * self._slopes[0] + 0.01
+            on_it = sum(bh for bx, by, bh, ba in self.boulders if math.hypot(bx - x, by - y) < a + ba)
+            self._tops[2] = max(self._tops[1], ground + h + on_it)
+        self.h_max, self.max_slope = self._tops[2], self._slopes[2]
+
+    @property
+    def has_features(self) -> bool:
+        """Whether the terrain has boulders or a chimney."""
+        return bool(self.boulders) or self.chimney is not None
+
+    def _chimney_disc(self) -> list:
+        if self.chimney is None:
+            return []
+        x, y, h, a, wall = self.chimney
+        return [(x, y, a, h, 1.875 * h / wall)]
 
     def _distance(self, x, y):
         """Signed distance from the scarp's line, m."""
         return (x - self.centre[0]) * self._across[0] + (y - self.centre[1]) * self._across[1]
 
-    def height(self, x, y) -> np.ndarray:
+    def _base_height(self, x, y) -> np.ndarray:
+        """Hills and scarp."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         hills = 0.5 * self.relief * (self.hills.at(x, y) - self._mean)
         return hills + 0.5 * self.relief * np.tanh(self._distance(x, y) / self.width) - self.offset
+
+    def _feature_height(self, x, y, gradient: bool = False):
+        """The boulders' and the chimney's height at map points (with ``gradient``: and its ``gx``, ``gy``)."""
+        h, gx, gy = np.zeros(x.shape), np.zeros(x.shape), np.zeros(x.shape)
+        if not x.size:
+            return (h, gx, gy) if gradient else h
+        # The points' box: a frame's rays see only a few of the boulders, skip the others.
+        box = (float(x.min()), float(x.max()), float(y.min()), float(y.max()))
+        for (bx, by, height, a), inv_a2 in zip(self.boulders, self._b_inv_a2):
+            if bx + a < box[0] or bx - a > box[1] or by + a < box[2] or by - a > box[3]:
+                continue
+            dx, dy = x - bx, y - by
+            w = np.maximum(1.0 - (dx * dx + dy * dy) * inv_a2, 0.0)
+            h += height * (w * w)
+            if gradient:  # of h (1 - q)^2, q = (dx^2 + dy^2) / a^2: -4 h (1 - q) (dx, dy) / a^2
+                k = (-4.0 * height * inv_a2) * w
+                gx += k * dx
+                gy += k * dy
+        if self.chimney is not None:
+            cx, cy, height, a, wall = self.chimney
+            dx, dy = x - cx, y - cy
+            r = np.sqrt(dx * dx + dy * dy)
+            u = np.clip((a - r) / wall, 0.0, 1.0)
+            h += height * smootherstep(u)
+            if gradient:  # dh/dr = -height/wall * 30 u^2 (1 - u)^2: zero on the flat top (no 0/0 at r = 0)
+                k = (-30.0 * height / wall) * (u * (1.0 - u)) ** 2 / np.maximum(r, 1e-12)
+                gx += k * dx
+                gy += k * dy
+        return (h, gx, gy) if gradient else h
+
+    def height(self, x, y) -> np.ndarray:
+        """Seafloor height at map points, m, same shape as ``x``."""
+        z = self._base_height(x, y)
+        if self.has_features:
+            z = z + self._feature_height(np.asarray(x, float), np.asarray(y, float))
+        return z
 
     def normal(self, x, y) -> np.ndarray:
         """Unit upward surface normals, shape ``x.shape + (3,)``."""
         x, y = np.asarray(x, float), np.asarray(y, float)
         g = 0.5 * self.relief * self._slope.at(x, y)
-        step = 0.5 * self.relief / self.width / np.cosh(self._distance(x, y) / self.width) ** 2
+        with np.errstate(over="ignore"):  # far from the scarp cosh overflows: the step's slope is 0 there
+            step = 0.5 * self.relief / self.width / np.cosh(self._distance(x, y) / self.width) ** 2
         gx = g[..., 0] + step * self._across[0]
         gy = g[..., 1] + step * self._across[1]
+        if self.has_features:
+            _, fx, fy = self._feature_height(x, y, gradient=True)
+            gx, gy = gx + fx, gy + fy
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return n / np.sqrt(1.0 + gx * gx + gy * gy)[..., None]
+
+    def _over_features(self, o, d, t_hi, t_lo=None) -> np.ndarray:
+        """What each segment ``o + t d`` (``t`` up to ``t_hi``) passes over: 0 nothing, 1 boulders, 2 the chimney.
+
+        A segment starts at ``t_lo`` (scalar or per segment), or where it enters
+        the boulders' (the chimney's) height band for the boulders (the chimney).
+        """
+        level = np.zeros(len(d), np.int8)
+        for lvl, discs in ((1, [(x, y, a) for x, y, _, a in self.boulders]), (2, self._chimney_disc())):
+            if not discs:
+                continue
+            start = np.maximum((o[:, 2] - self._tops[lvl]) / -d[:, 2], 0.0) if t_lo is None else t_lo
+            level[_passes_discs(o, d, start, t_hi, np.array(discs, float)[:, :3])] = lvl
+        return level
 
     def intersect(self, origin, directions, steps: int = 24, bisections: int = 8) -> np.ndarray:
         """Ray parameter ``t`` of each ray's first hit on the height field.
 
-        ``origin`` (3,) above the terrain, ``directions`` (N, 3) pointing
-        down. The rays are marched in ``steps`` equal steps through the slab
-        between the field's bounds until the first sign change of ``z - h``,
-        then the bracket is bisected and finished by a secant step, so steep
-        parts (the scarp) converge as well as flat ones.
+        ``origin`` (3,) or (N, 3) above the terrain, ``directions`` (N, 3)
+        pointing down: :func:`lsgis.core.relief.intersect_height_field`
+        (marched, bisected, finished by a secant step, so the scarp converges
+        as well as flat ground) with this field's bounds.
+
+        With features, rays that pass over none are marched as without them;
+        rays over a boulder through the slab up to the boulders' top in steps
+        of at most :data:`BOULDER_MARCH_STEP` vertically, rays over the
+        chimney up to its top in steps of :data:`CHIMNEY_MARCH_STEP` (a ray
+        that cuts through a feature for less than a step can miss it).
         """
-        ox, oy, oz = (float(c) for c in origin)
+        if not self.has_features:
+            return intersect_height_field(self.height, origin, directions, self.h_min, self.h_max, steps,
+                                          bisections)
         d = np.asarray(directions, float)
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        t0 = np.maximum((oz - self.h_max) / -dz, 0.0)
-        t1 = (oz - self.h_min) / -dz
-
-        def f(t, rx=dx, ry=dy, rz=dz):
-            return oz + t * rz - self.height(ox + t * rx, oy + t * ry)
-
-        lo, hi = t0.copy(), t1.copy()
-        f_lo = np.full(len(d), np.inf)  # z - h where the march last was above, and below
-        f_hi = np.full(len(d), -np.inf)
-        # The rays still marching, compacted as they hit.
-        todo, a, span, prev, f_prev = np.arange(len(d)), t0, t1 - t0, t0, f(t0)
-        rx, ry, rz = dx, dy, dz
-        for s in range(1, steps + 1):
-            if not len(todo):
-                break
-            t = a + span * (s / steps)
-            ft = f(t, rx, ry, rz)
-            below = ft <= 0
-            hit = todo[below]
-            lo[hit], hi[hit] = prev[below], t[below]
-            f_lo[hit], f_hi[hit] = f_prev[below], ft[below]
-            keep = ~below
-            todo, a, span, prev, f_prev = todo[keep], a[keep], span[keep], t[keep], ft[keep]
-            rx, ry, rz = rx[keep], ry[keep], rz[keep]
-        if len(todo):  # never below within the slab (numerically): take its bottom
-            f_lo[todo], f_hi[todo] = 1.0, 0.0
-            lo[todo] = hi[todo]
-        for _ in range(bisections):
-            mid = 0.5 * (lo + hi)
-            fm = f(mid)
-            above = fm > 0
-            np.copyto(lo, mid, where=above)
-            np.copyto(f_lo, fm, where=above)
-            above = ~above
-            np.copyto(hi, mid, where=above)
-            np.copyto(f_hi, fm, where=above)
-        span = f_lo - f_hi
-        w = np.where(span > 0, f_lo / np.where(span > 0, span, 1.0), 0.5)
-        return lo + np.clip(w, 0.0, 1.0) * (hi - lo)
+        o = np.broadcast_to(np.asarray(origin, float), d.shape)
+        level = self._over_features(o, d, (o[:, 2] - self.h_min) / -d[:, 2])
+        t = np.empty(len(d))
+        for lvl, height, dz in ((0, self._base_height, None), (1, self.height, BOULDER_MARCH_STEP),
+                                (2, self.height, CHIMNEY_MARCH_STEP)):
+            sel = level == lvl
+            if sel.any():
+                top = self._tops[lvl]
+                n = steps if dz is None else max(steps, math.ceil((top - self.h_min) / dz))
+                t[sel] = intersect_height_field(height, o[sel], d[sel], self.h_min, top, n, bisections)
+        return t
 
     def shadowed(self, points, lamp, samples: int = 12, clearance: float = 0.02) -> np.ndarray:
         """Whether the straight path from each point (N, 3) to ``lamp`` (3,) passes under the terrain."""
         v = np.asarray(lamp, float) - points
         blocked = np.zeros(len(points), bool)
-        # A path rising faster than the terrain can anywhere cannot pass under it.
+        # A path rising faster than the terrain can anywhere cannot pass under it; with features,
+        # "anywhere" is along the path (over a feature's disc or not).
         run = np.hypot(v[:, 0], v[:, 1])
-        maybe = np.flatnonzero(v[:, 2] <= self.max_slope * run)
+        top, slope = self.h_max, self.max_slope
+        if self.has_features:
+            level = self._over_features(points, v, 1.0, 0.0)
+            top, slope = np.array(self._tops)[level], np.array(self._slopes)[level]
+        maybe = np.flatnonzero(v[:, 2] <= slope * run)
         if not len(maybe):
             return blocked
+        if self.has_features:
+            top = top[maybe]
         p, v = points[maybe], v[maybe]
         length = _length(v)
         rise = np.maximum(v[:, 2], 1e-9)
-        s_max = np.clip((self.h_max - p[:, 2]) / rise, 0.0, 1.0)
+        s_max = np.clip((top - p[:, 2]) / rise, 0.0, 1.0)
         s_min = np.minimum(clearance / np.maximum(length, 1e-9), s_max)
         hit = np.zeros(len(p), bool)
         for i in range(samples):
@@ -276,8 +381,48 @@ class Terrain:
         return blocked
 
 
+def feature_volume(boulders=(), chimney=None) -> float:
+    """Volume (m³) of :class:`Terrain`'s boulders and chimney above the ground they stand on.
+
+    A boulder ``h (1 - r²/a²)²``: ``pi a² h / 3``. The chimney ``H S((a - r) / w)``:
+    ``pi H (a - w)² + 2 pi H w (a / 2 - 5 w / 14)`` (``S`` integrates to 1/2, ``u S(u)`` to 5/14).
+    """
+    volume = sum(math.pi * a * a * h / 3.0 for _, _, h, a in boulders)
+    if chimney is not None:
+        _, _, h, a, w = chimney
+        volume += math.pi * h * (a - w) ** 2 + 2.0 * math.pi * h * w * (0.5 * a - 5.0 * w / 14.0)
+    return volume
+
+
+def _passes_discs(o, d, t_lo, t_hi, discs) -> np.ndarray:
+    """Whether each segment ``o + t d``, ``t`` in [t_lo, t_hi], passes over any disc ``(x, y, radius)`` (M, 3)."""
+    dx, dy = d[:, 0], d[:, 1]
+    inv_run2 = 1.0 / np.maximum(dx * dx + dy * dy, 1e-300)
+    over = np.zeros(len(d), bool)
+    for x, y, radius in discs:  # one disc at a time: memory of one value per segment, whatever the count
+        ex, ey = x - o[:, 0], y - o[:, 1]
+        t = np.clip((ex * dx + ey * dy) * inv_run2, t_lo, t_hi)
+        qx, qy = ex - t * dx, ey - t * dy
+        over |= qx * qx + qy * qy <= (radius + 1e-6) ** 2
+    return over
+
+
 def _length(v):
     return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _stacked_bounds(discs) -> tuple:
+    """Bounds on the sum of features ``(x, y, radius, height, slope)`` that are zero outside their discs.
+
+    Over each disc only the features whose discs overlap it add: the largest such
+    sum of heights and of slopes, (0, 0) without features.
+    """
+    if not discs:
+        return 0.0, 0.0
+    f = np.array(discs, float)
+    gap = np.hypot(f[:, None, 0] - f[None, :, 0], f[:, None, 1] - f[None, :, 1])
+    overlap = gap < f[:, None, 2] + f[None, :, 2]
+    return float((overlap @ f[:, 3]).max()), float((overlap @ f[:, 4]).max())
 
 
 def beam_exponent(beam_deg: float) -> float:

@@ -36,16 +36,17 @@ import shapely
 from affine import Affine
 from scipy.spatial.transform import Rotation
 
+from lsgis.core.altimeter import ALTIMETERS, altitude_reading, beam_directions
 from lsgis.core.camera import Camera, camera_from_fov, undistort_points
 from lsgis.core.geometry import apply_homography, frame_footprints, frame_homography, principal_points_on_seafloor
-from lsgis.core.navigation import Navigation
+from lsgis.core.navigation import DEPTH_RANGE, Navigation
 from lsgis.errors import OptionError, OutputError
 from lsgis.io.camera import camera_to_dict
 from lsgis.io.fixes import write_fixes
 from lsgis.io.navigation import write_navigation
 from lsgis.io.output import atomic_path
 from lsgis.results import plain
-from lsgis.testing.scene import Layer, Lighting, Seabed, Terrain, beam_exponent, vignetting_factor
+from lsgis.testing.scene import Layer, Lighting, Seabed, Terrain, beam_exponent, feature_volume, vignetting_factor
 
 #: Image formats ``synth`` writes, with OpenCV encoder flags.
 IMAGE_FORMATS = {
@@ -134,6 +135,18 @@ class SynthOptions:
     relief_seed: int | None = None
     #: Pixel size of albedo.tif (dem.tif: 4x), m; None: the frames' nadir ground sampling distance.
     albedo_cell: float | None = None
+    # --- Under relief only (RELIEF_FIELDS; docs/synth.md): the sea-surface datum and the altimeter. ---
+    #: Depth of the mean plane below the sea surface, m: the navigation's ``depth`` is this minus the
+    #: reference point's height, and dem.tif's elevations are relative to the sea surface.
+    seafloor_depth: float = 1700.0
+    #: Gaussian noise (sigma, m) on the recorded depth (navigation.txt; navigation_true.txt keeps the truth).
+    depth_noise: float = 0.0
+    #: What the recorded altitude is: a key of :data:`lsgis.core.altimeter.ALTIMETERS` ("vertical": the
+    #: vertical range to the seafloor; "dvl": a 4-beam Janus DVL's mean slant range x cos 30°).
+    altimeter: str = "vertical"
+    #: Steep features on the relief (:data:`RELIEF_FEATURES`; only with relief, recorded only when set):
+    #: "boulders" (6-12 rounded bumps 0.3-0.8 m tall) and "chimney" (one vent column 2-4 m tall).
+    relief_features: tuple = ()
 
     def camera(self) -> Camera:
         """The survey's camera."""
@@ -147,6 +160,14 @@ class SynthOptions:
 REALISTIC_FIELDS = ("lamps", "lamp_beam_deg", "lamp_tilt_deg", "lamp_power", "attenuation", "backscatter",
                     "vignetting", "auto_exposure", "exposure_target", "exposure", "noise", "jpeg_quality",
                     "seabed", "sand", "relief", "relief_seed", "albedo_cell")
+#: SynthOptions fields that mean something only under relief (no realistic rendering of their own):
+#: recorded in synth.json only with relief, refused off their defaults without it.
+RELIEF_FIELDS = ("seafloor_depth", "depth_noise", "altimeter")
+#: What ``relief_features`` may hold (docs/synth.md).
+RELIEF_FEATURES = ("boulders", "chimney")
+#: The chimney: wall (smootherstep shoulder) width and the range its radius is drawn from, m.
+CHIMNEY_WALL = 0.25
+CHIMNEY_RADIUS = (0.35, 0.5)
 
 
 def is_realistic(opts: SynthOptions) -> bool:
@@ -327,6 +348,57 @@ def _noisy(opts: SynthOptions) -> bool:
     return bool(opts.nav_drift or opts.heading_noise_deg or opts.attitude_noise_deg or opts.altitude_noise)
 
 
+def check_relief_fields(opts: SynthOptions) -> None:
+    """Refuse the relief-only options (:data:`RELIEF_FIELDS`) outside their meaning, naming the field."""
+    if opts.altimeter not in ALTIMETERS:
+        raise OptionError("altimeter", f"{opts.altimeter!r} is not one of {', '.join(ALTIMETERS)}")
+    if not math.isfinite(opts.seafloor_depth):
+        raise OptionError("seafloor_depth", f"{opts.seafloor_depth} is not a depth in metres")
+    if not (math.isfinite(opts.depth_noise) and opts.depth_noise >= 0):
+        raise OptionError("depth_noise", f"{opts.depth_noise} must be a sigma >= 0 m")
+    features = relief_features(opts)
+    if opts.relief <= 0:
+        base = SynthOptions()
+        for f in RELIEF_FIELDS:
+            if getattr(opts, f) != getattr(base, f):
+                raise OptionError(f, "needs `relief` > 0 (only a survey with relief has a depth column, a "
+                                     "sea-surface datum and a choice of altimeter)")
+        if features:
+            raise OptionError("relief_features", f"{', '.join(features)}: needs `relief` > 0 (boulders and "
+                                                 "the chimney stand on the relief's height field)")
+
+
+def relief_features(opts: SynthOptions) -> tuple:
+    """``opts.relief_features`` checked: a tuple of names from :data:`RELIEF_FEATURES` (a string: comma-separated)."""
+    value = opts.relief_features
+    names = tuple(n.strip() for n in value.split(",") if n.strip()) if isinstance(value, str) else tuple(value)
+    for name in names:
+        if name not in RELIEF_FEATURES:
+            raise OptionError("relief_features", f"{name!r} is not one of {', '.join(RELIEF_FEATURES)}")
+    return names
+
+
+def altimeter_altitude(terrain: Terrain, pose: dict, altimeter: str = "vertical") -> np.ndarray:
+    """What the altimeter at each frame's reference point reads over ``terrain``, m.
+
+    ``pose`` holds the reference point's map position ``x``, ``y`` and its
+    ``height`` above the mean plane, and the attitude (radians).
+    ``"vertical"``: the height minus the terrain's height below the point
+    (exact); otherwise each beam of :func:`lsgis.core.altimeter.beam_directions`
+    is ray-cast onto the terrain (:meth:`Terrain.intersect`) and the slant
+    ranges turned into the instrument's reading
+    (:func:`lsgis.core.altimeter.altitude_reading`).
+    """
+    x, y, height = (np.asarray(pose[k], float) for k in ("x", "y", "height"))
+    if altimeter == "vertical":
+        return height - terrain.height(x, y)
+    beams = beam_directions(altimeter, pose["heading"], pose["pitch"], pose["roll"]) @ _NED_TO_MAP.T
+    ranges = np.empty(beams.shape[:2])
+    for k in range(len(x)):
+        ranges[k] = terrain.intersect((x[k], y[k], height[k]), beams[k])
+    return altitude_reading(altimeter, ranges)
+
+
 def ray_cast_image_to_map(camera: Camera, pose: dict, k: int):
     """Homography image (raster pixels) -> map offsets from a centre, for frame ``k``.
 
@@ -412,13 +484,58 @@ class Scene:
         return self.terrain.intersect(origin, directions)
 
 
+def place_features(features, rseed: int, relief: float, centre, angle: float, width: float, survey_xy,
+                   pad: float) -> tuple:
+    """Boulders and chimney of :class:`Terrain` for ``features`` (names of :data:`RELIEF_FEATURES`).
+
+    The chimney, ``min(4, max(2, 2 relief))`` m tall and 0.7-1 m across,
+    stands on the scarp's low side ``3 width`` plus its radius from the
+    scarp's line, within 1 m along it of ``centre``. 6-12 boulders (as many as
+    fit, 0.3-0.8 m tall, 0.5-1.5 m across, no taller than 0.8 of their width)
+    are scattered over the survey's box ``survey_xy`` widened by ``pad``, clear
+    of each other and of the chimney. Seeded from ``rseed`` (one stream each).
+
+    Returns
+    -------
+    (boulders, chimney): a tuple of ``(x, y, height, radius)`` and ``(x, y, height, radius, wall)`` or None
+    """
+    chimney = None
+    along, across = (math.cos(angle), math.sin(angle)), (-math.sin(angle), math.cos(angle))
+    if "chimney" in features:
+        rng = np.random.default_rng([rseed, 5])
+        radius = float(rng.uniform(*CHIMNEY_RADIUS))
+        d, s = -(3.0 * width + radius), float(rng.uniform(-1.0, 1.0))
+        chimney = (centre[0] + d * across[0] + s * along[0], centre[1] + d * across[1] + s * along[1],
+                   min(4.0, max(2.0, 2.0 * relief)), radius, CHIMNEY_WALL)
+    boulders = []
+    if "boulders" in features:
+        rng = np.random.default_rng([rseed, 4])
+        x, y = (np.asarray(v, float) for v in survey_xy)
+        lo, hi = (float(x.min()) - pad, float(y.min()) - pad), (float(x.max()) + pad, float(y.max()) + pad)
+        wanted = int(rng.integers(6, 13))
+        for _ in range(40 * wanted):
+            if len(boulders) == wanted:
+                break
+            bx, by = float(rng.uniform(lo[0], hi[0])), float(rng.uniform(lo[1], hi[1]))
+            height = float(rng.uniform(0.3, 0.8))
+            radius = float(rng.uniform(max(0.25, height / 1.6), 0.75))
+            # Clear of the others (10 cm apart) and of the chimney (20 cm).
+            others = [(b[0], b[1], b[3] + 0.1) for b in boulders]
+            if chimney is not None:
+                others.append((chimney[0], chimney[1], chimney[3] + 0.2))
+            if all(math.hypot(bx - ox, by - oy) >= radius + r for ox, oy, r in others):
+                boulders.append((bx, by, height, radius))
+    return tuple(boulders), chimney
+
+
 def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrain_params=None) -> Scene:
     """The seabed and terrain of a realistic survey.
 
-    The scarp runs through the centre of ``survey_xy`` (x, y arrays), and the
-    terrain is shifted so that the survey area's mean height is 0; a survey's
-    ``synth.json`` records both (``terrain_params``) so :func:`load_scene`
-    rebuilds the same scene.
+    The scarp runs through the centre of ``survey_xy`` (x, y arrays), the
+    features of ``opts.relief_features`` are placed (:func:`place_features`),
+    and the terrain is shifted so that the survey area's mean height is 0; a
+    survey's ``synth.json`` records all three (``terrain_params``) so
+    :func:`load_scene` rebuilds the same scene.
     """
     bands = seafloor.texture.shape[2] if seafloor.texture.ndim == 3 else 1
     if opts.seabed not in ("texture", "basalt"):
@@ -442,21 +559,32 @@ def build_scene(opts: SynthOptions, seafloor: "Seafloor", survey_xy=None, terrai
     if opts.relief < 0:
         raise OptionError("relief", f"{opts.relief} must not be negative")
     if opts.relief > 0:
+        features = relief_features(opts)
         rseed = opts.seed if opts.relief_seed is None else opts.relief_seed
         hills = Layer(make_texture(256, rseed + 101, 1, min_wavelength=16.0), 0.5, seafloor.origin)
         if terrain_params is None:
             x, y = survey_xy
             centre = (0.5 * (float(np.min(x)) + float(np.max(x))), 0.5 * (float(np.min(y)) + float(np.max(y))))
             angle = float(np.random.default_rng([rseed, 3]).uniform(0.0, math.pi))
-            terrain = Terrain(hills, opts.relief, centre, angle, max(0.05, 0.25 * opts.relief))
+            width = max(0.05, 0.25 * opts.relief)
+            terrain = Terrain(hills, opts.relief, centre, angle, width)
             margin = 0.6 * opts.altitude + 2.0
             gx, gy = np.meshgrid(np.arange(np.min(x) - margin, np.max(x) + margin, 0.25),
                                  np.arange(np.min(y) - margin, np.max(y) + margin, 0.25))
-            terrain = Terrain(hills, opts.relief, centre, angle, terrain.width,
-                              float(terrain.height(gx, gy).mean()))
+            offset = float(terrain.height(gx, gy).mean())
+            # Boulders within a third of the nadir footprint's half-width of the track: in view.
+            boulders, chimney = place_features(features, rseed, opts.relief, centre, angle, width, survey_xy,
+                                               0.3 * opts.altitude)
+            if features:
+                # The features' exact volume over the grid's area (its 25 cm samples would miss the chimney's).
+                offset += feature_volume(boulders, chimney) / (gx.size * 0.25 ** 2)
+            terrain = Terrain(hills, opts.relief, centre, angle, terrain.width, offset, boulders, chimney)
         else:
+            chimney = terrain_params.get("chimney")
             terrain = Terrain(hills, opts.relief, tuple(terrain_params["centre"]), terrain_params["angle"],
-                              terrain_params["width"], terrain_params["offset"])
+                              terrain_params["width"], terrain_params["offset"],
+                              tuple(tuple(b) for b in terrain_params.get("boulders", ())),
+                              None if chimney is None else tuple(chimney))
     return Scene(seabed, terrain, opts)
 
 
@@ -635,18 +763,28 @@ def write_albedo(path, scene: Scene, bounds, cell: float, crs, block_rows: int =
     return Path(path)
 
 
-def write_dem(path, scene: Scene, bounds, cell: float, crs) -> Path:
-    """Seafloor elevation (m, positive up, 0 = mean plane) on a north-up grid, float32 GeoTIFF."""
+def write_dem(path, scene: Scene, bounds, cell: float, crs, seafloor_depth: float) -> Path:
+    """Seafloor elevation on a north-up grid, float32 GeoTIFF: m, positive up, 0 = the sea surface.
+
+    The terrain's height above the mean plane minus ``seafloor_depth`` (the
+    mean plane's depth below the sea surface). Tagged ``LSGIS_DEM_CONVENTION=elevation``,
+    ``LSGIS_VERTICAL_UNITS=metre``, band unit ``m``: the DEM reader of
+    ``lsgis cog --dem`` reads the tag. float32 holds -1700 m to 1.2e-4 m
+    (rounding <= 6e-5 m), far below the terrain model's own accuracy.
+    """
     xmin, ymin, xmax, ymax = bounds
     w, h = int((xmax - xmin) / cell) + 1, int((ymax - ymin) / cell) + 1
     transform = Affine(cell, 0, xmin, 0, -cell, ymax)
     gx, gy = np.meshgrid(xmin + (np.arange(w) + 0.5) * cell, ymax - (np.arange(h) + 0.5) * cell)
-    z = scene.height(gx, gy).astype(np.float32)
+    z = (scene.height(gx, gy) - seafloor_depth).astype(np.float32)
     with atomic_path(path) as tmp:
         with rasterio.open(tmp, "w", driver="GTiff", width=w, height=h, count=1, dtype="float32", crs=crs,
                            transform=transform, nodata=float("nan"), compress="DEFLATE", predictor=3,
                            tiled=True) as dst:
             dst.write(z[None])
+            dst.update_tags(LSGIS_DEM_CONVENTION="elevation", LSGIS_VERTICAL_UNITS="metre")
+            dst.set_band_unit(1, "m")
+            dst.set_band_description(1, "elevation (m, positive up, 0 = sea surface)")
     return Path(path)
 
 
@@ -665,8 +803,12 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
 
     Under relief the vehicle's reference point flies at a smooth height above
     the mean plane (``altitude`` plus its wobble) and the navigation's
-    ``altitude`` records what an altimeter at that point would: the vertical
-    range down to the seafloor.
+    ``altitude`` records what an altimeter at that point would
+    (``opts.altimeter``, :func:`altimeter_altitude`: the vertical range down to
+    the seafloor, or a DVL's reading); its ``depth`` column is the point's
+    depth below the sea surface (``seafloor_depth`` minus its height, plus
+    ``depth_noise`` in ``navigation.txt``), and ``dem.tif`` is in the same
+    sea-surface datum (:func:`write_dem`).
 
     Returns
     -------
@@ -685,6 +827,7 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
     realistic = is_realistic(opts)
     if realistic:
         check_realistic(opts)
+    check_relief_fields(opts)
     if opts.jpeg_quality is not None and not (1 <= opts.jpeg_quality <= 100 and opts.bits == 8):
         raise OptionError("jpeg_quality", f"{opts.jpeg_quality} needs 8-bit frames and a quality in 1..100")
     out = Path(out_dir)
@@ -705,10 +848,23 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
         scene = build_scene(opts, seafloor, (pose["x"], pose["y"]))
         if scene.terrain is not None:
             pose["height"] = pose["altitude"].copy()
-            pose["altitude"] = pose["height"] - scene.terrain.height(pose["x"], pose["y"])
-            if pose["altitude"].min() < 0.5:
-                raise OptionError("relief", f"{opts.relief} m brings the vehicle within "
-                                  f"{pose['altitude'].min():.2f} m of the seafloor; raise altitude")
+            clearance = pose["height"] - scene.terrain.height(pose["x"], pose["y"])
+            lowest, what = clearance.min(), f"{opts.relief} m"
+            if scene.terrain.has_features:
+                # The chimney is narrow: check the track between the frames too.
+                tx, ty, th = _track_between_frames(pose)
+                lowest = min(lowest, float((th - scene.terrain.height(tx, ty)).min()))
+                what += f" with {' and '.join(relief_features(opts))}"
+            if lowest < 0.5:
+                raise OptionError("relief", f"{what} brings the vehicle within "
+                                  f"{lowest:.2f} m of the seafloor; raise altitude")
+            pose["depth"] = opts.seafloor_depth - pose["height"]
+            if pose["depth"].min() < 0 or pose["depth"].max() > DEPTH_RANGE[1]:
+                raise OptionError("seafloor_depth", f"{opts.seafloor_depth} m puts the vehicle at depths "
+                                  f"{pose['depth'].min():.2f} to {pose['depth'].max():.2f} m; it must be "
+                                  f"under water (depth >= 0) and shallower than {DEPTH_RANGE[1]:g} m")
+            pose["altitude"] = clearance if opts.altimeter == "vertical" else \
+                altimeter_altitude(scene.terrain, pose, opts.altimeter)
     ext = "jpg" if opts.jpeg_quality is not None else opts.image_format
     names = [f"images/frame_{k:05d}.{ext}" for k in range(opts.frames)]
     flags = [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality] if opts.jpeg_quality is not None \
@@ -733,17 +889,23 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
 
     def navigation(p):
         return Navigation(names, p["x"], p["y"], p["altitude"], p["heading"], p["pitch"], p["roll"],
-                          np.arange(opts.frames) + 2, degrees=opts.degrees, base_dir=out)
+                          np.arange(opts.frames) + 2, degrees=opts.degrees, base_dir=out, depth=p.get("depth"))
 
     # A separate stream, so adding noise does not change the rendered frames.
     noise_rng = np.random.default_rng([opts.seed, 1])
     recorded = corrupt_navigation(opts, pose, noise_rng) if _noisy(opts) else pose
+    depth_noisy = "depth" in pose and opts.depth_noise > 0
+    if depth_noisy:
+        # A stream of its own: depth noise changes neither the frames nor the other noise nor the fixes.
+        recorded = dict(recorded)
+        recorded["depth"] = pose["depth"] + np.random.default_rng([opts.seed, 1, 1]).normal(
+            0.0, opts.depth_noise, opts.frames)
     write_navigation(out / "navigation.txt", navigation(recorded))
     (out / "camera.json").write_text(json.dumps(camera_to_dict(camera), indent=1) + "\n")
     crs = rasterio.crs.CRS.from_user_input(opts.crs)
     paths = {"dir": out, "navigation": out / "navigation.txt", "camera": out / "camera.json",
              "seafloor": seafloor, "pose": pose, "recorded": recorded}
-    if _noisy(opts):
+    if _noisy(opts) or depth_noisy:
         write_navigation(out / "navigation_true.txt", navigation(pose))
         paths["navigation_true"] = out / "navigation_true.txt"
     if opts.fix_every > 0:
@@ -757,7 +919,7 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
         bounds = _survey_bounds(opts, pose)
         paths["albedo"] = write_albedo(out / "albedo.tif", scene, bounds, albedo_cell, crs)
         if scene.terrain is not None:
-            paths["dem"] = write_dem(out / "dem.tif", scene, bounds, 4 * albedo_cell, crs)
+            paths["dem"] = write_dem(out / "dem.tif", scene, bounds, 4 * albedo_cell, crs, opts.seafloor_depth)
     elif opts.truth:
         margin = 0.6 * opts.altitude + 2.0
         xmin, xmax = pose["x"].min() - margin, pose["x"].max() + margin
@@ -773,11 +935,19 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
                 dst.write(bands)
             paths["truth"] = out / "truth.tif"
     meta = asdict(opts)
-    # Realistic fields are recorded only when set, so idealised surveys' synth.json is unchanged.
+    # Realistic fields are recorded only when set, so idealised surveys' synth.json is unchanged; the
+    # relief-only ones always with relief (they state the datum), never without.
     base = asdict(SynthOptions())
     for f in REALISTIC_FIELDS:
         if _as_list(meta[f]) == _as_list(base[f]):
             del meta[f]
+    if scene is None or scene.terrain is None:
+        for f in RELIEF_FIELDS:
+            del meta[f]
+    if relief_features(opts):
+        meta["relief_features"] = list(relief_features(opts))
+    else:
+        del meta["relief_features"]
     meta["texture_cell"] = cell
     meta["texture_origin"] = list(seafloor.origin)
     if realistic:
@@ -786,9 +956,24 @@ def make_survey(out_dir, opts: SynthOptions | None = None, progress=None, overwr
         if scene.terrain is not None:
             t = scene.terrain
             meta["terrain"] = {"centre": list(t.centre), "angle": t.angle, "width": t.width, "offset": t.offset}
+            if t.boulders:
+                meta["terrain"]["boulders"] = [list(b) for b in t.boulders]
+            if t.chimney is not None:
+                meta["terrain"]["chimney"] = list(t.chimney)
         paths["scene"], paths["gains"] = scene, gains
     (out / "synth.json").write_text(json.dumps(meta, indent=1) + "\n")
     return SurveyFiles(paths, synth=out / "synth.json")
+
+
+def _track_between_frames(pose: dict, step: float = 0.05) -> tuple:
+    """Points every ``step`` m or closer along the straight legs between consecutive frames: x, y, height."""
+    x, y, h = (np.asarray(pose[k], float) for k in ("x", "y", "height"))
+    if len(x) < 2:
+        return x, y, h
+    n = np.maximum(1, np.ceil(np.hypot(np.diff(x), np.diff(y)) / step)).astype(np.int64)
+    k = np.repeat(np.arange(len(n)), n)
+    f = (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)) / n[k]
+    return (x[k] + f * (x[k + 1] - x[k]), y[k] + f * (y[k + 1] - y[k]), h[k] + f * (h[k + 1] - h[k]))
 
 
 class SurveyFiles(dict):

@@ -26,7 +26,7 @@ from qgis.PyQt.QtWidgets import (
 )
 
 from .. import compat, settings
-from ..backend import LsgisRunError, RunCancelled
+from ..backend import DEM_KEYS, LsgisRunError, RunCancelled
 from ..processing.algorithms import BLEND_MODES, DEM_VALUES, NAV_FILTER, crs_string, raster_layer_file
 from ..styles import add_results
 
@@ -276,8 +276,10 @@ class MosaicDialog(QDialog):
         self.cancel_button.setEnabled(False)
         if task.result is not None:
             p = task.params
+            # With the terrain model it was built on (the map tool projects frames onto it too).
             survey = dict(navigation=p["navigation"], camera=p["camera"], fov=p["fov"], crs=p["crs"],
-                          degrees=p["degrees"], pixel_size=task.result["pixel_size"])
+                          degrees=p["degrees"], pixel_size=task.result["pixel_size"],
+                          **{key: p[key] for key in DEM_KEYS if key in p})
             try:
                 self.added_layers = add_results(task.result["gpkg"], task.result["mosaic"], survey)
             except ValueError as exc:

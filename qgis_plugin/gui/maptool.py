@@ -11,7 +11,7 @@ from qgis.PyQt.QtGui import QCursor
 from qgis.PyQt.QtWidgets import QApplication
 
 from .. import compat, settings
-from ..backend import LsgisRunError
+from ..backend import DEM_KEYS, LsgisRunError
 from ..styles import survey_of
 from .frames_panel import FramesPanel, source_frame
 
@@ -97,11 +97,13 @@ class IdentifyFramesTool(QgsMapToolEmitPoint):
             return None
         gpkg = Path(gpkg_of(layer))
         out_dir = gpkg.with_name(gpkg.stem + "_frames")
+        # The terrain model the mosaic was projected onto (None: the flat seafloor), so the frame sits on it.
+        dem = {key: survey[key] for key in DEM_KEYS}
         QApplication.setOverrideCursor(Qt.CursorShape.WaitCursor)
         try:
             path = settings.backend().frame_geotiff(
                 gpkg, frame["index"], out_dir, survey["navigation"], survey["crs"], camera=survey["camera"],
-                fov=survey["fov"], degrees=survey["degrees"], pixel_size=survey["pixel_size"])
+                fov=survey["fov"], degrees=survey["degrees"], pixel_size=survey["pixel_size"], **dem)
         except LsgisRunError as exc:
             self._fail(str(exc))
             return None

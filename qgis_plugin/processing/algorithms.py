@@ -345,14 +345,16 @@ class BuildMosaicAlgorithm(LsgisAlgorithm):
         pixel_size = self.optional_number(parameters, self.PIXEL_SIZE, context) or None
         blend = BLEND_MODES[self.parameterAsEnum(parameters, self.BLEND, context)]
         raw = self.parameterAsBoolean(parameters, self.NO_CORRECTION, context)
+        dem = self.dem_inputs(parameters, context)
         result = self.run_backend(
             "build_mosaic", feedback, navigation=survey["navigation"], mosaic=mosaic, gpkg=gpkg,
             crs=survey["crs"], camera=survey["camera"], fov=survey["fov"], pixel_size=pixel_size, blend=blend,
             correction="none" if raw else "lamp",
             degrees=survey["degrees"], skip_bad_frames=survey["skip_bad_frames"],
             coverage_cell=survey["coverage_cell"], progress=feedback_progress(feedback),
-            cancelled=feedback.isCanceled, **self.dem_inputs(parameters, context))
-        survey["pixel_size"] = result["pixel_size"]
+            cancelled=feedback.isCanceled, **dem)
+        # The map tool builds frame GeoTIFFs on the same terrain model.
+        survey.update(dem, pixel_size=result["pixel_size"])
         self.load_gpkg_on_completion(gpkg, context, survey, seamlines=True)
         uris = layer_uris(gpkg, seamlines=True)
         return {self.OUTPUT_MOSAIC: mosaic, self.OUTPUT_GPKG: gpkg, self.FOOTPRINTS: uris["footprints"],
@@ -386,12 +388,13 @@ class FootprintsAlgorithm(LsgisAlgorithm):
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
         survey = self.survey_inputs(parameters, context)
         gpkg = self.parameterAsFileOutput(parameters, self.OUTPUT_GPKG, context)
+        dem = self.dem_inputs(parameters, context)
         self.run_backend("footprints", feedback, navigation=survey["navigation"], gpkg=gpkg, crs=survey["crs"],
                          camera=survey["camera"], fov=survey["fov"], degrees=survey["degrees"],
                          skip_bad_frames=survey["skip_bad_frames"], coverage_cell=survey["coverage_cell"],
-                         progress=feedback_progress(feedback), cancelled=feedback.isCanceled,
-                         **self.dem_inputs(parameters, context))
-        survey["pixel_size"] = None
+                         progress=feedback_progress(feedback), cancelled=feedback.isCanceled, **dem)
+        # The map tool builds frame GeoTIFFs on the same terrain model.
+        survey.update(dem, pixel_size=None)
         self.load_gpkg_on_completion(gpkg, context, survey)
         uris = layer_uris(gpkg)
         return {self.OUTPUT_GPKG: gpkg, self.FOOTPRINTS: uris["footprints"], self.TRACK: uris["track"],

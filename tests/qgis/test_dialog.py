@@ -7,6 +7,8 @@ import pytest
 from qgis.core import Qgis, QgsCoordinateReferenceSystem, QgsProject, QgsRasterLayer, QgsVectorLayer
 from qgis.PyQt.QtCore import QSize, Qt
 
+from qgis_plugin.styles import survey_of
+
 from ._fixtures import wait_for
 
 
@@ -124,6 +126,10 @@ def test_terrain_model_combo(plugin, dialog, relief_survey, tmp_path):
     footprints = next(lyr for lyr in dialog.added_layers if lyr.name() == "mosaic footprints")
     # 32 border rays' hits on the terrain, closed: projected onto the DEM, not the flat seafloor (5).
     assert {len(list(f.geometry().vertices())) for f in footprints.getFeatures()} == {33}
+    # The map tool is told the terrain model, as the dialog read it (its other options: lsgis's defaults).
+    survey = survey_of(footprints)
+    assert (survey["dem"], survey["dem_band"], survey["dem_depth_positive"], survey["altimeter"],
+            survey["altitude_smoothing"]) == (str(relief_survey["dem"]), 1, False, "dvl", 0.0)
 
 
 def test_cancel_leaves_no_layer_and_no_file(mode, dialog, survey, tmp_path, qgis_iface):

@@ -8,15 +8,22 @@ height field in the sea-surface datum.
 
 import json
 import stat
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import processing
 import pytest
+import rasterio
+import rasterio.features
 import shapely
+import shapely.geometry
 from qgis.core import (
     QgsApplication,
+    QgsCoordinateReferenceSystem,
     QgsHillshadeRenderer,
+    QgsPointXY,
     QgsProcessingException,
     QgsProcessingParameterRasterLayer,
     QgsProject,
@@ -25,9 +32,12 @@ from qgis.core import (
 )
 from qgis.PyQt.QtGui import QColor
 
+from lsgis.io.dem import DemSource
 from lsgis.testing.synth import SynthOptions, frame_rays
+from lsgis.workflows import frame_geotiffs
 from qgis_plugin import compat
-from qgis_plugin.backend import Backend
+from qgis_plugin.backend import DEM_KEYS, Backend, child_environment
+from qgis_plugin.styles import DEM_DEFAULTS, survey_of, tag_footprints
 
 from ._fixtures import EXECUTABLE, RELIEF
 
@@ -307,3 +317,119 @@ def test_the_executable_gets_the_dem_flags(tmp_path):
     backend.build_mosaic("nav.txt", tmp_path / "m.tif", tmp_path / "m.gpkg", "EPSG:32625", camera="c.json")
     argv = json.loads((tmp_path / "argv.json").read_text())
     assert not {"--dem", "--dem-band", "--altimeter", "--altitude-smoothing"} & set(argv), argv
+
+
+# -- Identify source frames over a DEM -------------------------------------------
+
+#: A frame of the relief survey (on the scarp's side of the hills, where the flat seafloor is furthest off).
+FRAME = 5
+
+
+def read_geotiff(path):
+    """``(pixels, mask, transform, crs)`` of a frame GeoTIFF."""
+    with rasterio.open(path) as src:
+        return src.read(), src.read_masks(1), src.transform, src.crs
+
+
+def same_geotiff(a, b) -> bool:
+    """Whether two frame GeoTIFFs are the same grid, pixels and mask."""
+    (pa, ma, ta, ca), (pb, mb, tb, cb) = read_geotiff(a), read_geotiff(b)
+    return (ta, ca, pa.shape) == (tb, cb, pb.shape) and np.array_equal(pa, pb) and np.array_equal(ma, mb)
+
+
+def assert_same_geotiff(a, b):
+    assert same_geotiff(a, b), (a, b)
+    assert (read_geotiff(a)[1] > 0).sum() > 1000  # a frame, not an empty tile
+
+
+def mask_error(path, polygon):
+    """Hausdorff distance of a frame GeoTIFF's valid pixels (as their squares' union) from ``polygon``, m."""
+    _, mask, transform, _ = read_geotiff(path)
+    valid = mask > 0
+    cells = [shapely.geometry.shape(g) for g, _ in rasterio.features.shapes(valid.astype(np.uint8), mask=valid,
+                                                                           transform=transform)]
+    return shapely.hausdorff_distance(shapely.union_all(cells), polygon)
+
+
+def lsgis_frames(gpkg, index, navigation, camera, out_dir, pixel_size, *extra):
+    """``lsgis frames GPKG --index I --frames-dir OUT ...`` run as the executable; the GeoTIFF it wrote."""
+    done = subprocess.run([EXECUTABLE, "frames", str(gpkg), "--index", str(index), "--frames-dir", str(out_dir),
+                           "--navigation", str(navigation), "--camera", str(camera), "--crs", "EPSG:32625",
+                           "--pixel-size", repr(float(pixel_size)), *extra, "--json"],
+                          capture_output=True, text=True, check=True, env=child_environment())
+    [frame] = json.loads(done.stdout)["frames"]
+    return frame["geotiff"]
+
+
+def test_the_terrain_model_is_remembered_on_the_footprints(plugin):
+    """What tag_footprints stores, survey_of reads back: the three DEM value choices, and no DEM at all."""
+    assert tuple(DEM_DEFAULTS) == DEM_KEYS  # one entry per backend keyword
+    layer = QgsVectorLayer("Polygon?crs=EPSG:32625", "fp", "memory")
+    base = dict(navigation="/d/nav.txt", camera="/d/cam.json", fov=None, crs="EPSG:32625", degrees=False,
+                pixel_size=0.02)
+    for depth_positive in (None, True, False):
+        dem = dict(dem="/d/dem.tif", dem_band=2, dem_depth_positive=depth_positive, altimeter="vertical",
+                   altitude_smoothing=1.5)
+        tag_footprints(layer, {**base, **dem})
+        assert survey_of(layer) == {**base, **dem}
+    tag_footprints(layer, base)  # a flat-seafloor run, or a layer tagged before DEMs were kept
+    assert survey_of(layer) == {**base, **DEM_DEFAULTS}
+    for key in DEM_KEYS:  # as an older project has it: none of the DEM properties
+        layer.removeCustomProperty(f"lsgis/{key}")
+    assert survey_of(layer) == {**base, **DEM_DEFAULTS}
+
+
+def test_identify_adds_the_frame_on_the_dem(mode, plugin, relief_survey, truth, qgis_canvas, tmp_path):
+    """A mosaic built on a DEM: the frame the map tool adds is the one ``lsgis frames --dem`` writes, pixel for
+    pixel, and its outline is the frame's true footprint to within a pixel or two; the flat seafloor's is not."""
+    dem = QgsRasterLayer(str(relief_survey["dem"]), "dem", "gdal")
+    QgsProject.instance().addMapLayer(dem)
+    processing.runAndLoadResults("lsgis:buildmosaic", survey_params(
+        relief_survey, DEM=dem.id(), DEM_VALUES=1, OUTPUT_MOSAIC=str(tmp_path / "mosaic.tif"),
+        OUTPUT_GPKG=str(tmp_path / "mosaic.gpkg")))
+    footprints = next(lyr for lyr in QgsProject.instance().mapLayers().values()
+                      if lyr.customProperty("lsgis/role") == "footprints")
+    survey = survey_of(footprints)
+    assert (survey["dem"], survey["dem_band"], survey["dem_depth_positive"], survey["altimeter"],
+            survey["altitude_smoothing"]) == (str(relief_survey["dem"]), 1, False, "dvl", 0.0)
+
+    qgis_canvas.setDestinationCrs(QgsCoordinateReferenceSystem("EPSG:32625"))
+    x, y = float(relief_survey["pose"]["x"][FRAME]), float(relief_survey["pose"]["y"][FRAME])
+    frames = plugin.tool.identify(QgsPointXY(x, y))
+    assert frames and frames[0]["index"] == FRAME
+    raster = plugin.tool.add_frame(frames[0])
+    assert raster is not None and raster.isValid()
+    added = raster.source()
+    assert Path(added) == tmp_path / "mosaic_frames" / (Path(frames[0]["image"]).stem + ".tif")
+
+    given = (tmp_path / "mosaic.gpkg", FRAME, relief_survey["navigation"], relief_survey["camera"])
+    on_dem = lsgis_frames(*given, tmp_path / "cli_dem", survey["pixel_size"], "--dem", str(relief_survey["dem"]),
+                          "--dem-elevation")
+    flat = lsgis_frames(*given, tmp_path / "cli_flat", survey["pixel_size"])
+    assert_same_geotiff(added, on_dem)
+    error, flat_error = mask_error(added, truth[FRAME]), mask_error(flat, truth[FRAME])
+    assert error < 2 * survey["pixel_size"], error
+    assert flat_error > 3 * error, (flat_error, error)
+
+
+def test_both_modes_build_the_same_frame_on_the_dem(relief_survey, no_depth, tmp_path):
+    """Every DEM option given, off its default (no depth column: the altimeter and smoothing count): the
+    backend's frame GeoTIFF is the library's ``frame_geotiffs(..., dem=...)``'s in both modes, and differs from
+    the DEM's with lsgis's default options and from the flat seafloor's."""
+    options = dict(dem=str(relief_survey["dem"]), dem_band=1, dem_depth_positive=False, altimeter="vertical",
+                   altitude_smoothing=1.5)
+    gpkg, camera, pixel_size = tmp_path / "fp.gpkg", relief_survey["camera"], 0.03
+    Backend("library").footprints(no_depth, gpkg, "EPSG:32625", camera=camera, **options)
+    [expected] = frame_geotiffs(no_depth, [FRAME], tmp_path / "library", "EPSG:32625", camera_path=camera,
+                                pixel_size=pixel_size, dem=DemSource(relief_survey["dem"], 1, False, "vertical", 1.5))
+
+    def built(mode, name, **dem):
+        path = Backend(mode, EXECUTABLE).frame_geotiff(gpkg, FRAME, tmp_path / name, no_depth, "EPSG:32625",
+                                                       camera=camera, pixel_size=pixel_size, **dem)
+        assert path == str(tmp_path / name / expected.name)
+        return path
+
+    for mode in ("library", "executable"):
+        assert_same_geotiff(built(mode, mode + "_dem", **options), expected)
+    assert not same_geotiff(built("library", "defaults", dem=options["dem"]), expected)
+    assert not same_geotiff(built("library", "flat"), expected)
