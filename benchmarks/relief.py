@@ -12,7 +12,8 @@ forward along the renderer's own camera ray onto the true terrain
 (:func:`lsgis.testing.quality.pixel_ground_error`); errors are in mosaic pixels,
 median / p95, where the ground is visible. Cases: (a) flat projection, (b)
 ``--dem`` with the true DEM and the true depth, and from the altitude alone
-(the DVL modelled, and read as a vertical range), (c) ``--dem`` with the grid
+(the DVL modelled, and read as a vertical range; and with 5 cm of altimeter
+noise, as read and smoothed along the track over 3 frames), (c) ``--dem`` with the grid
 ``lsgis bathymetry`` makes from the noisy depths. For (c) the stated bound is
 the DEM's and the depth's own errors carried along the ray:
 ``e <= (|dDEM| + |d depth|) tan(theta) / (1 - s tan(theta))`` (+0.1 px),
@@ -112,6 +113,12 @@ def accuracy_case(relief: float, altitude: float, features: tuple, frames: int, 
         for altimeter in ("dvl", "vertical"):
             relief_ = load_relief(DemSource(paths["dem"], altimeter=altimeter), UTM, no_depth, cam)
             runs[f"(b) DEM, altitude ({altimeter})"] = prepare_survey(no_depth, cam, relief=relief_)
+        # A noisy altimeter (5 cm), as read, and with the implied elevation smoothed along the track.
+        noisy = no_depth.subset(np.arange(len(no_depth)))
+        noisy.altitude = noisy.altitude + np.random.default_rng(1).normal(0.0, 0.05, len(noisy))
+        for smoothing in (0.0, 3.0):
+            relief_ = load_relief(DemSource(paths["dem"], smoothing=smoothing), UTM, noisy, cam)
+            runs[f"(b) DEM, altitude +-5 cm, smoothing {smoothing:g}"] = prepare_survey(noisy, cam, relief=relief_)
         runs["(c) bathymetry DEM, noisy depth"] = prepare_survey(nav, cam, relief=load_relief(bathy, UTM, nav, cam))
     row = {"relief": f"{relief:g}" + (" + " + ", ".join(features) if features else ""), "altitude": altitude,
            "pixel_mm": grid.pixel_size * 1e3}
@@ -155,6 +162,7 @@ def section_accuracy(frames: int) -> str:
             log(f"  not flown: {exc}")
             rows.append({"relief": f"{relief:g}", "altitude": altitude, "skipped": str(exc)})
     names = ["(a) flat", "(b) DEM, depth", "(b) DEM, altitude (dvl)", "(b) DEM, altitude (vertical)",
+             "(b) DEM, altitude +-5 cm, smoothing 0", "(b) DEM, altitude +-5 cm, smoothing 3",
              "(c) bathymetry DEM, noisy depth", "(c) DEM error, cm", "(c) bound", "(c) within bound"]
     lines = [f"### Relief: georeferencing error, px (median / p95), {frames} frames of 240 x 160 a case", "",
              "| relief, m | altitude, m | pixel, mm | " + " | ".join(names) + " |",

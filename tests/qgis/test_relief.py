@@ -321,8 +321,9 @@ def test_the_executable_gets_the_dem_flags(tmp_path):
 
 # -- Identify source frames over a DEM -------------------------------------------
 
-#: A frame of the relief survey (on the scarp's side of the hills, where the flat seafloor is furthest off).
-FRAME = 5
+#: A frame of the relief survey over the steepest terrain: its flat-seafloor GeoTIFF's outline is off the true
+#: footprint by about 29 cm, the DEM's by about 2 cm (at a 2.6 cm pixel; some frames lie on flat ground).
+FRAME = 9
 
 
 def read_geotiff(path):
@@ -409,7 +410,7 @@ def test_identify_adds_the_frame_on_the_dem(mode, plugin, relief_survey, truth, 
     assert_same_geotiff(added, on_dem)
     error, flat_error = mask_error(added, truth[FRAME]), mask_error(flat, truth[FRAME])
     assert error < 2 * survey["pixel_size"], error
-    assert flat_error > 3 * error, (flat_error, error)
+    assert flat_error > 5 * error, (flat_error, error)
 
 
 def test_both_modes_build_the_same_frame_on_the_dem(relief_survey, no_depth, tmp_path):
