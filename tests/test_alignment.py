@@ -42,6 +42,16 @@ def footprint_centre_error(camera, poses, truth):
     return np.hypot(*(a - b).T)
 
 
+def numeric_jacobian(prob, theta, step):
+    """Central differences of ``prob``'s residuals at ``theta``, one parameter at a time."""
+    columns = []
+    for c in range(theta.size):
+        e = np.zeros_like(theta)
+        e[c] = step
+        columns.append((prob.residuals(theta + e) - prob.residuals(theta - e)) / (2 * step))
+    return np.column_stack(columns)
+
+
 def solve(problem, **kw):
     return align_poses(problem.camera, problem.priors, problem.matches, problem.fixes, problem.fiducials, **kw)
 
@@ -99,11 +109,7 @@ def test_jacobian_matches_finite_differences(heading_sigma, with_motion, slopes)
         theta = np.column_stack([theta, rng.normal(0, 0.05, (16, 2))])
     theta = theta.ravel()
     J = prob.jacobian(theta).toarray()
-    numeric = np.empty_like(J)
-    for c in range(theta.size):
-        e = np.zeros_like(theta)
-        e[c] = 1e-6
-        numeric[:, c] = (prob.residuals(theta + e) - prob.residuals(theta - e)) / 2e-6
+    numeric = numeric_jacobian(prob, theta, 1e-6)
     assert J.shape == (len(prob.residuals(theta)), (8 if slopes else 6) * 16)
     np.testing.assert_allclose(J, numeric, atol=1e-4 * np.abs(J).max())
 

@@ -32,7 +32,7 @@ from lsgis.testing.synth import (
 )
 from lsgis.workflows import optimize_from_files
 
-from .test_alignment import _terrain, relief_problem
+from .test_alignment import _terrain, numeric_jacobian, relief_problem
 from .test_cli import assert_clean_failure
 
 
@@ -89,11 +89,7 @@ def test_terrain_jacobian_matches_finite_differences(shape, atol):
                     terrain=terrain)
     theta = (priors.pose_array() + np.random.default_rng(3).normal(0, 0.02, (10, 6))).ravel()
     J = prob.jacobian(theta).toarray()
-    numeric = np.empty_like(J)
-    for col in range(theta.size):
-        step = np.zeros_like(theta)
-        step[col] = 1e-4
-        numeric[:, col] = (prob.residuals(theta + step) - prob.residuals(theta - step)) / 2e-4
+    numeric = numeric_jacobian(prob, theta, 1e-4)
     np.testing.assert_allclose(J, numeric, atol=atol * np.abs(J).max())
 
 

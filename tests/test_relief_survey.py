@@ -18,13 +18,15 @@ from click.testing import CliRunner
 
 from lsgis.cli.main import cli
 from lsgis.core.coverage import survey_grid
-from lsgis.core.relief import border_pixels
-from lsgis.core.survey import prepare_survey
+from lsgis.core.relief import TerrainModel, border_pixels
+from lsgis.core.survey import Relief, prepare_survey
 from lsgis.errors import ReliefWarning
 from lsgis.io.camera import read_camera
 from lsgis.io.dem import DemSource, load_relief
 from lsgis.io.navigation import read_navigation
 from lsgis.mosaic.compositor import write_frame_geotiffs
+from lsgis.mosaic.engine import Job, job_fingerprint
+from lsgis.products.bathymetry import soundings_from_navigation, write_bathymetry
 from lsgis.testing.quality import composite, pixel_ground_error
 from lsgis.testing.synth import frame_rays, make_survey, realistic_options
 
@@ -101,9 +103,6 @@ def test_a_level_dem_mosaics_like_the_flat_seafloor(scarp):
     paths, nav, cam = scarp
     flat_nav = nav.subset(np.arange(len(nav)))
     flat_nav.depth = 1700.0 - (flat_nav.altitude + 0.0)  # the plane at elevation -1700
-    from lsgis.core.relief import TerrainModel
-    from lsgis.core.survey import Relief
-
     level = Relief(TerrainModel(np.full((4, 4), -1700.0), -1e3, 1e3, 500.0))
     flat = prepare_survey(flat_nav, cam)
     grid = survey_grid(flat)
@@ -201,10 +200,6 @@ def test_workers_give_the_same_mosaic_over_relief(scarp, tmp_path):
 
 def test_resume_tells_terrains_apart(scarp, measured):
     """A resumed run reuses parts only of the same job: a different terrain (or none) is another job."""
-    from lsgis.core.relief import TerrainModel
-    from lsgis.core.survey import Relief
-    from lsgis.mosaic.engine import Job, job_fingerprint
-
     paths, nav, cam = scarp
     grid, _, runs = measured
     t = runs["dem, depth"].relief.terrain
@@ -220,8 +215,6 @@ def test_a_dem_from_lsgis_bathymetry_errs_only_by_its_own_error_along_the_ray(sc
     """(c) of the issue: with the DEM lsgis bathymetry grids from the survey's own depth and altitude, a pixel
     is off by no more than the DEM's error carried along its ray: tan(theta) |dz| / (1 - s tan(theta)), s the
     steepest true slope between where the mosaic puts it and where it is (0.1 px allowed for interpolation)."""
-    from lsgis.products.bathymetry import soundings_from_navigation, write_bathymetry
-
     paths, nav, cam = scarp
     grid, _, _ = measured
     dem = tmp_path / "bathymetry.tif"
