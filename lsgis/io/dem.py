@@ -32,6 +32,15 @@ from lsgis.errors import DemError, OptionError
 #: ``lsgis bathymetry`` and ``lsgis synth`` write it.
 CONVENTION_TAG = "LSGIS_DEM_CONVENTION"
 CONVENTIONS = ("elevation", "depth")
+#: The dataset tag naming the vertical unit (always metres for what lsgis writes).
+UNITS_TAG = "LSGIS_VERTICAL_UNITS"
+
+
+def dem_tags(convention: str = "elevation") -> dict:
+    """The dataset tags a DEM lsgis writes carries, so that :func:`read_dem` needs no flag for it."""
+    if convention not in CONVENTIONS:
+        raise OptionError("convention", f"{convention!r} is not one of {', '.join(CONVENTIONS)}")
+    return {CONVENTION_TAG: convention, UNITS_TAG: "metre"}
 #: A terrain model is held in memory over the survey: past this many cells it is read coarser.
 MAX_DEM_CELLS = 16_000_000
 #: Elevations beyond this (m) are not of the Earth's seafloor (the deepest ocean is under 11 km).

@@ -35,6 +35,7 @@ from lsgis.core.geometry import MAX_RAY_ANGLE_DEG, camera_centres, rotation_body
 from lsgis.core.grid import MosaicGrid, plan_grid
 from lsgis.core.navigation import Navigation
 from lsgis.errors import LsgisError, NavigationError, OptionError
+from lsgis.io.dem import dem_tags
 from lsgis.io.output import temporary_name, write_error
 from lsgis.mosaic.cog import cog_profile, write_cog
 from lsgis.progress import Stages
@@ -63,9 +64,9 @@ TRUNCATE = 4.0
 #: The COG's nodata. NaN is "no value" to every reader and every arithmetic: QGIS takes NaN as nodata even
 #: without the tag, and a resampler or a script that ignores the tag spreads NaN, never a -9999 m cliff.
 NODATA = float("nan")
-#: Dataset tags the DEM reader (``lsgis cog --dem``) reads: the convention (``elevation``: positive up, the
-#: sea surface at 0; ``depth``: positive down) and the vertical unit.
-CONVENTION_TAG, UNITS_TAG, SOUNDINGS_TAG = "LSGIS_DEM_CONVENTION", "LSGIS_VERTICAL_UNITS", "LSGIS_SOUNDINGS"
+#: How many soundings the grid was made from (a dataset tag, beside :func:`lsgis.io.dem.dem_tags`' convention
+#: and unit, which the DEM reader of ``lsgis cog --dem`` reads).
+SOUNDINGS_TAG = "LSGIS_SOUNDINGS"
 
 
 @dataclass(frozen=True)
@@ -417,7 +418,7 @@ def _write_stage(stage, crs, model, grid, smooth, n_soundings, progress) -> tupl
             progress((r0 + len(block)) / grid.height, "gridding")
         mean = ref + total / count if count else math.nan
         std = math.sqrt(max(squares / count - (total / count) ** 2, 0.0)) if count else math.nan
-        dst.update_tags(**{CONVENTION_TAG: "elevation", UNITS_TAG: "metre", SOUNDINGS_TAG: str(n_soundings),
+        dst.update_tags(**dem_tags("elevation"), **{SOUNDINGS_TAG: str(n_soundings),
                            "LSGIS_METHOD": model.method, "LSGIS_MAX_DISTANCE": f"{model.max_distance:.6g}",
                            "LSGIS_SMOOTH": f"{smooth:.6g}"})
         dst.set_band_description(1, "elevation")

@@ -42,6 +42,7 @@ from lsgis.core.geometry import apply_homography, frame_footprints, frame_homogr
 from lsgis.core.navigation import DEPTH_RANGE, Navigation
 from lsgis.errors import OptionError, OutputError
 from lsgis.io.camera import camera_to_dict
+from lsgis.io.dem import dem_tags
 from lsgis.io.fixes import write_fixes
 from lsgis.io.navigation import write_navigation
 from lsgis.io.output import atomic_path
@@ -782,7 +783,7 @@ def write_dem(path, scene: Scene, bounds, cell: float, crs, seafloor_depth: floa
                            transform=transform, nodata=float("nan"), compress="DEFLATE", predictor=3,
                            tiled=True) as dst:
             dst.write(z[None])
-            dst.update_tags(LSGIS_DEM_CONVENTION="elevation", LSGIS_VERTICAL_UNITS="metre")
+            dst.update_tags(**dem_tags("elevation"))
             dst.set_band_unit(1, "m")
             dst.set_band_description(1, "elevation (m, positive up, 0 = sea surface)")
     return Path(path)
