@@ -36,10 +36,11 @@ import shapely
 from affine import Affine
 from scipy.spatial.transform import Rotation
 
-from lsgis.core.altimeter import ALTIMETERS, altitude_reading, beam_directions
+from lsgis.core.altimeter import ALTIMETERS
 from lsgis.core.camera import Camera, camera_from_fov, undistort_points
 from lsgis.core.geometry import apply_homography, frame_footprints, frame_homography, principal_points_on_seafloor
 from lsgis.core.navigation import DEPTH_RANGE, Navigation
+from lsgis.core.relief import altimeter_reading
 from lsgis.errors import OptionError, OutputError
 from lsgis.io.camera import camera_to_dict
 from lsgis.io.dem import dem_tags
@@ -385,19 +386,15 @@ def altimeter_altitude(terrain: Terrain, pose: dict, altimeter: str = "vertical"
     ``pose`` holds the reference point's map position ``x``, ``y`` and its
     ``height`` above the mean plane, and the attitude (radians).
     ``"vertical"``: the height minus the terrain's height below the point
-    (exact); otherwise each beam of :func:`lsgis.core.altimeter.beam_directions`
-    is ray-cast onto the terrain (:meth:`Terrain.intersect`) and the slant
-    ranges turned into the instrument's reading
-    (:func:`lsgis.core.altimeter.altitude_reading`).
+    (exact); otherwise :func:`lsgis.core.relief.altimeter_reading`: each beam
+    ray-cast onto the terrain (:meth:`Terrain.intersect`), all frames at once,
+    and the slant ranges turned into the instrument's reading.
     """
     x, y, height = (np.asarray(pose[k], float) for k in ("x", "y", "height"))
     if altimeter == "vertical":
         return height - terrain.height(x, y)
-    beams = beam_directions(altimeter, pose["heading"], pose["pitch"], pose["roll"]) @ _NED_TO_MAP.T
-    ranges = np.empty(beams.shape[:2])
-    for k in range(len(x)):
-        ranges[k] = terrain.intersect((x[k], y[k], height[k]), beams[k])
-    return altitude_reading(altimeter, ranges)
+    # The library's model of the instrument (what lsgis cog --dem inverts), over the true terrain.
+    return altimeter_reading(terrain, x, y, height, pose["heading"], pose["pitch"], pose["roll"], altimeter)
 
 
 def ray_cast_image_to_map(camera: Camera, pose: dict, k: int):
